@@ -1,0 +1,1 @@
+"""Deadlock-aware controller: pure math, no transport or I/O."""

@@ -1,0 +1,133 @@
+"""Typed, validated controller configuration.
+
+Every parameter of the CLF-MCBF-QP (eq. 6) and of the CLF shaping module (Algorithm 1)
+lives here. A bad value fails at construction with :class:`ConfigError` naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from agent.errors import ConfigError
+
+from .types import BarrierKind, Polygon
+
+
+def _check(cond: bool, name: str, problem: str) -> None:
+    if not cond:
+        raise ConfigError(field=name, problem=problem)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class PerKind:
+    """A value per constraint family (robot, obstacle, connectivity, workspace bounds)."""
+
+    robot: float
+    obstacle: float
+    connectivity: float
+    bounds: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.robot, self.obstacle, self.connectivity, self.bounds])
+
+    def get(self, kind: BarrierKind) -> float:
+        return float(self.as_array()[int(kind)])
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RobotBody:
+    """Robot geometry: a disc of ``radius`` [m], or a body-frame ``footprint`` polygon.
+
+    For a polygonal robot ``radius`` is the radius of the bounding disc (used for
+    sensing and coarse checks).
+    """
+
+    radius: float = 0.2
+    footprint: Polygon | None = None
+
+    def __post_init__(self) -> None:
+        _check(math.isfinite(self.radius) and self.radius > 0, "radius", "must be > 0")
+        if self.footprint is not None:
+            v = self.footprint.vertices
+            _check(v.ndim == 2 and v.shape[1] == 2 and v.shape[0] >= 3, "footprint",
+                   "must be a list of at least 3 [x, y] vertices")
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ControllerConfig:
+    """Parameters of one robot's deadlock-aware controller.
+
+    CLF ``V = 0.5 e^T P e`` with ``gamma(V) = gamma_gain * V**gamma_power`` (eq. 6b);
+    CBF class-K terms ``alpha(h) = alpha_gain[kind] * h`` (eq. 6c); slack weight ``p``
+    (eq. 6a); lookahead ``rho`` per kind (eq. 24); escape distance ``D0`` and scale
+    ``mu`` (eqs. 36-37); optional reference direction ``zeta`` (eq. 39, 2-D: +1 for
+    counter-clockwise, -1 clockwise, 0 off); virtual CBF gain ``beta`` (eq. 41);
+    rebound gain ``k_rebound`` towards the user's shape ``(Q_r, S_r)``; scale bounds
+    ``s_min``, ``s_max`` keep ``P`` positive definite and well conditioned.
+    """
+
+    p: float = 5.0
+    gamma_gain: float = 3.0
+    gamma_power: float = 0.5
+    alpha_gain: PerKind = field(
+        default_factory=lambda: PerKind(robot=1.0, obstacle=1.0, connectivity=1.0, bounds=1.0)
+    )
+    rho: PerKind = field(
+        default_factory=lambda: PerKind(robot=0.1, obstacle=0.1, connectivity=0.1, bounds=0.1)
+    )
+    shaping: bool = True
+    D0: float = 0.3
+    mu: float = 1.1
+    zeta: float = 0.0
+    beta: float = 3.0
+    k_rebound: float = 2.0
+    s_min: float = 0.05
+    s_max: float = 20.0
+    max_escape_angle_deg: float = 80.0
+    user_theta: float = 0.0
+    user_s: tuple[float, ...] = (1.0, 1.0)
+    detect_min_error: float = 0.05
+    active_tol: float = 1e-3
+    sensing_radius: float = 1.0
+    body: RobotBody = field(default_factory=RobotBody)
+    v_max: float = 1.0
+    u_max: tuple[float, ...] | None = None
+    speed_limit_polygon: int = 8
+    dt: float = 0.1
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float | int) and not isinstance(v, bool):
+                _check(math.isfinite(float(v)), f.name, "must be a finite number")
+        _check(self.p > 0, "p", "slack weight must be > 0")
+        _check(self.gamma_gain > 0, "gamma_gain", "must be > 0")
+        _check(0 < self.gamma_power <= 2, "gamma_power", "must be in (0, 2]")
+        for name in ("robot", "obstacle", "connectivity", "bounds"):
+            _check(getattr(self.alpha_gain, name) > 0, f"alpha_gain.{name}", "must be > 0")
+            _check(getattr(self.rho, name) > 0, f"rho.{name}", "lookahead must be > 0")
+        _check(self.D0 > 0, "D0", "must be > 0")
+        _check(self.mu > 1, "mu", "must be > 1 (eq. 37)")
+        _check(self.zeta in (-1.0, 0.0, 1.0), "zeta", "must be -1, 0 or +1")
+        _check(self.beta > 0, "beta", "must be > 0")
+        _check(self.k_rebound >= 0, "k_rebound", "must be >= 0")
+        _check(0 < self.s_min < 1 < self.s_max, "s_min/s_max", "need 0 < s_min < 1 < s_max")
+        _check(0 < self.max_escape_angle_deg < 90, "max_escape_angle_deg", "must be in (0, 90)")
+        _check(len(self.user_s) >= 1 and all(self.s_min <= s <= self.s_max for s in self.user_s),
+               "user_s", "each scale must lie in [s_min, s_max]")
+        _check(self.detect_min_error >= 0, "detect_min_error", "must be >= 0")
+        _check(self.active_tol > 0, "active_tol", "must be > 0")
+        _check(self.sensing_radius > 0, "sensing_radius", "must be > 0")
+        _check(self.v_max > 0, "v_max", "must be > 0")
+        if self.u_max is not None:
+            _check(all(u > 0 and math.isfinite(u) for u in self.u_max), "u_max",
+                   "each bound must be > 0")
+        _check(self.speed_limit_polygon >= 4, "speed_limit_polygon", "must be >= 4")
+        _check(self.dt > 0, "dt", "must be > 0")
+
+    def gamma(self, V: float) -> float:
+        """Class-K CLF rate ``gamma(V)`` (eq. 6b)."""
+        return self.gamma_gain * max(V, 0.0) ** self.gamma_power
