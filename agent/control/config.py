@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+from numpy.typing import NDArray
 
 from agent.errors import ConfigError
 
@@ -30,7 +31,7 @@ class PerKind:
     connectivity: float
     bounds: float
 
-    def as_array(self) -> np.ndarray:
+    def as_array(self) -> NDArray[np.float64]:
         return np.array([self.robot, self.obstacle, self.connectivity, self.bounds])
 
     def get(self, kind: BarrierKind) -> float:
@@ -130,4 +131,4 @@ class ControllerConfig:
 
     def gamma(self, V: float) -> float:
         """Class-K CLF rate ``gamma(V)`` (eq. 6b)."""
-        return self.gamma_gain * max(V, 0.0) ** self.gamma_power
+        return float(self.gamma_gain * max(V, 0.0) ** self.gamma_power)
