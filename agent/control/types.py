@@ -143,3 +143,36 @@ class Observation:
     obstacles: Obstacles = field(default_factory=Obstacles)
     u_bar: FloatArray | None = None
     links: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One control cycle's command and diagnostics.
+
+    ``u`` the command [m] (zero when the QP failed: a safe stop); ``success`` whether the
+    QP solved and ``status`` why not; ``delta`` CLF slack (eq. 6b); ``risk`` the
+    Sec. IV-B risk level; ``D`` signed distance of ``q2`` to the potential deadlock
+    region (negative inside, eqs. 35 and 40; ``inf`` when no safety force is near);
+    ``Q`` [k, k] and ``s`` [k] the CLF shape ``P = Q diag(s) Q^T`` used for the command;
+    ``active`` indices of the active CBF rows; ``n_constraints`` CBF rows in the QP;
+    ``solve_time_s`` PIQP time, ``cycle_time_s`` the whole step (rows built, QP,
+    detection, shaping).
+    """
+
+    u: FloatArray
+    success: bool
+    status: str
+    delta: float
+    risk: RiskLevel
+    D: float
+    Q: FloatArray
+    s: FloatArray
+    active: NDArray[np.int64]
+    n_constraints: int
+    solve_time_s: float
+    cycle_time_s: float
+
+    @property
+    def theta(self) -> float:
+        """Rotation angle of a 2-D CLF shape [rad] (``Q = R(theta)``)."""
+        return float(np.arctan2(self.Q[1, 0], self.Q[0, 0])) if self.Q.shape[0] >= 2 else 0.0
