@@ -98,11 +98,14 @@ class Polygon:
 class Obstacles:
     """Static obstacles in the world frame.
 
-    ``circles`` [C, 3] rows ``(x, y, radius)``; ``polygons`` world-frame polygons.
+    ``circles`` [C, 3] rows ``(x, y, radius)``; ``polygons`` world-frame polygons;
+    ``bounds`` the workspace rectangle, if the robot must stay inside one.
     """
 
     circles: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     polygons: tuple[Polygon, ...] = ()
+    bounds: tuple[float, float, float, float] | None = None
+    """Workspace rectangle ``(xmin, ymin, xmax, ymax)`` [m] the robot must stay inside."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,220 @@
+"""One robot's deadlock-aware controller: CLF-MCBF-QP (eq. 6) + detection + shaping.
+
+Each cycle (Fig. 6): build the CBF rows from the observation, solve eq. (6) with the
+current CLF shape, classify the deadlock risk from the active constraints (Sec. IV-B),
+then let the CLF shaping module (Algorithm 1) update the shape. After a weak-deadlock
+escape the QP is solved again with the new shape so the command of this very cycle
+already leaves the deadlock region.
+
+Supported models: ``n = 2`` single integrator ``p_dot = u``; ``n = 3`` holonomic base
+``[p_dot, theta_dot] = [R(theta) u_xy, omega]`` with the input in the body frame. For
+both ``f = 0`` and ``G = g g^T = I``. The CLF lives on the position coordinates (its
+error ``e`` has ``k = 2`` entries); detection and shaping act on the projections of all
+forces onto those coordinates, which is necessary for the full-state condition (8).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import barriers
+from .config import ControllerConfig
+from .detection import Detection, detect, lookahead_set, stabilizing_terms
+from .qp import ClfMcbfQp, QpResult
+from .shaping import (
+    EscapeParams,
+    P_of,
+    canonical,
+    cayley_step,
+    escape,
+    hat,
+    rebound_rates,
+    so_basis,
+    user_rotation,
+    virtual_cbf_rates,
+)
+from .types import BarrierKind, BarrierRows, ControlOutput, Observation, Polygon, RiskLevel
+
+FloatArray = NDArray[np.float64]
+
+
+def circle_polygon(cx: float, cy: float, r: float, sides: int = 12) -> Polygon:
+    """A regular polygon circumscribing the circle (so avoiding it avoids the circle)."""
+    ang = 2 * math.pi * (np.arange(sides) + 0.5) / sides
+    R = r / math.cos(math.pi / sides)
+    return Polygon(np.column_stack([cx + R * np.cos(ang), cy + R * np.sin(ang)]))
+
+
+class Controller:
+    """The controller object of one robot. ``step`` never raises."""
+
+    def __init__(self, config: ControllerConfig, n: int = 2, k: int = 2) -> None:
+        if n not in (2, 3):
+            raise ValueError(f"state dimension n must be 2 or 3, got {n}")
+        self.config = config
+        self.n = n
+        self.k = k
+        self._qp = ClfMcbfQp(
+            m=n,
+            p=config.p,
+            v_max=config.v_max,
+            u_max=config.u_max,
+            active_tol=config.active_tol,
+        )
+        self._alpha = config.alpha_gain.as_array()
+        self._rho = config.rho.as_array()
+        self._basis = so_basis(k)
+        s_r = list(config.user_s) + [1.0] * (k - len(config.user_s))
+        self.Q_r = user_rotation(k, config.user_theta)
+        self.s_r = np.array(s_r[:k], dtype=float)
+        self._prm = EscapeParams(
+            D0=config.D0,
+            mu=config.mu,
+            zeta=config.zeta,
+            overshoot=math.radians(config.escape_overshoot_deg),
+            max_angle=math.radians(config.max_shape_angle_deg),
+            s_min=config.s_min,
+            s_max=config.s_max,
+        )
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the user's CLF shape."""
+        self.Q = self.Q_r.copy()
+        self.s = self.s_r.copy()
+
+    # -- model -------------------------------------------------------------------------
+    def _g(self, x: FloatArray) -> FloatArray:
+        if self.n == 2:
+            return np.eye(2)
+        c, s = math.cos(float(x[2])), math.sin(float(x[2]))
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    # -- constraints -------------------------------------------------------------------
+    def rows(self, obs: Observation) -> BarrierRows:
+        """All CBF rows of this cycle (eq. 6c): robots, obstacles, links, bounds."""
+        cfg, x, n = self.config, obs.x, self.n
+        body = cfg.body
+        parts: list[BarrierRows] = []
+        nb = obs.neighbours
+        ob = obs.obstacles
+        if body.footprint is None:
+            if nb.count:
+                parts.append(barriers.robot_discs(x, nb.positions, nb.radii + body.radius))
+            if ob.circles.shape[0]:
+                parts.append(barriers.circle_obstacles(x, ob.circles, body.radius))
+            if ob.polygons:
+                parts.append(barriers.polygon_obstacles(x, ob.polygons, body.radius))
+        else:
+            if nb.count:
+                others = []
+                for j in range(nb.count):
+                    fp = nb.footprints[j] if nb.footprints is not None else None
+                    if fp is None:
+                        px, py = nb.positions[j]
+                        others.append(circle_polygon(float(px), float(py), float(nb.radii[j])))
+                    else:
+                        pose = np.array([*nb.positions[j], nb.headings[j]])
+                        others.append(barriers.place(fp, pose))
+                parts.append(barriers.polygon_robot(x, body.footprint, others, BarrierKind.ROBOT))
+            obstacles = [circle_polygon(float(c[0]), float(c[1]), float(c[2]))
+                         for c in ob.circles] + list(ob.polygons)
+            if obstacles:
+                parts.append(barriers.polygon_robot(x, body.footprint, obstacles,
+                                                    BarrierKind.OBSTACLE))
+        if obs.links.shape[0]:
+            parts.append(barriers.connectivity(x, obs.links, cfg.R_c))
+        if ob.bounds is not None:
+            parts.append(barriers.workspace_bounds(x, ob.bounds, body.radius))
+        return BarrierRows.stack(parts, n)
+
+    # -- one cycle ---------------------------------------------------------------------
+    def _solve(self, obs: Observation, g: FloatArray, rows: BarrierRows, Lgh: FloatArray,
+               rhs: FloatArray) -> tuple[QpResult, FloatArray, float]:
+        e = obs.e
+        Pe = P_of(self.Q, self.s) @ e
+        V = 0.5 * float(e @ Pe)
+        gamma_V = self.config.gamma(V)
+        grad_V = np.zeros(self.n)
+        grad_V[: self.k] = Pe
+        res = self._qp.solve(grad_V @ g, gamma_V, Lgh, rhs, obs.u_bar)
+        return res, Pe, gamma_V
+
+    def step(self, obs: Observation, dt: float | None = None) -> ControlOutput:
+        """Compute this cycle's command and diagnostics; ``dt`` [s] advances the shape."""
+        t0 = time.perf_counter()
+        try:
+            return self._step(obs, self.config.dt if dt is None else dt, t0)
+        except Exception as exc:  # the control loop must never raise: stop safely
+            return ControlOutput(
+                u=np.zeros(self.n), success=False, status=f"controller error: {exc!r}",
+                delta=0.0, risk=RiskLevel.COMPLETELY_FREE, D=math.inf, Q=self.Q.copy(),
+                s=self.s.copy(), active=np.zeros(0, dtype=np.int64), n_constraints=0,
+                solve_time_s=0.0, cycle_time_s=time.perf_counter() - t0,
+            )
+
+    def _step(self, obs: Observation, dt: float, t0: float) -> ControlOutput:
+        cfg, k = self.config, self.k
+        x, e = np.asarray(obs.x, dtype=float), np.asarray(obs.e, dtype=float)
+        g = self._g(x)
+        rows = self.rows(obs)
+        Lgh = rows.grad_h @ g
+        rhs = self._alpha[rows.kind] * rows.h
+        res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
+        solve_time = res.solve_time_s
+
+        det = self._detect(obs, rows, res, Pe, gamma_V, g, e)
+        if cfg.shaping:
+            if det.risk == RiskLevel.WEAK_DEADLOCK:
+                new = escape(det, e, self._prm)
+                if new is not None:
+                    self.Q, self.s = canonical(new[0], new[1], self.Q_r, self.s_r)
+                    res, _, _ = self._solve(obs, g, rows, Lgh, rhs)
+                    solve_time += res.solve_time_s
+            elif det.risk != RiskLevel.STRONG_DEADLOCK:
+                self._shape_step(det, e, dt)
+        active = np.flatnonzero(res.active).astype(np.int64)
+        return ControlOutput(
+            u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
+            D=det.D, Q=self.Q.copy(), s=self.s.copy(), active=active,
+            n_constraints=rows.count, solve_time_s=solve_time,
+            cycle_time_s=time.perf_counter() - t0,
+        )
+
+    def _detect(self, obs: Observation, rows: BarrierRows, res: QpResult, Pe: FloatArray,
+                gamma_V: float, g: FloatArray, e: FloatArray) -> Detection:
+        k = self.k
+        if rows.count == 0 or gamma_V <= 0.0 or float(np.linalg.norm(e)) <= (
+            self.config.detect_min_error
+        ):
+            return detect(Pe, np.zeros(k), np.zeros((0, k)), e)
+        idx = lookahead_set(rows.h, self._rho[rows.kind], res.active)
+        grad_H = rows.grad_h[idx, :k]
+        if obs.u_bar is not None:
+            f_gubar = (g @ np.asarray(obs.u_bar, dtype=float))[:k]
+        else:
+            f_gubar = np.zeros(k)
+        q1, _ = stabilizing_terms(Pe, f_gubar, None, self.config.p, gamma_V)
+        return detect(Pe, q1, grad_H, e)
+
+    def _shape_step(self, det: Detection, e: FloatArray, dt: float) -> None:
+        """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted."""
+        cfg = self.config
+        omega, sdot = rebound_rates(self.Q, self.s, self.Q_r, self.s_r, cfg.k_rebound,
+                                    self._basis)
+        if det.risk == RiskLevel.RESTRICTED_FREE and float(np.linalg.norm(e)) > 1e-9:
+            omega, sdot, _ = virtual_cbf_rates(det, self.Q, self.s, e, omega, sdot,
+                                               D0=cfg.D0, beta=cfg.beta, basis=self._basis)
+        z = np.concatenate([omega, sdot])
+        nz = float(np.linalg.norm(z))
+        if nz > cfg.max_shape_rate:
+            z *= cfg.max_shape_rate / nz
+        if not np.any(z):
+            return
+        nw = omega.shape[0]
+        self.Q = cayley_step(self.Q, hat(z[:nw], self._basis, self.k), dt)
+        self.s = np.clip(self.s + dt * z[nw:], cfg.s_min, cfg.s_max)

@@ -1,0 +1,104 @@
+"""Deadlock detection (Sec. IV-B): risk levels and the signed distance ``D``.
+
+Inputs are the quantities of eq. (32) in the coordinates the CLF shape acts on:
+``grad_V`` the CLF gradient, ``q1 = p^-1 gamma(V)^-1 G^-1 (f + g u_bar)`` and the
+gradients ``grad_H`` of the CBFs in the lookahead set ``H_rho`` (eq. 24). Then
+``q2 = -q1 + grad_V`` and a deadlock needs ``q2`` in ``Cone(grad_H)`` (Theorem 1, i).
+Everything works in any dimension.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import cone
+from .types import RiskLevel
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """Result of one detection: ``risk`` level, signed distance ``D`` (negative inside
+    the potential deadlock region, ``inf`` with no safety force near), ``q1``, ``q2``,
+    the distinct-direction lookahead gradients ``grad_H`` [K, k] and the indices into it
+    of the boundary set ``grad_H_d`` (eq. 34)."""
+
+    risk: RiskLevel
+    D: float
+    q1: FloatArray
+    q2: FloatArray
+    grad_H: FloatArray
+    boundary: NDArray[np.int64]
+
+
+def lookahead_set(
+    h: FloatArray, rho: FloatArray, active: NDArray[np.bool_]
+) -> NDArray[np.int64]:
+    """Indices of ``H_rho = {h_i | h_i <= rho_i, constraint i active}`` (eq. 24)."""
+    return np.flatnonzero(active & (h <= rho)).astype(np.int64)
+
+
+def stabilizing_terms(
+    grad_V: FloatArray, f_gubar: FloatArray, G: FloatArray | None, p: float, gamma_V: float
+) -> tuple[FloatArray, FloatArray]:
+    """``(q1, q2)`` of eq. (32) from ``f + g u_bar`` and ``G = g g^T`` (``None``: identity)."""
+    if gamma_V <= 0.0 or not np.any(f_gubar):
+        q1 = np.zeros_like(grad_V)
+    else:
+        base = f_gubar if G is None else np.linalg.solve(G, f_gubar)
+        q1 = base / (p * gamma_V)
+    return q1, grad_V - q1
+
+
+def _ray_distance(v: FloatArray, q: FloatArray) -> float:
+    """Distance from ``q`` to the ray ``{t v, t >= 0}``."""
+    t = float(v @ q)
+    if t <= 0.0:
+        return float(np.linalg.norm(q))
+    return float(np.linalg.norm(cone.ray_offset(v, q)))
+
+
+def detect(
+    grad_V: FloatArray,
+    q1: FloatArray,
+    grad_H: FloatArray,
+    e: FloatArray,
+) -> Detection:
+    """Classify the deadlock risk (Sec. IV-B, items 1-4) and compute ``D``.
+
+    ``D`` follows Sec. V-E: in weak (and strong) deadlock ``D = -||delta_d||`` with
+    ``delta_d`` of eq. (35) for the nearest valid boundary (``grad_h_c^T e >= 0``);
+    when restricted deadlock-free ``D = ||delta_d||`` of eq. (40) (boundaries with
+    ``grad_h_d^T q2 >= 0``; if none qualifies, the distance to the cone).
+    """
+    q2 = grad_V - q1
+    k = q2.shape[0]
+    if grad_H.shape[0] == 0:
+        return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, np.zeros((0, k)),
+                         np.zeros(0, dtype=np.int64))
+    uniq = cone.unique_directions(grad_H)
+    A = grad_H[uniq]
+    if A.shape[0] == 0:
+        return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, A,
+                         np.zeros(0, dtype=np.int64))
+    boundary = cone.boundary_set(A)
+    inside = cone.in_cone(A, q2)
+    if not inside:
+        masked = [i for i in boundary if float(A[i] @ q2) >= 0.0]
+        if masked:
+            D = min(_ray_distance(A[i], q2) for i in masked)
+        else:
+            D = cone.distance_to_cone(A, q2)
+        return Detection(RiskLevel.RESTRICTED_FREE, D, q1, q2, A, boundary)
+    risk = RiskLevel.STRONG_DEADLOCK if cone.covers_space(A) else RiskLevel.WEAK_DEADLOCK
+    valid = [i for i in boundary if float(A[i] @ e) >= 0.0] or list(boundary)
+    if valid:
+        D = -min(float(np.linalg.norm(cone.ray_offset(A[i], q2))) for i in valid)
+    else:
+        D = 0.0
+    return Detection(risk, D, q1, q2, A, boundary)

@@ -1,0 +1,299 @@
+"""The CLF shaping module (Algorithm 1, eqs. 29-43).
+
+The CLF is ``V = 1/2 e^T P e`` with ``P = Q S Q^T`` (eq. 29), ``Q`` in ``SO(k)`` and
+``S = diag(s)``; its gradient is ``grad_V = Q S Q^T e`` (eq. 30). The shape evolves by
+``Q_dot = Q hat(omega)``, ``S_dot = diag(s_dot)`` (eq. 31). In weak deadlock the shape
+jumps (eqs. 35-38, 33); otherwise a virtual controller (eqs. 40-43) rebounds it to the
+user's shape ``(Q_r, S_r)`` while keeping ``q2`` at least ``D0`` away from the
+potential deadlock region. ``s`` stays in ``[s_min, s_max]`` so ``P`` is always
+positive definite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import cone
+from .detection import Detection
+
+FloatArray = NDArray[np.float64]
+_EPS = 1e-12
+
+
+def rotation_2d(theta: float) -> FloatArray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def user_rotation(k: int, theta: float) -> FloatArray:
+    """``Q_r``: a rotation by ``theta`` in the first two coordinates (identity if k < 2)."""
+    Q = np.eye(k)
+    if k >= 2:
+        Q[:2, :2] = rotation_2d(theta)
+    return Q
+
+
+def P_of(Q: FloatArray, s: FloatArray) -> FloatArray:
+    """``P = Q diag(s) Q^T`` (eq. 29)."""
+    return (Q * s) @ Q.T
+
+
+def so_basis(k: int) -> list[FloatArray]:
+    """A basis of ``so(k)``: ``E_ab = e_b e_a^T - e_a e_b^T`` for ``a < b`` (``k(k-1)/2``)."""
+    out = []
+    for a in range(k):
+        for b in range(a + 1, k):
+            E = np.zeros((k, k))
+            E[b, a] = 1.0
+            E[a, b] = -1.0
+            out.append(E)
+    return out
+
+
+def hat(omega: FloatArray, basis: list[FloatArray], k: int) -> FloatArray:
+    W = np.zeros((k, k))
+    for w, E in zip(omega, basis, strict=True):
+        W += w * E
+    return W
+
+
+def grad_V_rates(
+    Q: FloatArray, s: FloatArray, e: FloatArray, basis: list[FloatArray]
+) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of ``grad_V`` w.r.t. the virtual inputs (eq. 42).
+
+    ``d/dt (Q S Q^T e) = Q (hat(omega) S - S hat(omega) + diag(s_dot)) Q^T e``, so it is
+    ``J_omega @ omega + J_s @ s_dot`` with ``J_omega`` [k, k(k-1)/2], ``J_s`` [k, k].
+    """
+    y = Q.T @ e
+    J_s = Q * y
+    cols = [Q @ (E @ (s * y) - s * (E @ y)) for E in basis]
+    J_omega = np.stack(cols, axis=1) if cols else np.zeros((Q.shape[0], 0))
+    return J_omega, J_s
+
+
+def cayley_step(Q: FloatArray, W: FloatArray, dt: float) -> FloatArray:
+    """``Q exp(W dt)`` by the Cayley transform: exactly orthogonal for skew ``W``."""
+    k = Q.shape[0]
+    A = 0.5 * dt * W
+    return Q @ np.linalg.solve(np.eye(k) - A, np.eye(k) + A)
+
+
+def _rotation_log_vec(R: FloatArray, basis: list[FloatArray]) -> FloatArray:
+    """Coordinates of a skew matrix pointing from ``I`` towards rotation ``R``.
+
+    Exact (the angle) for k = 2; for k >= 3 the skew part of ``R``, a descent direction
+    of ``||Q - Q_r||_F^2`` that vanishes only at ``R = I``.
+    """
+    k = R.shape[0]
+    if k == 2:
+        return np.array([math.atan2(R[1, 0], R[0, 0])])
+    S = 0.5 * (R - R.T)
+    return np.array([float(np.sum(S * E)) / 2.0 for E in basis])
+
+
+def canonical(Q: FloatArray, s: FloatArray, Q_r: FloatArray, s_r: FloatArray) -> tuple[
+    FloatArray, FloatArray
+]:
+    """Among the representations ``(Q, s)`` of the same ``P``, the one nearest ``(Q_r, s_r)``.
+
+    Column order and signs of ``Q`` are free (``P`` is unchanged when ``Q``'s columns and
+    ``s`` are permuted together, or a column flips sign); picking the nearest keeps the
+    rebound (Algorithm 1, line 20) short instead of spinning through an equivalent shape.
+    """
+    k = Q.shape[0]
+    if k == 2:
+        best: tuple[float, FloatArray, FloatArray] | None = None
+        th_r = math.atan2(Q_r[1, 0], Q_r[0, 0])
+        th = math.atan2(Q[1, 0], Q[0, 0]) if np.linalg.det(Q) > 0 else math.atan2(
+            -Q[1, 0], -Q[0, 0])
+        for m in range(4):
+            cand_th = th + m * math.pi / 2
+            cand_s = s if m % 2 == 0 else s[::-1]
+            d = abs(math.remainder(cand_th - th_r, 2 * math.pi))
+            cost = d + float(np.sum(np.abs(np.log(cand_s / s_r))))
+            if best is None or cost < best[0]:
+                best = (cost, rotation_2d(th_r + math.remainder(cand_th - th_r, 2 * math.pi)),
+                        np.array(cand_s, dtype=float))
+        assert best is not None
+        return best[1], best[2]
+    order = np.argsort(s)[np.argsort(np.argsort(s_r))]
+    Qn, sn = Q[:, order].copy(), s[order].copy()
+    for j in range(k):
+        if float(Qn[:, j] @ Q_r[:, j]) < 0:
+            Qn[:, j] = -Qn[:, j]
+    if np.linalg.det(Qn) < 0:
+        Qn[:, 0] = -Qn[:, 0]
+    return Qn, sn
+
+
+def fit_shape(
+    e: FloatArray, w: FloatArray, *, max_angle: float, s_min: float, s_max: float
+) -> tuple[FloatArray, FloatArray] | None:
+    """Shape ``(Q, s)`` whose gradient ``Q S Q^T e`` points along ``w`` (eq. 33).
+
+    Closed form: ``P = w w^T / (w^T e) + I - e e^T / ||e||^2`` is symmetric, satisfies
+    ``P e = w`` exactly and is positive definite whenever ``w^T e > 0``; its eigen
+    decomposition gives ``Q`` and ``S``. ``w`` is first scaled so ``e^T P e = ||e||^2``
+    (``V`` is continuous across the jump) and turned towards ``e`` to at most
+    ``max_angle`` off it, which bounds the condition number of ``P``; eigenvalues are
+    clipped to ``[s_min, s_max]``. ``None`` when ``e`` or ``w`` vanishes or ``w = -e``.
+    """
+    k = e.shape[0]
+    ne, nw = float(np.linalg.norm(e)), float(np.linalg.norm(w))
+    if k < 2 or ne <= _EPS or nw <= _EPS:
+        return None
+    eh, wh = e / ne, w / nw
+    c = float(eh @ wh)
+    t = wh - c * eh
+    nt = float(np.linalg.norm(t))
+    if nt <= _EPS:
+        if c <= 0:
+            return None
+        return np.eye(k), np.ones(k)
+    t /= nt
+    phi = min(math.atan2(nt, c), max_angle)
+    wh = math.cos(phi) * eh + math.sin(phi) * t
+    w_fit = wh * (ne / math.cos(phi))
+    P = np.outer(w_fit, w_fit) / float(w_fit @ e) + np.eye(k) - np.outer(eh, eh)
+    vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
+    vals = np.clip(vals, s_min, s_max)
+    if np.linalg.det(vecs) < 0:
+        vecs[:, 0] = -vecs[:, 0]
+    return vecs, vals
+
+
+@dataclass(frozen=True, slots=True)
+class EscapeParams:
+    D0: float
+    mu: float
+    zeta: float
+    overshoot: float
+    max_angle: float
+    s_min: float
+    s_max: float
+
+
+def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[FloatArray]:
+    """Candidate ``q2`` vectors outside the cone, nearest first (eqs. 35-39).
+
+    For every boundary generator with ``grad_h_c^T e >= 0`` (Algorithm 1, line 5):
+    ``delta_d = P q2 - q2`` (35), ``q2_c = P q2 + D0 n(delta_d)`` (36), amplified by
+    ``max(-mu q1^T e / q2_c^T e, 1)`` into the feasible half-space (37); with a reference
+    direction ``zeta`` (2-D) only candidates turning ``q2`` that way are kept (39);
+    ordered by ``||q2 - q2_c||`` (38). ``D0`` is capped at ``tan(overshoot) ||P q2||``
+    so a short ``q2`` is not turned through a half-turn.
+    """
+    A, q1, q2 = det.grad_H, det.q1, det.q2
+    k = q2.shape[0]
+    cands: list[FloatArray] = []
+    centre = np.sum(A / np.linalg.norm(A, axis=1, keepdims=True), axis=0)
+    for i in det.boundary:
+        v = A[i]
+        if float(v @ e) < 0.0:
+            continue
+        vh = v / float(np.linalg.norm(v))
+        proj = abs(float(vh @ q2)) * vh
+        delta = proj - q2
+        nd = float(np.linalg.norm(delta))
+        if nd <= 1e-9 * max(1.0, float(np.linalg.norm(q2))):
+            away = -(centre - float(centre @ vh) * vh)
+            if float(np.linalg.norm(away)) <= 1e-9 and k == 2:
+                away = np.array([-vh[1], vh[0]]) * (prm.zeta or 1.0)
+            if float(np.linalg.norm(away)) <= 1e-9:
+                continue
+            delta = away
+            nd = float(np.linalg.norm(delta))
+        D0 = min(prm.D0, math.tan(prm.overshoot) * float(np.linalg.norm(proj)))
+        q2c = proj + (D0 / nd) * delta
+        a = float(q2c @ e)
+        if a <= 0.0:
+            continue
+        q2c = max(-prm.mu * float(q1 @ e) / a, 1.0) * q2c
+        cands.append(q2c)
+    if prm.zeta != 0.0 and k == 2 and cands:
+        turn = [c for c in cands if np.sign(q2[0] * c[1] - q2[1] * c[0]) == np.sign(prm.zeta)]
+        cands = turn or cands
+    cands.sort(key=lambda c: float(np.linalg.norm(q2 - c)))
+    return cands
+
+
+def escape(
+    det: Detection, e: FloatArray, prm: EscapeParams
+) -> tuple[FloatArray, FloatArray] | None:
+    """New shape ``(Q, s)`` taking ``q2`` out of the cone (Algorithm 1, lines 3-16).
+
+    Each candidate ``q2'`` gives ``grad_V' = q2' + q1`` (eq. 32), fitted by eq. (33); the
+    first whose fitted shape really leaves the cone wins. ``None``: no shape escapes
+    (e.g. the degenerate case of Appendix A), and the shape is left as it is.
+    """
+    for q2c in escape_candidates(det, e, prm):
+        fit = fit_shape(e, q2c + det.q1, max_angle=prm.max_angle, s_min=prm.s_min,
+                        s_max=prm.s_max)
+        if fit is None:
+            continue
+        Q, s = fit
+        q2_new = P_of(Q, s) @ e - det.q1
+        if not cone.in_cone(det.grad_H, q2_new, rel_tol=1e-6):
+            return Q, s
+    return None
+
+
+def rebound_rates(
+    Q: FloatArray, s: FloatArray, Q_r: FloatArray, s_r: FloatArray, k_rebound: float,
+    basis: list[FloatArray],
+) -> tuple[FloatArray, FloatArray]:
+    """Reference virtual inputs ``(omega_r, s_dot_r)`` that drive the shape to ``(Q_r, S_r)``."""
+    omega_r = k_rebound * _rotation_log_vec(Q.T @ Q_r, basis)
+    sdot_r = -k_rebound * (s - s_r)
+    return omega_r, sdot_r
+
+
+def virtual_cbf_rates(
+    det: Detection,
+    Q: FloatArray,
+    s: FloatArray,
+    e: FloatArray,
+    omega_r: FloatArray,
+    sdot_r: FloatArray,
+    *,
+    D0: float,
+    beta: float,
+    basis: list[FloatArray],
+) -> tuple[FloatArray, FloatArray, bool]:
+    """The virtual controller of eq. (43) in closed form.
+
+    ``D = ||delta_d||`` with ``delta_d`` from eq. (40): the offset of ``q2`` from the
+    nearest boundary generator that opposes it (``grad_h_d^T q2 >= 0``). With
+    ``n = delta_d / D``, ``D_dot = n^T (J_omega omega + J_s s_dot)`` (eq. 42), and
+    ``min ||z - z_r||^2 s.t. D_dot >= -beta (D - D0)`` (eqs. 41, 43) is the projection of
+    ``z_r`` onto one half-space. Returns ``(omega, s_dot, constraint_was_active)``.
+    """
+    A, q2 = det.grad_H, det.q2
+    best: FloatArray | None = None
+    bestD = math.inf
+    for i in det.boundary:
+        v = A[i]
+        if float(v @ q2) < 0.0:
+            continue
+        d = -cone.ray_offset(v, q2)
+        nd = float(np.linalg.norm(d))
+        if nd < bestD:
+            best, bestD = d, nd
+    if best is None or bestD <= _EPS:
+        return omega_r, sdot_r, False
+    n = best / bestD
+    J_omega, J_s = grad_V_rates(Q, s, e, basis)
+    a = np.concatenate([n @ J_omega, n @ J_s])
+    z_r = np.concatenate([omega_r, sdot_r])
+    b = -beta * (bestD - D0)
+    aa = float(a @ a)
+    slack = float(a @ z_r) - b
+    if slack >= 0.0 or aa <= _EPS:
+        return omega_r, sdot_r, False
+    z = z_r + (-slack / aa) * a
+    return z[: omega_r.shape[0]], z[omega_r.shape[0] :], True
