@@ -67,9 +67,9 @@ class ControllerConfig:
     ``mu`` (eqs. 36-37); optional reference direction ``zeta`` (eq. 39, 2-D: +1 for
     counter-clockwise, -1 clockwise, 0 off); virtual CBF gain ``beta`` (eq. 41);
     rebound gain ``k_rebound`` towards the user's shape ``(Q_r, S_r)``; scale bounds
-    ``s_min``, ``s_max`` keep ``P`` positive definite and well conditioned;
-    ``max_shape_angle_deg`` bounds the angle between ``grad_V`` and ``e`` after an
-    escape, ``escape_overshoot_deg`` how far past a boundary an escape turns ``q2``;
+    ``s_min``, ``s_max`` keep ``P`` positive definite and well conditioned (and bound
+    how far ``grad_V`` can turn from ``e``); ``escape_overshoot_deg`` how far past a
+    boundary an escape turns ``q2``;
     ``detect_min_error`` [m] below which the robot counts as arrived (no detection);
     ``R_c`` communication radius of connectivity CBFs (eq. 49b) [m]; ``v_max`` [m/s]
     speed bound in the QP; ``u_max`` optional per-input box bounds; ``dt`` [s] the
@@ -93,7 +93,6 @@ class ControllerConfig:
     k_rebound: float = 2.0
     s_min: float = 0.05
     s_max: float = 20.0
-    max_shape_angle_deg: float = 75.0
     escape_overshoot_deg: float = 20.0
     max_shape_rate: float = 5.0
     user_theta: float = 0.0
@@ -125,7 +124,6 @@ class ControllerConfig:
         _check(self.beta > 0, "beta", "must be > 0")
         _check(self.k_rebound >= 0, "k_rebound", "must be >= 0")
         _check(0 < self.s_min < 1 < self.s_max, "s_min/s_max", "need 0 < s_min < 1 < s_max")
-        _check(0 < self.max_shape_angle_deg < 90, "max_shape_angle_deg", "must be in (0, 90)")
         _check(0 < self.escape_overshoot_deg < 90, "escape_overshoot_deg", "must be in (0, 90)")
         _check(self.max_shape_rate > 0, "max_shape_rate", "must be > 0")
         _check(self.R_c > 0, "R_c", "must be > 0")

@@ -21,7 +21,7 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from . import barriers
+from . import barriers, geometry
 from .config import ControllerConfig
 from .detection import Detection, detect, lookahead_set, stabilizing_terms
 from .qp import ClfMcbfQp, QpResult
@@ -32,6 +32,7 @@ from .shaping import (
     cayley_step,
     escape,
     hat,
+    max_shape_angle,
     rebound_rates,
     so_basis,
     user_rotation,
@@ -76,7 +77,7 @@ class Controller:
             mu=config.mu,
             zeta=config.zeta,
             overshoot=math.radians(config.escape_overshoot_deg),
-            max_angle=math.radians(config.max_shape_angle_deg),
+            max_angle=max_shape_angle(config.s_min, config.s_max),
             s_min=config.s_min,
             s_max=config.s_max,
         )
@@ -119,7 +120,7 @@ class Controller:
                         others.append(circle_polygon(float(px), float(py), float(nb.radii[j])))
                     else:
                         pose = np.array([*nb.positions[j], nb.headings[j]])
-                        others.append(barriers.place(fp, pose))
+                        others.append(geometry.place(fp, pose))
                 parts.append(barriers.polygon_robot(x, body.footprint, others, BarrierKind.ROBOT))
             obstacles = [circle_polygon(float(c[0]), float(c[1]), float(c[2]))
                          for c in ob.circles] + list(ob.polygons)
@@ -150,16 +151,25 @@ class Controller:
         try:
             return self._step(obs, self.config.dt if dt is None else dt, t0)
         except Exception as exc:  # the control loop must never raise: stop safely
-            return ControlOutput(
-                u=np.zeros(self.n), success=False, status=f"controller error: {exc!r}",
-                delta=0.0, risk=RiskLevel.COMPLETELY_FREE, D=math.inf, Q=self.Q.copy(),
-                s=self.s.copy(), active=np.zeros(0, dtype=np.int64), n_constraints=0,
-                solve_time_s=0.0, cycle_time_s=time.perf_counter() - t0,
-            )
+            return self._stop(f"controller error: {exc!r}", t0)
+
+    def _stop(self, why: str, t0: float) -> ControlOutput:
+        """A safe stop (zero command) that says why."""
+        return ControlOutput(
+            u=np.zeros(self.n), success=False, status=why, delta=0.0,
+            risk=RiskLevel.COMPLETELY_FREE, D=math.inf, Q=self.Q.copy(), s=self.s.copy(),
+            active=np.zeros(0, dtype=np.int64), n_constraints=0, solve_time_s=0.0,
+            cycle_time_s=time.perf_counter() - t0,
+        )
 
     def _step(self, obs: Observation, dt: float, t0: float) -> ControlOutput:
         cfg, k = self.config, self.k
         x, e = np.asarray(obs.x, dtype=float), np.asarray(obs.e, dtype=float)
+        if x.shape != (self.n,) or e.shape != (k,):
+            return self._stop(f"observation has x {x.shape}, e {e.shape}; want ({self.n},), "
+                              f"({k},)", t0)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):
+            return self._stop("non-finite state or task error", t0)
         g = self._g(x)
         rows = self.rows(obs)
         Lgh = rows.grad_h @ g

@@ -50,7 +50,7 @@ def stabilizing_terms(
     if gamma_V <= 0.0 or not np.any(f_gubar):
         q1 = np.zeros_like(grad_V)
     else:
-        base = f_gubar if G is None else np.linalg.solve(G, f_gubar)
+        base = f_gubar if G is None else np.asarray(np.linalg.solve(G, f_gubar), dtype=float)
         q1 = base / (p * gamma_V)
     return q1, grad_V - q1
 

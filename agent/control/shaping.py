@@ -178,6 +178,33 @@ class EscapeParams:
     s_max: float
 
 
+def max_shape_angle(s_min: float, s_max: float) -> float:
+    """Largest angle between ``grad_V = P e`` and ``e`` that :func:`fit_shape` reaches.
+
+    The fitted ``P`` has eigenvalues ``L`` and ``1/L`` in the plane of ``e`` and ``w``;
+    with ``L <= min(s_max, 1/s_min)`` the angle is at most ``arccos(2 / (L + 1/L))``.
+    This is the modulation limit of the shaping module (Appendix A).
+    """
+    L = min(s_max, 1.0 / s_min)
+    return math.acos(2.0 / (L + 1.0 / L))
+
+
+def _within_reach(
+    proj: FloatArray, n: FloatArray, D0: float, e: FloatArray, max_angle: float
+) -> FloatArray | None:
+    """``q2_c = proj + D0 n`` (eq. 36) with ``D0`` halved until ``q2_c`` is within
+    ``max_angle`` of ``e`` (so eq. 33 can fit it and ``x^T q2_c > 0``, Lemma 1)."""
+    ne = float(np.linalg.norm(e))
+    cos_min = math.cos(0.98 * max_angle)
+    for _ in range(12):
+        q2c = proj + D0 * n
+        nq = float(np.linalg.norm(q2c))
+        if nq > _EPS and float(q2c @ e) >= cos_min * nq * ne:
+            return q2c
+        D0 *= 0.5
+    return None
+
+
 def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[FloatArray]:
     """Candidate ``q2`` vectors outside the cone, nearest first (eqs. 35-39).
 
@@ -186,7 +213,8 @@ def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[
     ``max(-mu q1^T e / q2_c^T e, 1)`` into the feasible half-space (37); with a reference
     direction ``zeta`` (2-D) only candidates turning ``q2`` that way are kept (39);
     ordered by ``||q2 - q2_c||`` (38). ``D0`` is capped at ``tan(overshoot) ||P q2||``
-    so a short ``q2`` is not turned through a half-turn.
+    so a short ``q2`` is not turned through a half-turn, and halved while the candidate
+    lies beyond the shape's reach (:func:`max_shape_angle`).
     """
     A, q1, q2 = det.grad_H, det.q1, det.q2
     k = q2.shape[0]
@@ -209,10 +237,10 @@ def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[
             delta = away
             nd = float(np.linalg.norm(delta))
         D0 = min(prm.D0, math.tan(prm.overshoot) * float(np.linalg.norm(proj)))
-        q2c = proj + (D0 / nd) * delta
-        a = float(q2c @ e)
-        if a <= 0.0:
+        q2c = _within_reach(proj, delta / nd, D0, e, prm.max_angle)
+        if q2c is None:
             continue
+        a = float(q2c @ e)
         q2c = max(-prm.mu * float(q1 @ e) / a, 1.0) * q2c
         cands.append(q2c)
     if prm.zeta != 0.0 and k == 2 and cands:

@@ -1,0 +1,63 @@
+"""Known answers for the conical-hull primitives (Notation, eq. 34, Sec. IV-B)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.control import cone
+
+
+def test_nnls_projects_onto_a_2d_sector() -> None:
+    A = np.array([[1.0, 0.0], [0.0, 1.0]])
+    lam, r = cone.nnls(A, np.array([2.0, 3.0]))
+    assert np.allclose(lam, [2.0, 3.0]) and r < 1e-12
+    lam, r = cone.nnls(A, np.array([-1.0, 2.0]))
+    assert np.allclose(lam, [0.0, 2.0]) and np.isclose(r, 1.0)
+
+
+def test_membership_and_distance() -> None:
+    A = np.array([[1.0, 1.0], [1.0, -1.0]])
+    assert cone.in_cone(A, np.array([1.0, 0.0]))
+    assert not cone.in_cone(A, np.array([0.0, 1.0]))
+    assert np.isclose(cone.distance_to_cone(A, np.array([-1.0, 0.0])), 1.0)
+
+
+def test_boundary_set_of_three_vectors_in_a_sector() -> None:
+    A = np.array([[1.0, 0.2], [1.0, 0.0], [1.0, -0.3]])
+    assert list(cone.boundary_set(A)) == [0, 2]
+
+
+def test_covers_space() -> None:
+    tri = np.array([[np.cos(a), np.sin(a)] for a in (0.0, 2.1, 4.2)])
+    assert cone.covers_space(tri)
+    assert not cone.covers_space(tri[:2])
+    half = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    assert not cone.covers_space(half)  # a half-plane: weak, the degenerate case's cone
+    cube = np.vstack([np.eye(3), -np.eye(3)])
+    assert cone.covers_space(cube)
+    assert not cone.covers_space(cube[:5])
+
+
+def test_unique_directions_drops_parallel_duplicates() -> None:
+    A = np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    assert list(cone.unique_directions(A)) == [1, 2]
+
+
+vec = st.lists(st.floats(-5, 5, allow_nan=False), min_size=3, max_size=3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(vec, min_size=1, max_size=6), vec)
+def test_nnls_is_optimal(gens: list[list[float]], target: list[float]) -> None:
+    """KKT of NNLS: lambda >= 0, gradient >= 0 on zeros, = 0 on the support."""
+    A = np.array(gens)
+    b = np.array(target)
+    lam, r = cone.nnls(A, b)
+    assert np.all(lam >= 0)
+    grad = A @ (A.T @ lam - b)
+    scale = 1e-6 * (1 + np.abs(A).max() ** 2) * (1 + np.linalg.norm(b) + lam.sum())
+    assert np.all(grad >= -scale)
+    assert np.all(np.abs(grad[lam > 1e-9]) <= scale)
+    assert np.isclose(r, np.linalg.norm(A.T @ lam - b))

@@ -1,0 +1,78 @@
+"""The CLF-MCBF-QP (eq. 6): every command satisfies every CBF row; failures are values."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.control.config import ControllerConfig
+from agent.control.controller import Controller
+from agent.control.qp import ClfMcbfQp
+from agent.control.types import Neighbours, Observation, Obstacles
+
+xy = st.tuples(st.floats(-3, 3), st.floats(-3, 3))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    me=xy,
+    goal=xy,
+    others=st.lists(xy, min_size=0, max_size=12),
+    obstacles=st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(0.1, 0.6)),
+                       max_size=8),
+    shaping=st.booleans(),
+)
+def test_every_command_satisfies_every_cbf_row(
+    me: tuple[float, float], goal: tuple[float, float], others: list[tuple[float, float]],
+    obstacles: list[tuple[float, float, float]], shaping: bool,
+) -> None:
+    x = np.array(me)
+    pos = np.array(others, dtype=float).reshape(-1, 2)
+    circ = np.array(obstacles, dtype=float).reshape(-1, 3)
+    ctrl = Controller(ControllerConfig(shaping=shaping))
+    obs = Observation(
+        x=x, e=x - np.array(goal),
+        neighbours=Neighbours(ids=np.arange(len(pos)), positions=pos,
+                              radii=np.full(len(pos), 0.2)),
+        obstacles=Obstacles(circles=circ),
+    )
+    for _ in range(3):  # a few cycles so the shape state moves
+        out = ctrl.step(obs)
+        if not out.success:
+            assert np.all(out.u == 0.0) and out.status
+            continue
+        rows = ctrl.rows(obs)
+        lhs = rows.grad_h @ out.u + ctrl.config.alpha_gain.as_array()[rows.kind] * rows.h
+        assert np.all(lhs >= -1e-5 * (1 + np.abs(rows.h)))
+        assert np.linalg.norm(out.u) <= ctrl.config.v_max + 1e-6
+        assert np.all(np.linalg.eigvalsh((out.Q * out.s) @ out.Q.T) > 0)
+
+
+def test_infeasible_qp_is_a_safe_stop_with_a_reason() -> None:
+    qp = ClfMcbfQp(m=2, p=5.0, v_max=0.5)
+    # two CBF rows demanding u_x >= 2 and u_x <= -2
+    res = qp.solve(np.array([1.0, 0.0]), 1.0, np.array([[1.0, 0.0], [-1.0, 0.0]]),
+                   np.array([-2.0, -2.0]))
+    assert not res.success
+    assert "infeasible" in res.status
+    assert np.all(res.u == 0.0)
+
+
+def test_non_finite_data_is_a_safe_stop() -> None:
+    ctrl = Controller(ControllerConfig())
+    out = ctrl.step(Observation(x=np.array([np.nan, 0.0]), e=np.array([1.0, 0.0])))
+    assert not out.success and np.all(out.u == 0.0)
+
+
+def test_solver_is_reused_and_grows_with_the_number_of_rows() -> None:
+    ctrl = Controller(ControllerConfig(shaping=False))
+    x = np.zeros(2)
+    for count in (1, 5, 40, 3):
+        ang = np.linspace(0, 2 * np.pi, count, endpoint=False)
+        pos = np.column_stack([0.45 * np.cos(ang) + 1.0, 0.45 * np.sin(ang)])
+        obs = Observation(x=x, e=x - np.array([3.0, 0.1]),
+                          neighbours=Neighbours(ids=np.arange(count), positions=pos,
+                                                radii=np.full(count, 0.01)))
+        out = ctrl.step(obs)
+        assert out.success and out.n_constraints == count
