@@ -86,9 +86,9 @@ class ControllerConfig:
         default_factory=lambda: PerKind(robot=0.1, obstacle=0.1, connectivity=0.1, bounds=0.1)
     )
     shaping: bool = True
-    D0: float = 0.3
+    D0: float = 1.5
     mu: float = 1.1
-    zeta: float = 0.0
+    zeta: float = 1.0
     beta: float = 3.0
     k_rebound: float = 2.0
     s_min: float = 0.05
