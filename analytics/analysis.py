@@ -1,0 +1,225 @@
+"""Every metric of one group of runs, computed once: ``analyse(runs) -> Analysis``.
+
+``Analysis`` holds the tidy result tables the report and the comparison read:
+
+* ``robots`` — one row per trial and robot: reached, completion time, path length,
+  minimum clearances, share of samples per risk level, tasks completed;
+* ``trials`` — one row per trial: the Table II numbers for that trial plus congestion,
+  deadlock episodes and tasks;
+* ``levels`` / ``congestion`` / ``congestion_per_trial`` — Fig. 18 (see
+  ``analytics.congestion``);
+* ``occupancy`` — Fig. 17 (see ``analytics.occupancy``);
+* ``deadlocks`` / ``congestions`` — the episodes of ``analytics.navigation.episodes``;
+* ``tasks`` — Fig. 16 curves;
+* ``summary`` — the group's numbers (``SUMMARY_METRICS``), the row of a Table II.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from analytics import congestion as cg
+from analytics import navigation as nav
+from analytics.frames import RISK_NAMES, ROBOT, T_S, TRIAL, Runs
+from analytics.occupancy import Footprint, OccupancyGrid, occupancy
+from analytics.timebase import sample_period
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class AnalysisOptions:
+    """How to compute the metrics.
+
+    ``interval_s`` congestion interval (Fig. 18) [s]; ``heatmap_interval_s`` occupancy
+    interval (Fig. 17; default ``interval_s``) [s]; ``cell_m`` occupancy cell [m];
+    ``footprint`` robot footprint on the grid; ``thresholds`` when a robot is congested;
+    ``step_s`` common time step (default: the median sample period) [s];
+    ``min_episode_s`` shortest deadlock/congestion episode reported [s].
+    """
+
+    interval_s: float = 60.0
+    heatmap_interval_s: float | None = None
+    cell_m: float = 0.05
+    footprint: Footprint = "disc"
+    thresholds: cg.CongestionThresholds = field(default_factory=cg.CongestionThresholds)
+    step_s: float | None = None
+    min_episode_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.interval_s <= 0 or self.cell_m <= 0:
+            raise ValueError("interval_s and cell_m must be positive")
+        if self.heatmap_interval_s is not None and self.heatmap_interval_s <= 0:
+            raise ValueError("heatmap_interval_s must be positive")
+
+
+SUMMARY_METRICS: dict[str, str] = {
+    "trials": "trials",
+    "robots": "robots per trial (mean)",
+    "duration_s": "duration [s] (mean)",
+    "success_rate": "success rate SR [-]",
+    "completion_mean_s": "completion time T_f [s] (mean)",
+    "completion_std_s": "completion time T_f [s] (std)",
+    "path_mean_m": "path length L_t [m] (mean)",
+    "path_std_m": "path length L_t [m] (std)",
+    "solve_mean_ms": "QP solve time [ms] (mean)",
+    "cycle_mean_ms": "cycle time T_c [ms] (mean)",
+    "cycle_p50_ms": "cycle time [ms] (p50)",
+    "cycle_p99_ms": "cycle time [ms] (p99)",
+    "min_robot_clearance_m": "min robot-robot clearance [m]",
+    "min_obstacle_clearance_m": "min robot-obstacle clearance [m]",
+    "congestion_mean": "congestion level [-] (mean)",
+    "congestion_max": "congestion level [-] (max)",
+    **{f"share_{name}": f"time share {name} [-]" for name in RISK_NAMES},
+    "deadlock_episodes": "deadlock episodes per trial",
+    "deadlock_time_s": "time in deadlock per robot [s]",
+    "congestion_episodes": "congestion episodes per trial",
+    "tasks_per_robot": "tasks per robot",
+    "tasks_per_min": "tasks per minute (fleet)",
+}
+"""Summary metric name -> human label with unit."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Analysis:
+    """The metrics of one group of runs (see the module docstring)."""
+
+    robots: pd.DataFrame
+    trials: pd.DataFrame
+    levels: pd.DataFrame
+    congestion: pd.DataFrame
+    congestion_per_trial: pd.DataFrame
+    occupancy: OccupancyGrid
+    deadlocks: pd.DataFrame
+    congestions: pd.DataFrame
+    tasks: pd.DataFrame
+    summary: pd.Series
+    options: AnalysisOptions
+
+
+def _robot_table(runs: Runs, options: AnalysisOptions, step_s: float) -> pd.DataFrame:
+    states = runs.states
+    keys = [TRIAL, ROBOT]
+    table = nav.completion(states)
+    table[TRIAL] = table[TRIAL].astype(str)
+    for part in (
+        nav.path_lengths(states),
+        nav.robot_clearances(states, step_s=step_s),
+        nav.obstacle_clearances(states, runs.maps),
+        nav.risk_shares(states),
+    ):
+        part = part.assign(**{TRIAL: part[TRIAL].astype(str)})
+        table = table.merge(part, on=keys, how="left")
+    return table
+
+
+def _trial_table(
+    runs: Runs,
+    robots: pd.DataFrame,
+    levels: pd.DataFrame,
+    deadlocks: pd.DataFrame,
+    congestions: pd.DataFrame,
+    tasks: pd.DataFrame,
+) -> pd.DataFrame:
+    states = runs.states
+    by_trial = states.groupby(TRIAL, sort=False, observed=True)
+    trials = pd.DataFrame(
+        {
+            "robots": by_trial[ROBOT].nunique(),
+            "duration_s": by_trial[T_S].max() - by_trial[T_S].min(),
+            "samples": by_trial.size(),
+        }
+    )
+    trials.index = trials.index.astype(str)
+    per_robot = robots.groupby(TRIAL, sort=False)
+    trials["success_rate"] = per_robot[nav.REACHED].mean()
+    trials["completion_mean_s"] = per_robot[nav.COMPLETION_S].mean()
+    trials["path_mean_m"] = per_robot[nav.PATH_M].mean()
+    trials["min_robot_clearance_m"] = per_robot[nav.ROBOT_CLEARANCE_M].min()
+    trials["min_obstacle_clearance_m"] = per_robot[nav.OBSTACLE_CLEARANCE_M].min()
+    for name in RISK_NAMES:
+        trials[f"share_{name}"] = per_robot[name].mean()
+    times = nav.compute_times(states).assign(**{TRIAL: lambda f: f[TRIAL].astype(str)})
+    trials = trials.join(times.set_index(TRIAL))
+    level = levels.assign(**{TRIAL: levels[TRIAL].astype(str)}).groupby(TRIAL)[cg.LEVEL]
+    trials["congestion_mean"] = level.mean()
+    trials["congestion_max"] = level.max()
+    for name, table in (("deadlock", deadlocks), ("congestion", congestions)):
+        counts = table.assign(**{TRIAL: table[TRIAL].astype(str)}).groupby(TRIAL).size()
+        trials[f"{name}_episodes"] = counts.reindex(trials.index, fill_value=0)
+    stuck = deadlocks.assign(**{TRIAL: deadlocks[TRIAL].astype(str)})
+    time_in = stuck.groupby(TRIAL)["duration_s"].sum().reindex(trials.index, fill_value=0.0)
+    trials["deadlock_time_s"] = time_in / trials["robots"]
+    final = tasks.groupby([TRIAL, ROBOT])[nav.TASKS].max().groupby(TRIAL).sum()
+    trials["tasks"] = final.reindex(trials.index, fill_value=0)
+    trials["tasks_per_robot"] = trials["tasks"] / trials["robots"]
+    minutes = np.maximum(trials["duration_s"].to_numpy(np.float64) / 60.0, 1e-9)
+    trials["tasks_per_min"] = trials["tasks"].to_numpy(np.float64) / minutes
+    trials.index.name = TRIAL
+    return trials.reset_index()
+
+
+def _summary(robots: pd.DataFrame, trials: pd.DataFrame) -> pd.Series:
+    reached = robots.loc[robots[nav.REACHED].astype(bool), nav.COMPLETION_S]
+    values: dict[str, float] = {
+        "trials": float(len(trials)),
+        "robots": float(trials["robots"].mean()) if len(trials) else np.nan,
+        "duration_s": float(trials["duration_s"].mean()) if len(trials) else np.nan,
+        "success_rate": float(robots[nav.REACHED].mean()) if len(robots) else np.nan,
+        "completion_mean_s": float(reached.mean()) if len(reached) else np.nan,
+        "completion_std_s": float(reached.std(ddof=0)) if len(reached) else np.nan,
+        "path_mean_m": float(robots[nav.PATH_M].mean()) if len(robots) else np.nan,
+        "path_std_m": float(robots[nav.PATH_M].std(ddof=0)) if len(robots) else np.nan,
+        "min_robot_clearance_m": float(robots[nav.ROBOT_CLEARANCE_M].min()),
+        "min_obstacle_clearance_m": float(robots[nav.OBSTACLE_CLEARANCE_M].min()),
+        "congestion_max": float(trials["congestion_max"].max()),
+    }
+    for name in (
+        "solve_mean_ms", "cycle_mean_ms", "cycle_p50_ms", "congestion_mean",
+        *[f"share_{n}" for n in RISK_NAMES], "deadlock_episodes", "deadlock_time_s",
+        "congestion_episodes", "tasks_per_robot", "tasks_per_min",
+    ):  # fmt: skip
+        values[name] = float(trials[name].mean())
+    values["cycle_p99_ms"] = float(trials["cycle_p99_ms"].max())
+    return pd.Series({name: values[name] for name in SUMMARY_METRICS}, dtype=np.float64)
+
+
+def analyse(runs: Runs, options: AnalysisOptions | None = None) -> Analysis:
+    """Every metric of ``runs`` (states sorted as ``validate_states`` leaves them)."""
+    options = options or AnalysisOptions()
+    states = runs.states
+    step_s = options.step_s or sample_period(states)
+    levels = cg.congestion_levels(states, thresholds=options.thresholds, step_s=step_s)
+    deadlocks = nav.episodes(states, kind="deadlock", min_duration_s=options.min_episode_s)
+    congestions = nav.episodes(
+        states, kind="congestion", thresholds=options.thresholds,
+        min_duration_s=options.min_episode_s,
+    )  # fmt: skip
+    tasks = nav.task_counts(states, runs.events)
+    robots = _robot_table(runs, options, step_s)
+    robots = robots.merge(
+        tasks.groupby([TRIAL, ROBOT])[nav.TASKS].max().reset_index(), on=[TRIAL, ROBOT],
+        how="left",
+    )  # fmt: skip
+    trials = _trial_table(runs, robots, levels, deadlocks, congestions, tasks)
+    grid = occupancy(
+        states,
+        map_info=runs.map_for(),
+        cell_m=options.cell_m,
+        interval_s=options.heatmap_interval_s or options.interval_s,
+        footprint=options.footprint,
+    )
+    return Analysis(
+        robots=robots,
+        trials=trials,
+        levels=levels,
+        congestion=cg.congestion_by_interval(levels, interval_s=options.interval_s),
+        congestion_per_trial=cg.congestion_by_trial_interval(levels, interval_s=options.interval_s),
+        occupancy=grid,
+        deadlocks=deadlocks,
+        congestions=congestions,
+        tasks=tasks,
+        summary=_summary(robots, trials),
+        options=options,
+    )

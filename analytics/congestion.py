@@ -1,0 +1,119 @@
+"""Congestion level of a fleet over time (Sec. VIII-A, Fig. 18).
+
+A robot is *congested* at a time step when it is (almost) stopped but not at its goal:
+``||v_i|| <= 0.05 m/s`` and ``||e_i|| > 0.1 m``. The fleet's *congestion level* at a
+time step is the share of its robots that are congested; 1.0 (100%) is a system-wide
+deadlock. Fig. 18 averages the level over 1-minute intervals for each trial and shows,
+per interval, the mean across trials with the min-max range as error bars.
+
+Levels here are shares in [0, 1]; plots show them in percent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from analytics.frames import GOAL_ERROR, T_S, TRIAL, speed
+from analytics.timebase import STEP, on_common_steps, sample_period
+
+LEVEL = "level"
+"""Share of congested robots [0, 1]."""
+ROBOTS = "robots"
+"""Robots with a sample at the time step."""
+CONGESTED = "congested"
+"""Congested robots at the time step."""
+INTERVAL = "interval"
+"""Interval index ``floor(t_s / interval_s)``."""
+START_S = "start_s"
+END_S = "end_s"
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class CongestionThresholds:
+    """When a robot counts as congested (Sec. VIII-A).
+
+    ``speed_max`` [m/s]: at or below this speed the robot is stopped;
+    ``goal_error_min`` [m]: above this position error it has not reached its target.
+    """
+
+    speed_max: float = 0.05
+    goal_error_min: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.speed_max < 0 or self.goal_error_min < 0:
+            raise ValueError("congestion thresholds must be non-negative")
+
+
+DEFAULT_THRESHOLDS = CongestionThresholds()
+_ROUNDING = 1e-9
+
+
+def congested(
+    states: pd.DataFrame, thresholds: CongestionThresholds = DEFAULT_THRESHOLDS
+) -> NDArray[np.bool_]:
+    """[N] whether each states row is congested: ``||v|| <= v_max`` and ``||e|| > e_min``.
+
+    Comparisons allow ``1e-9`` of rounding, so a speed of exactly ``v_max`` counts.
+    """
+    error = states[GOAL_ERROR].to_numpy(np.float64)
+    stopped = speed(states) <= thresholds.speed_max + _ROUNDING
+    return stopped & (error > thresholds.goal_error_min + _ROUNDING)
+
+
+def congestion_levels(
+    states: pd.DataFrame,
+    *,
+    thresholds: CongestionThresholds = DEFAULT_THRESHOLDS,
+    step_s: float | None = None,
+) -> pd.DataFrame:
+    """Congestion level per trial and common time step.
+
+    ``states`` sorted by trial, robot, time. Robots are put on common steps of period
+    ``step_s`` (default: the median sample period, see ``analytics.timebase``).
+    Returns columns ``trial, step, t_s, robots, congested, level`` sorted by trial, time.
+    """
+    step = sample_period(states) if step_s is None else step_s
+    steps = on_common_steps(states, step)
+    flags = congested(steps, thresholds)
+    table = pd.DataFrame(
+        {TRIAL: steps[TRIAL], STEP: steps[STEP].to_numpy(), CONGESTED: flags.astype(np.int64)}
+    )
+    grouped = table.groupby([TRIAL, STEP], sort=True, observed=True)[CONGESTED]
+    out = grouped.agg(["size", "sum"]).reset_index()
+    out = out.rename(columns={"size": ROBOTS, "sum": CONGESTED})
+    out[T_S] = out[STEP].to_numpy(np.float64) * step
+    out[LEVEL] = out[CONGESTED].to_numpy(np.float64) / out[ROBOTS].to_numpy(np.float64)
+    return out[[TRIAL, STEP, T_S, ROBOTS, CONGESTED, LEVEL]]
+
+
+def congestion_by_trial_interval(levels: pd.DataFrame, *, interval_s: float = 60.0) -> pd.DataFrame:
+    """Mean congestion level of each trial in each interval of ``interval_s`` seconds.
+
+    ``levels`` as from ``congestion_levels``. Returns ``trial, interval, start_s, end_s,
+    level``; interval ``k`` holds the time steps with ``k * interval_s <= t_s <
+    (k + 1) * interval_s``.
+    """
+    if interval_s <= 0:
+        raise ValueError(f"interval_s must be positive, got {interval_s}")
+    index = np.floor(levels[T_S].to_numpy(np.float64) / interval_s).astype(np.int64)
+    table = pd.DataFrame({TRIAL: levels[TRIAL], INTERVAL: index, LEVEL: levels[LEVEL]})
+    out = table.groupby([TRIAL, INTERVAL], sort=True, observed=True)[LEVEL].mean().reset_index()
+    out[START_S] = out[INTERVAL].to_numpy(np.float64) * interval_s
+    out[END_S] = out[START_S] + interval_s
+    return out[[TRIAL, INTERVAL, START_S, END_S, LEVEL]]
+
+
+def congestion_by_interval(levels: pd.DataFrame, *, interval_s: float = 60.0) -> pd.DataFrame:
+    """Fig. 18: per interval, the mean, min and max over trials of each trial's mean level.
+
+    Returns ``interval, start_s, end_s, mean, min, max, trials`` (``trials``: how many
+    trials have data in the interval).
+    """
+    per_trial = congestion_by_trial_interval(levels, interval_s=interval_s)
+    grouped = per_trial.groupby([INTERVAL, START_S, END_S], sort=True)[LEVEL]
+    out = grouped.agg(["mean", "min", "max", "size"]).reset_index()
+    return out.rename(columns={"size": "trials"})

@@ -1,0 +1,326 @@
+"""Navigation metrics per robot and per trial (Table II, Figs. 16 and 20).
+
+All functions take a states table sorted by trial, robot, time (``validate_states``)
+and return tidy DataFrames keyed by ``trial`` and ``robot``:
+
+* ``completion`` — reached the goal (at it at the end of the log) and when (``T_f``);
+* ``path_lengths`` — travelled distance ``L_t`` [m];
+* ``compute_times`` — per-cycle QP solve and cycle time, mean / p50 / p99 [ms] (``T_c``);
+* ``robot_clearances`` / ``obstacle_clearances`` — minimum disc-to-disc and
+  disc-to-obstacle distances [m] (negative: overlap);
+* ``risk_shares`` — share of samples in each risk level of Sec. IV-B;
+* ``episodes`` — contiguous runs of weak/strong deadlock or congestion: when, where,
+  how long;
+* ``task_counts`` — cumulative completed tasks per robot over time (Fig. 16).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from agent.control.types import RiskLevel
+from analytics.congestion import DEFAULT_THRESHOLDS, CongestionThresholds, congested
+from analytics.frames import (
+    AT_GOAL,
+    CYCLE_TIME_US,
+    KIND,
+    RADIUS,
+    RISK,
+    RISK_NAMES,
+    ROBOT,
+    SOLVE_TIME_US,
+    T_S,
+    TASK_COMPLETED,
+    TASKS_DONE,
+    TRIAL,
+    MapInfo,
+    X,
+    Y,
+)
+from analytics.timebase import STEP, group_starts, on_common_steps
+
+FloatArray = NDArray[np.float64]
+EpisodeKind = Literal["deadlock", "congestion"]
+
+REACHED = "reached"
+COMPLETION_S = "completion_s"
+PATH_M = "path_m"
+ROBOT_CLEARANCE_M = "min_robot_clearance_m"
+OBSTACLE_CLEARANCE_M = "min_obstacle_clearance_m"
+TASKS = "tasks"
+
+_PAIR_BATCH = 4096
+_POINT_BATCH = 131_072
+
+
+def _groups(states: pd.DataFrame) -> tuple[NDArray[np.int64], pd.DataFrame]:
+    """Group id of every row and the ``trial, robot`` key of each group."""
+    starts = group_starts(states)
+    gid = np.cumsum(starts) - 1
+    keys = states.loc[starts, [TRIAL, ROBOT]].reset_index(drop=True)
+    return gid, keys
+
+
+def completion(states: pd.DataFrame) -> pd.DataFrame:
+    """Per robot: ``reached`` (at its goal at its last sample) and ``completion_s``.
+
+    ``completion_s`` is the time [s] the robot last arrived at its goal, NaN if it ends
+    the log away from it.
+    """
+    gid, keys = _groups(states)
+    at_goal = states[AT_GOAL].to_numpy(bool)
+    t = states[T_S].to_numpy(np.float64)
+    n = len(keys)
+    out = keys.copy()
+    if n == 0:
+        out[REACHED] = pd.Series([], dtype=bool)
+        out[COMPLETION_S] = pd.Series([], dtype=np.float64)
+        return out
+    last = np.r_[np.flatnonzero(np.diff(gid)), len(gid) - 1]
+    reached = at_goal[last]
+    starts = group_starts(states)
+    previous = np.r_[False, at_goal[:-1]]
+    arrivals = np.flatnonzero(at_goal & (starts | ~previous))
+    arrival_t = np.full(n, np.nan)
+    arrival_t[gid[arrivals]] = t[arrivals]  # later arrivals overwrite earlier ones
+    out[REACHED] = reached
+    out[COMPLETION_S] = np.where(reached, arrival_t, np.nan)
+    return out
+
+
+def path_lengths(states: pd.DataFrame) -> pd.DataFrame:
+    """Per robot: the length ``L_t`` [m] of the polyline through its logged positions."""
+    gid, keys = _groups(states)
+    x = states[X].to_numpy(np.float64)
+    y = states[Y].to_numpy(np.float64)
+    step = np.hypot(np.diff(x), np.diff(y)) if x.size > 1 else np.zeros(0)
+    step = np.where(group_starts(states)[1:] | ~np.isfinite(step), 0.0, step)
+    length = np.bincount(gid[1:], weights=step, minlength=len(keys)) if step.size else None
+    return keys.assign(**{PATH_M: length if length is not None else np.zeros(len(keys))})
+
+
+def compute_times(states: pd.DataFrame) -> pd.DataFrame:
+    """Per trial: QP solve and whole-cycle compute time, mean / p50 / p99 [ms] (``T_c``)."""
+    rows = []
+    for trial, part in states.groupby(TRIAL, sort=False, observed=True):
+        row: dict[str, object] = {TRIAL: trial}
+        for column, name in ((SOLVE_TIME_US, "solve"), (CYCLE_TIME_US, "cycle")):
+            ms = part[column].to_numpy(np.float64) / 1000.0
+            ms = ms[np.isfinite(ms)]
+            stats = (ms.mean(), *np.percentile(ms, [50, 99])) if ms.size else (np.nan,) * 3
+            row |= {f"{name}_mean_ms": stats[0], f"{name}_p50_ms": stats[1],
+                    f"{name}_p99_ms": stats[2]}
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None) -> pd.DataFrame:
+    """Per robot: minimum over common time steps of ``||p_i - p_j|| - r_i - r_j`` [m].
+
+    Robots are compared at the common steps of ``analytics.timebase`` (period ``step_s``,
+    default the median sample period). Robots alone in their trial get ``inf``.
+    """
+    steps = on_common_steps(states, step_s)
+    out = []
+    for trial, part in steps.groupby(TRIAL, sort=False, observed=True):
+        robots, robot_index = np.unique(part[ROBOT].to_numpy(np.int64), return_inverse=True)
+        slots, slot_index = np.unique(part[STEP].to_numpy(np.int64), return_inverse=True)
+        grid = np.full((3, slots.size, robots.size), np.nan)
+        for k, column in enumerate((X, Y, RADIUS)):
+            grid[k, slot_index, robot_index] = part[column].to_numpy(np.float64)
+        best = np.full(robots.size, np.inf)
+        for lo in range(0, slots.size, _PAIR_BATCH):
+            x, y, r = grid[:, lo : lo + _PAIR_BATCH]
+            gap = np.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
+            gap -= r[:, :, None] + r[:, None, :]
+            gap[:, np.arange(robots.size), np.arange(robots.size)] = np.inf
+            gap = np.where(np.isnan(gap), np.inf, gap)
+            best = np.minimum(best, gap.min(axis=(0, 2)))
+        out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots, ROBOT_CLEARANCE_M: best}))
+    if not out:
+        return pd.DataFrame({TRIAL: [], ROBOT: [], ROBOT_CLEARANCE_M: []})
+    return pd.concat(out, ignore_index=True)
+
+
+def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> FloatArray:
+    """Signed distance [N] from points to a simple polygon [V, 2] (negative inside)."""
+    a = vertices
+    b = np.roll(vertices, -1, axis=0)
+    ex, ey = (b - a)[:, 0], (b - a)[:, 1]
+    wx = px[:, None] - a[None, :, 0]
+    wy = py[:, None] - a[None, :, 1]
+    length_sq = np.maximum(ex * ex + ey * ey, 1e-300)
+    s = np.clip((wx * ex + wy * ey) / length_sq, 0.0, 1.0)
+    dist = np.hypot(wx - s * ex, wy - s * ey).min(axis=1)
+    # Crossing-number test for inside.
+    ay, by = a[None, :, 1], b[None, :, 1]
+    straddles = (ay > py[:, None]) != (by > py[:, None])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[None, :, 0] + (py[:, None] - ay) * ex / (by - ay)
+    inside = (np.count_nonzero(straddles & (px[:, None] < x_cross), axis=1) % 2) == 1
+    result: FloatArray = np.where(inside, -dist, dist)
+    return result
+
+
+def _obstacle_gap(
+    px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo
+) -> FloatArray:
+    gap = np.full(px.size, np.inf)
+    circles = map_info.obstacles.circles
+    for lo in range(0, px.size, _POINT_BATCH):
+        sl = slice(lo, lo + _POINT_BATCH)
+        if circles.shape[0]:
+            d = np.hypot(px[sl, None] - circles[None, :, 0], py[sl, None] - circles[None, :, 1])
+            gap[sl] = np.minimum(gap[sl], (d - circles[None, :, 2]).min(axis=1))
+        for polygon in map_info.obstacles.polygons:
+            gap[sl] = np.minimum(gap[sl], polygon_distance(px[sl], py[sl], polygon.vertices))
+    return gap - radius
+
+
+def obstacle_clearances(
+    states: pd.DataFrame, maps: Mapping[str, MapInfo] | MapInfo | None
+) -> pd.DataFrame:
+    """Per robot: minimum distance [m] from its disc to any obstacle of its trial's map.
+
+    ``maps`` one map for all trials or one per trial label; ``inf`` without obstacles.
+    """
+    gid, keys = _groups(states)
+    px = states[X].to_numpy(np.float64)
+    py = states[Y].to_numpy(np.float64)
+    radius = states[RADIUS].to_numpy(np.float64)
+    gap = np.full(len(states), np.inf)
+    trials = states[TRIAL].astype(str).to_numpy()
+    for trial in pd.unique(trials):
+        map_info = maps if isinstance(maps, MapInfo) else (maps or {}).get(str(trial))
+        if map_info is None:
+            continue
+        rows = np.flatnonzero(trials == trial)
+        gap[rows] = _obstacle_gap(px[rows], py[rows], radius[rows], map_info)
+    best = np.full(len(keys), np.inf)
+    np.minimum.at(best, gid, np.where(np.isnan(gap), np.inf, gap))
+    return keys.assign(**{OBSTACLE_CLEARANCE_M: best})
+
+
+def risk_shares(states: pd.DataFrame) -> pd.DataFrame:
+    """Per robot: share of its samples in each risk level (columns ``RISK_NAMES``)."""
+    gid, keys = _groups(states)
+    levels = len(RISK_NAMES)
+    risk = states[RISK].to_numpy(np.int64)
+    counts = np.bincount(gid * levels + risk, minlength=len(keys) * levels)
+    counts = counts.reshape(len(keys), levels).astype(np.float64)
+    shares = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
+    return keys.assign(**{name: shares[:, k] for k, name in enumerate(RISK_NAMES)})
+
+
+def episodes(
+    states: pd.DataFrame,
+    *,
+    kind: EpisodeKind = "deadlock",
+    thresholds: CongestionThresholds = DEFAULT_THRESHOLDS,
+    min_duration_s: float = 0.0,
+) -> pd.DataFrame:
+    """Contiguous runs, per robot, of deadlock (risk weak or strong) or of congestion.
+
+    Returns ``trial, robot, kind, start_s, end_s, duration_s, x, y, worst_risk``: the run
+    starts at its first flagged sample and ends at the next unflagged sample of the robot
+    (or its last sample, if the log ends first); ``x, y`` is the mean position [m] and
+    ``worst_risk`` the highest risk level during the run. Runs shorter than
+    ``min_duration_s`` are dropped.
+    """
+    if kind == "deadlock":
+        flag = states[RISK].to_numpy(np.int64) >= int(RiskLevel.WEAK_DEADLOCK)
+    elif kind == "congestion":
+        flag = congested(states, thresholds)
+    else:
+        raise ValueError(f"kind must be 'deadlock' or 'congestion', got {kind!r}")
+    starts = group_starts(states)
+    n = len(states)
+    next_start = np.r_[starts[1:], True] if n else starts
+    previous = np.r_[False, flag[:-1]] if n else flag
+    following = np.r_[flag[1:], False] if n else flag
+    first = np.flatnonzero(flag & (starts | ~previous))
+    last = np.flatnonzero(flag & (next_start | ~following))
+    t = states[T_S].to_numpy(np.float64)
+    # The run ends when the robot is next seen unflagged; at the end of the log, at its last sample.
+    end_index = np.where(next_start[last], last, last + 1)
+    start_s = t[first]
+    end_s = t[end_index] if n else t[:0]
+    counts = last - first + 1
+    out = {}
+    for column in (X, Y):
+        csum = np.r_[0.0, np.cumsum(states[column].to_numpy(np.float64))]
+        out[column] = (csum[last + 1] - csum[first]) / np.maximum(counts, 1)
+    flagged = np.flatnonzero(flag)
+    segment = np.flatnonzero(np.isin(flagged, first))
+    risk = states[RISK].to_numpy(np.int64)[flagged]
+    worst = np.maximum.reduceat(risk, segment) if first.size else risk[:0]
+    table = pd.DataFrame(
+        {
+            TRIAL: states[TRIAL].to_numpy()[first],
+            ROBOT: states[ROBOT].to_numpy()[first],
+            KIND: kind,
+            "start_s": start_s,
+            "end_s": end_s,
+            "duration_s": end_s - start_s,
+            X: out[X],
+            Y: out[Y],
+            "worst_risk": worst.astype(np.int64),
+        }
+    )
+    return table.loc[table["duration_s"] >= min_duration_s].reset_index(drop=True)
+
+
+def task_counts(states: pd.DataFrame, events: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Cumulative completed tasks per robot over time (Fig. 16): ``trial, robot, t_s, tasks``.
+
+    A trial's tasks come from its ``task_completed`` events if it has any, else from
+    increments of the ``tasks_done`` column. Each robot's curve starts at 0 at its first
+    sample and ends at its last sample, so step plots span the whole run.
+    """
+    gid, keys = _groups(states)
+    if len(keys) == 0:
+        return pd.DataFrame({TRIAL: [], ROBOT: [], T_S: [], TASKS: []})
+    t = states[T_S].to_numpy(np.float64)
+    starts = group_starts(states)
+    last = np.r_[np.flatnonzero(np.diff(gid)), len(gid) - 1]
+    begin = keys.assign(**{T_S: t[starts]})
+    begin[TASKS] = 0
+    frames = [begin]
+
+    from_events = pd.Series(dtype=object)
+    if events is not None and not events.empty:
+        done = events.loc[events[KIND] == TASK_COMPLETED, [TRIAL, ROBOT, T_S]]
+        done = done.sort_values([TRIAL, ROBOT, T_S], kind="stable")
+        from_events = done[TRIAL].astype(str).drop_duplicates()
+        done = done.assign(**{TASKS: done.groupby([TRIAL, ROBOT], observed=True).cumcount() + 1})
+        frames.append(done)
+    event_trials = set(from_events.tolist())
+
+    tasks_done = states[TASKS_DONE].to_numpy(np.int64)
+    increased = np.r_[False, (np.diff(tasks_done) > 0) & ~starts[1:]]
+    increased &= ~states[TRIAL].astype(str).isin(event_trials).to_numpy()
+    frames.append(
+        pd.DataFrame(
+            {
+                TRIAL: states[TRIAL].to_numpy()[increased],
+                ROBOT: states[ROBOT].to_numpy()[increased],
+                T_S: t[increased],
+                TASKS: tasks_done[increased] - tasks_done[np.flatnonzero(starts)[gid[increased]]],
+            }
+        )
+    )
+    curve = pd.concat(frames, ignore_index=True)
+    curve[TRIAL] = curve[TRIAL].astype(str)
+    curve = curve.sort_values([TRIAL, ROBOT, T_S, TASKS], kind="stable")
+    final = curve.groupby([TRIAL, ROBOT], sort=False)[TASKS].max().reset_index()
+    end = keys.assign(**{T_S: t[last]})
+    end[TRIAL] = end[TRIAL].astype(str)
+    end = end.merge(final, on=[TRIAL, ROBOT], how="left")
+    curve = pd.concat([curve, end], ignore_index=True)
+    curve[TASKS] = curve[TASKS].astype(np.int64)
+    return curve.sort_values([TRIAL, ROBOT, T_S, TASKS], kind="stable").reset_index(drop=True)

@@ -1,0 +1,70 @@
+"""Common time steps for robots that were sampled asynchronously.
+
+Robots of a distributed run log on their own clocks, so "the same time step" means the
+same slot of a grid of period ``step_s``: a sample at ``t_s`` belongs to slot
+``round(t_s / step_s)``, and a robot with several samples in one slot is represented by
+the last one. Batch simulator logs, sampled on the grid already, pass through unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from analytics.frames import ROBOT, T_S, TRIAL
+
+STEP = "step"
+"""Column added by ``on_common_steps``: the slot index ``round(t_s / step_s)`` (int)."""
+
+
+def group_starts(states: pd.DataFrame, keys: tuple[str, ...] = (TRIAL, ROBOT)) -> NDArray[np.bool_]:
+    """[N] True where a row starts a new ``keys`` group (rows sorted by ``keys``)."""
+    n = len(states)
+    starts = np.zeros(n, dtype=bool)
+    if n == 0:
+        return starts
+    starts[0] = True
+    for key in keys:
+        col = states[key]
+        values = col.cat.codes.to_numpy() if isinstance(col.dtype, pd.CategoricalDtype) else col
+        arr = np.asarray(values)
+        starts[1:] |= arr[1:] != arr[:-1]
+    return starts
+
+
+def sample_period(states: pd.DataFrame) -> float:
+    """Median interval between consecutive samples of one robot [s] (0.05 if unknown).
+
+    ``states`` must be sorted by trial, robot, time (``validate_states`` does that).
+    """
+    t = states[T_S].to_numpy(np.float64)
+    if t.size < 2:
+        return 0.05
+    dt = np.diff(t)
+    keep = ~group_starts(states)[1:] & (dt > 0)
+    return float(np.median(dt[keep])) if keep.any() else 0.05
+
+
+def step_index(t_s: NDArray[np.float64], step_s: float) -> NDArray[np.int64]:
+    """Slot index ``round(t_s / step_s)`` of every time [s]."""
+    return np.rint(t_s / step_s).astype(np.int64)
+
+
+def on_common_steps(states: pd.DataFrame, step_s: float | None = None) -> pd.DataFrame:
+    """One row per (trial, robot, slot): the robot's last sample in that slot.
+
+    ``states`` sorted by trial, robot, time (as ``validate_states`` returns it); the
+    result keeps that order and adds the int column ``STEP``. ``step_s`` defaults to
+    ``sample_period(states)``.
+    """
+    step = sample_period(states) if step_s is None else step_s
+    if step <= 0:
+        raise ValueError(f"step_s must be positive, got {step}")
+    slots = step_index(states[T_S].to_numpy(np.float64), step)
+    keep = np.ones(len(states), dtype=bool)
+    if len(states) > 1:
+        keep[:-1] = group_starts(states)[1:] | (slots[1:] != slots[:-1])
+    if keep.all():
+        return states.assign(**{STEP: slots})
+    return states.loc[keep].assign(**{STEP: slots[keep]}).reset_index(drop=True)
