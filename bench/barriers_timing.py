@@ -49,6 +49,7 @@ def main(repeat: int, as_json: bool) -> dict[str, dict[str, float]]:
     ell = Polygon(vertices=np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2.0]]) + 2.5)
     polygons = [*boxes, ell]
     packed = geometry.pack(polygons)
+    pieces = geometry.split_convex(polygons)
     footprint = Polygon(vertices=np.array([[-0.3, -0.2], [0.3, -0.2], [0.3, 0.2], [-0.3, 0.2]]))
     neighbours = [geometry.place(footprint, np.array([*rng.uniform(-2, 2, 2), 0.5]))
                   for _ in range(5)]
@@ -71,6 +72,8 @@ def main(repeat: int, as_json: bool) -> dict[str, dict[str, float]]:
         "polygon_obstacles (pre-packed)": lambda: barriers.polygon_obstacles(x2, packed, 0.2),
         "polygon_robot (rect vs 6 obstacles incl. L)": lambda: barriers.polygon_robot(
             x3, footprint, polygons, BarrierKind.OBSTACLE),
+        "polygon_robot (same, obstacles pre-split)": lambda: barriers.polygon_robot(
+            x3, footprint, pieces, BarrierKind.OBSTACLE),
         "polygon_robot (rect vs 5 rect robots)": lambda: barriers.polygon_robot(
             x3, footprint, neighbours, BarrierKind.ROBOT, margin=0.05),
     }

@@ -164,13 +164,14 @@ class PackedPolygons:
 
 def pack(polygons: Sequence[Polygon]) -> PackedPolygons:
     """Concatenate the edges of ``polygons`` (each with at least 3 vertices [V, 2] [m])."""
-    verts = [as_complex(p.vertices) for p in polygons]
-    counts = np.array([v.shape[0] for v in verts], dtype=np.intp)
-    a = np.concatenate(verts) if verts else np.zeros(0, dtype=np.complex128)
-    offsets = np.zeros(len(verts), dtype=np.intp)
-    np.cumsum(counts[:-1], out=offsets[1:])
+    G = len(polygons)
+    counts = np.array([len(p.vertices) for p in polygons], dtype=np.intp)
+    xy = np.concatenate([p.vertices for p in polygons]) if G else np.zeros((0, 2))
+    a = as_complex(xy)
+    ends = np.cumsum(counts)
+    offsets = ends - counts
     nxt = np.arange(1, a.shape[0] + 1, dtype=np.intp)
-    nxt[offsets + counts - 1] = offsets
+    nxt[ends - 1] = offsets
     b = a[nxt]
     ab = b - a
     length = np.abs(ab)
@@ -180,7 +181,7 @@ def pack(polygons: Sequence[Polygon]) -> PackedPolygons:
     if not ok.all():
         normal[~ok] = 1.0
     slope_x = np.divide(ab.real, ab.imag, out=np.zeros_like(length), where=ab.imag != 0.0)
-    owner = np.repeat(np.arange(len(verts), dtype=np.intp), counts)
+    owner = np.repeat(np.arange(G, dtype=np.intp), counts)
     return PackedPolygons(a=a, b=b, ab=ab, ab_t=ab.conj() * (inv_len * inv_len),
                           normal=normal, inv_len=inv_len, slope_x=slope_x,
                           x0=a.real - a.imag * slope_x,
