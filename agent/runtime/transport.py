@@ -1,0 +1,500 @@
+"""The narrow interface agents, backends and recorders use to talk, and its in-memory twin.
+
+A :class:`Transport` publishes bytes under a key, delivers bytes published under keys
+matching a key expression to a callback, and tracks liveliness tokens. The Zenoh
+implementation lives in :mod:`agent.runtime.zenoh_transport`; :class:`MemoryTransport`
+is the same thing inside one process (deterministic, synchronous delivery), for tests
+and the batch runner. :class:`LossyLink` wraps either one and makes what it receives
+look like a lossy radio: seeded loss, delay and jitter.
+
+Callbacks run on the transport's delivery thread (Zenoh's, the link's timer thread, or
+the publisher's for :class:`MemoryTransport`); they must be quick and must not block.
+An exception escaping a callback is logged and counted (``callback_errors``), never
+propagated into the transport.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+import threading
+import time
+import zlib
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Literal
+
+from agent.errors import ConfigError
+from agent.wire.keys import key_matches
+
+Callback = Callable[[str, bytes], None]
+"""``callback(key, payload)`` for each sample received."""
+LivelinessCallback = Callable[[str, bool], None]
+"""``callback(key, alive)``: a token appeared (``True``) or went away (``False``)."""
+
+log = logging.getLogger(__name__)
+
+
+class Handle:
+    """Something declared on a transport (subscription, liveliness token); undeclare once."""
+
+    __slots__ = ("_lock", "_undeclare")
+
+    def __init__(self, undeclare: Callable[[], None]) -> None:
+        self._undeclare: Callable[[], None] | None = undeclare
+        self._lock = threading.Lock()
+
+    @property
+    def active(self) -> bool:
+        return self._undeclare is not None
+
+    def undeclare(self) -> None:
+        """Stop it; later calls do nothing."""
+        with self._lock:
+            undeclare, self._undeclare = self._undeclare, None
+        if undeclare is not None:
+            undeclare()
+
+    def __enter__(self) -> Handle:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:  # fmt: skip
+        self.undeclare()
+
+
+class Transport(ABC):
+    """Publish/subscribe over key expressions, with liveliness. Close it on every exit path.
+
+    After :meth:`close`, ``publish`` does nothing (a dead radio) and declaring anything
+    raises ``RuntimeError``.
+    """
+
+    callback_errors: int = 0
+
+    @abstractmethod
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` under concrete ``key``; never blocks on the network."""
+
+    @abstractmethod
+    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
+        """Call ``callback(key, payload)`` for everything published under ``key_expr``."""
+
+    @abstractmethod
+    def declare_liveliness(self, key: str) -> Handle:
+        """Declare a liveliness token, alive until undeclared or this transport closes."""
+
+    @abstractmethod
+    def subscribe_liveliness(
+        self, key_expr: str, callback: LivelinessCallback, *, history: bool = True
+    ) -> Handle:
+        """Follow tokens under ``key_expr``; ``history`` first reports those already alive."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Undeclare everything declared here, then disconnect. Idempotent."""
+
+    def _call(self, callback: Callable[..., None], *args: object) -> None:
+        try:
+            callback(*args)
+        except Exception:
+            self.callback_errors += 1
+            log.exception("transport callback %r raised", callback)
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:  # fmt: skip
+        self.close()
+
+
+def _literal_prefix(key_expr: str) -> tuple[str, ...]:
+    prefix = []
+    for chunk in key_expr.split("/"):
+        if "*" in chunk or "$" in chunk:
+            break
+        prefix.append(chunk)
+    return tuple(prefix)
+
+
+@dataclass(slots=True)
+class _Route:
+    seq: int
+    expr: str
+    callback: Callable[..., None]
+    owner: MemoryTransport
+
+
+class MemoryBus:
+    """The "network" of :class:`MemoryTransport` sessions in one process.
+
+    Subscriptions are indexed by the literal chunks before their first wildcard, so a
+    publish looks at a handful of candidates, not at every subscription.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._routes: dict[tuple[str, ...], dict[int, _Route]] = {}
+        self._live_routes: dict[int, _Route] = {}
+        self._tokens: dict[str, int] = {}
+        self._seq = 0
+
+    def _next(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def add_route(
+        self, expr: str, callback: Callback, owner: MemoryTransport
+    ) -> Callable[[], None]:
+        with self._lock:
+            route = _Route(self._next(), expr, callback, owner)
+            prefix = _literal_prefix(expr)
+            self._routes.setdefault(prefix, {})[route.seq] = route
+
+        def remove() -> None:
+            with self._lock:
+                bucket = self._routes.get(prefix, {})
+                bucket.pop(route.seq, None)
+                if not bucket:
+                    self._routes.pop(prefix, None)
+
+        return remove
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        chunks = key.split("/")
+        with self._lock:
+            found: list[_Route] = []
+            for i in range(len(chunks) + 1):
+                bucket = self._routes.get(tuple(chunks[:i]))
+                if bucket:
+                    found += bucket.values()
+        if len(found) > 1:
+            found.sort(key=lambda r: r.seq)
+        for route in found:
+            if key_matches(route.expr, key):
+                route.owner._call(route.callback, key, payload)
+
+    def add_token(self, key: str) -> Callable[[], None]:
+        with self._lock:
+            count = self._tokens.get(key, 0)
+            self._tokens[key] = count + 1
+            routes = list(self._live_routes.values()) if count == 0 else []
+        self._notify(routes, key, True)
+
+        def remove() -> None:
+            with self._lock:
+                left = self._tokens[key] - 1
+                if left:
+                    self._tokens[key] = left
+                else:
+                    del self._tokens[key]
+                routes = list(self._live_routes.values()) if not left else []
+            self._notify(routes, key, False)
+
+        return remove
+
+    def _notify(self, routes: list[_Route], key: str, alive: bool) -> None:
+        for route in sorted(routes, key=lambda r: r.seq):
+            if key_matches(route.expr, key):
+                route.owner._call(route.callback, key, alive)
+
+    def add_live_route(self, expr: str, callback: LivelinessCallback, owner: MemoryTransport,
+                       history: bool) -> Callable[[], None]:  # fmt: skip
+        with self._lock:
+            route = _Route(self._next(), expr, callback, owner)
+            self._live_routes[route.seq] = route
+            alive = sorted(self._tokens) if history else []
+        for key in alive:
+            if key_matches(expr, key):
+                owner._call(callback, key, True)
+
+        def remove() -> None:
+            with self._lock:
+                self._live_routes.pop(route.seq, None)
+
+        return remove
+
+
+class MemoryTransport(Transport):
+    """A :class:`Transport` inside one process: delivery is synchronous, in subscription order.
+
+    Sessions built on the same ``bus`` see each other (and themselves, as Zenoh does).
+    """
+
+    def __init__(self, bus: MemoryBus | None = None) -> None:
+        self.bus = bus if bus is not None else MemoryBus()
+        self._lock = threading.Lock()
+        self._handles: list[Handle] = []
+        self._closed = False
+        self.callback_errors = 0
+        self.published = 0
+
+    def _declare(self, remove: Callable[[], None]) -> Handle:
+        handle = Handle(remove)
+        with self._lock:
+            if self._closed:
+                closed = True
+            else:
+                closed = False
+                self._handles = [h for h in self._handles if h.active]
+                self._handles.append(handle)
+        if closed:
+            handle.undeclare()
+            raise RuntimeError("transport is closed")
+        return handle
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("transport is closed")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if self._closed:
+            return
+        self.published += 1
+        self.bus.deliver(key, bytes(payload))
+
+    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
+        self._check_open()
+        return self._declare(self.bus.add_route(key_expr, callback, self))
+
+    def declare_liveliness(self, key: str) -> Handle:
+        self._check_open()
+        return self._declare(self.bus.add_token(key))
+
+    def subscribe_liveliness(
+        self, key_expr: str, callback: LivelinessCallback, *, history: bool = True
+    ) -> Handle:
+        self._check_open()
+        return self._declare(self.bus.add_live_route(key_expr, callback, self, history))
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            handles, self._handles = self._handles, []
+        for handle in reversed(handles):
+            handle.undeclare()
+
+
+# ------------------------------------------------------------------------- lossy link
+
+_MASK = (1 << 64) - 1
+
+
+def _mix(x: int) -> int:
+    """SplitMix64 finaliser: a well-spread 64-bit hash of ``x``."""
+    x = (x + 0x9E3779B97F4A7C15) & _MASK
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK
+    return x ^ (x >> 31)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class LinkModel:
+    """What a lossy radio does to each received message.
+
+    ``loss`` probability of dropping it [0, 1); ``delay_s`` mean extra latency [s];
+    ``jitter_s`` half-width of the uniform spread around it [s] (latency never below
+    zero, and messages may overtake each other, as over UDP); ``seed``.
+    """
+
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.loss) and 0 <= self.loss < 1):
+            raise ConfigError(field="loss", problem=f"{self.loss!r} must be in [0, 1)")
+        for name in ("delay_s", "jitter_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(field=name, problem=f"{value!r} must be a number >= 0 [s]")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise ConfigError(field="seed", problem=f"{self.seed!r} is not an integer")
+
+    @property
+    def is_perfect(self) -> bool:
+        return self.loss == 0 and self.delay_s == 0 and self.jitter_s == 0
+
+    def fate(self, key_hash: int, n: int) -> float | None:
+        """Extra latency [s] of the ``n``-th message on a key, or ``None`` if it is lost.
+
+        A pure function of ``(seed, key, n)``: the same messages meet the same fate
+        however the deliveries of different keys interleave.
+        """
+        h = _mix((self.seed & _MASK) ^ _mix((key_hash << 32) ^ n))
+        if self.loss and (h >> 11) * (1.0 / (1 << 53)) < self.loss:
+            return None
+        if not (self.delay_s or self.jitter_s):
+            return 0.0
+        u = (_mix(h) >> 11) * (1.0 / (1 << 53))
+        return max(0.0, self.delay_s + self.jitter_s * (2.0 * u - 1.0))
+
+
+@dataclass(order=True, slots=True)
+class _Pending:
+    due_ns: int
+    order: int
+    key: str = ""
+    payload: bytes = b""
+    callback: Callback | None = None
+    handle: Handle | None = None
+
+
+class LossyLink(Transport):
+    """A receive-side radio model around another transport.
+
+    What ``inner`` delivers to subscriptions made here is dropped, delayed and jittered
+    per ``model``; publishing and liveliness pass through untouched. Delayed messages
+    are delivered by a timer thread (``delivery="thread"``) or when the consumer calls
+    :meth:`poll` (``delivery="poll"``, e.g. once per control cycle, or with a simulated
+    ``clock`` in a batch run). The transport's callback never waits. Closing the link
+    closes ``inner``.
+    """
+
+    def __init__(
+        self,
+        inner: Transport,
+        model: LinkModel,
+        *,
+        delivery: Literal["thread", "poll"] = "thread",
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        if delivery not in ("thread", "poll"):
+            raise ConfigError(field="delivery", problem=f"{delivery!r} is not thread or poll")
+        self.inner, self.model, self.delivery = inner, model, delivery
+        self._clock = clock
+        self._cond = threading.Condition()
+        self._queue: list[_Pending] = []
+        self._order = 0
+        self._counts: dict[str, int] = {}
+        self._key_hashes: dict[str, int] = {}
+        self._closed = False
+        self.callback_errors = 0
+        self.received = 0
+        self.dropped = 0
+        self.delivered = 0
+        self._thread: threading.Thread | None = None
+        if delivery == "thread" and not model.is_perfect:
+            self._thread = threading.Thread(target=self._run, name="lossy-link", daemon=True)
+            self._thread.start()
+
+    @property
+    def pending(self) -> int:
+        """Messages waiting for their delivery time."""
+        with self._cond:
+            return len(self._queue)
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.inner.publish(key, payload)
+
+    def declare_liveliness(self, key: str) -> Handle:
+        return self.inner.declare_liveliness(key)
+
+    def subscribe_liveliness(
+        self, key_expr: str, callback: LivelinessCallback, *, history: bool = True
+    ) -> Handle:
+        return self.inner.subscribe_liveliness(key_expr, callback, history=history)
+
+    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
+        if self.model.is_perfect:
+            return self.inner.subscribe(key_expr, callback)
+        token = Handle(lambda: None)  # marks whether this subscription is still wanted
+        inner = self.inner.subscribe(key_expr, lambda k, p: self._receive(k, p, callback, token))
+
+        def undeclare() -> None:
+            token.undeclare()
+            inner.undeclare()
+
+        return Handle(undeclare)
+
+    def _receive(self, key: str, payload: bytes, callback: Callback, token: Handle) -> None:
+        with self._cond:
+            if self._closed:
+                return
+            self.received += 1
+            n = self._counts.get(key, 0)
+            self._counts[key] = n + 1
+            key_hash = self._key_hashes.get(key)
+            if key_hash is None:
+                key_hash = self._key_hashes[key] = zlib.crc32(key.encode())
+            latency = self.model.fate(key_hash, n)
+            if latency is None:
+                self.dropped += 1
+                return
+            if latency > 0:
+                self._order += 1
+                due = self._clock() + int(latency * 1e9)
+                heapq.heappush(self._queue, _Pending(due, self._order, key, payload, callback,
+                                                     token))  # fmt: skip
+                self._cond.notify()
+                return
+            self.delivered += 1
+        self._call(callback, key, payload)
+
+    def _due(self, now_ns: int) -> list[_Pending]:
+        out = []
+        while self._queue and self._queue[0].due_ns <= now_ns:
+            out.append(heapq.heappop(self._queue))
+        return out
+
+    def _deliver(self, items: list[_Pending]) -> int:
+        count = 0
+        for item in items:
+            if item.handle is not None and item.handle.active and item.callback is not None:
+                self._call(item.callback, item.key, item.payload)
+                count += 1
+        with self._cond:
+            self.delivered += count
+        return count
+
+    def poll(self, now_ns: int | None = None) -> int:
+        """Deliver, in the caller's thread, every message due by ``now_ns``; how many."""
+        with self._cond:
+            items = self._due(self._clock() if now_ns is None else now_ns)
+        return self._deliver(items)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._closed:
+                    now = self._clock()
+                    if self._queue and self._queue[0].due_ns <= now:
+                        break
+                    wait = (self._queue[0].due_ns - now) / 1e9 if self._queue else None
+                    self._cond.wait(wait)
+                if self._closed:
+                    return
+                items = self._due(self._clock())
+            self._deliver(items)
+
+    def close(self) -> None:
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            self._queue.clear()
+            self._cond.notify_all()
+        try:
+            self.inner.close()
+        finally:
+            if self._thread is not None and self._thread is not threading.current_thread():
+                self._thread.join(timeout=5)
+
+
+__all__ = [
+    "Callback",
+    "Handle",
+    "LinkModel",
+    "LivelinessCallback",
+    "LossyLink",
+    "MemoryBus",
+    "MemoryTransport",
+    "Transport",
+]

@@ -1,0 +1,213 @@
+"""Zenoh connection settings shared by every ``unjam`` command, and an in-process router.
+
+Every program adds the same flags with :func:`add_zenoh_args`::
+
+    --mode {peer,client,router}   --connect ENDPOINT ...   --listen ENDPOINT ...
+    --config FILE                 --cfg KEY:VALUE ...      --scout
+
+``--cfg`` takes a Zenoh configuration path and a JSON5 value (``--cfg
+'transport/unicast/max_links:2'``) and is applied last, so it wins. Multicast scouting is
+off unless ``--scout`` is given (or ``--cfg scouting/multicast/enabled:true``): processes
+find each other through the endpoints they are told about, a router on loopback by
+default, so nothing is broadcast onto the host's network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal, cast
+
+import zenoh
+
+from agent.errors import ConfigError
+
+Mode = Literal["peer", "client", "router"]
+MODES: tuple[Mode, ...] = ("peer", "client", "router")
+LOOPBACK = "127.0.0.1"
+
+
+def _endpoint(value: str, flag: str) -> str:
+    proto, sep, address = value.partition("/")
+    if not (sep and proto and address):
+        raise ConfigError(field=flag, problem=f"{value!r} is not <protocol>/<address>")
+    return value
+
+
+def loopback_endpoint(port: int, host: str = LOOPBACK) -> str:
+    """``tcp/<host>:<port>``."""
+    return f"tcp/{host}:{port}"
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ZenohSettings:
+    """How a process joins the fleet's Zenoh network (validated when built).
+
+    ``mode`` ``None`` leaves Zenoh's default (peer); ``connect`` and ``listen`` endpoints
+    (``tcp/127.0.0.1:7447``); ``config_file`` a Zenoh JSON5 configuration file, applied
+    first; ``cfg`` ``(path, json5 value)`` overrides, applied last; ``scout`` enables
+    multicast scouting.
+    """
+
+    mode: Mode | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    cfg: tuple[tuple[str, str], ...] = ()
+    scout: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode is not None and self.mode not in MODES:
+            raise ConfigError(field="--mode", problem=f"{self.mode!r} is not one of {MODES}")
+        for value in self.connect:
+            _endpoint(value, "--connect")
+        for value in self.listen:
+            _endpoint(value, "--listen")
+        for pair in self.cfg:
+            if len(pair) != 2 or not pair[0]:
+                raise ConfigError(field="--cfg", problem=f"{pair!r} is not (KEY, VALUE)")
+
+    def to_config(self) -> zenoh.Config:
+        """The Zenoh configuration; :class:`ConfigError` naming the flag if Zenoh rejects it."""
+        if self.config_file is not None:
+            try:
+                config = zenoh.Config.from_file(self.config_file)
+            except zenoh.ZError as exc:
+                raise ConfigError(
+                    field="--config", problem=str(exc), path=self.config_file
+                ) from None
+        else:
+            config = zenoh.Config()
+        scouting = "true" if self.scout else "false"
+        settings: list[tuple[str, str, str]] = [("--scout", "scouting/multicast/enabled", scouting)]
+        if self.mode is not None:
+            settings.append(("--mode", "mode", json.dumps(self.mode)))
+        if self.connect:
+            settings.append(("--connect", "connect/endpoints", json.dumps(list(self.connect))))
+        if self.listen:
+            settings.append(("--listen", "listen/endpoints", json.dumps(list(self.listen))))
+        settings += [(f"--cfg {key}", key, value) for key, value in self.cfg]
+        for flag, key, value in settings:
+            try:
+                config.insert_json5(key, value)
+            except zenoh.ZError as exc:
+                raise ConfigError(field=flag, problem=f"{key}={value}: {exc}") from None
+        return config
+
+    def to_args(self) -> list[str]:
+        """The command-line flags that rebuild these settings (for child processes)."""
+        args: list[str] = []
+        if self.mode is not None:
+            args += ["--mode", self.mode]
+        for value in self.connect:
+            args += ["--connect", value]
+        for value in self.listen:
+            args += ["--listen", value]
+        if self.config_file is not None:
+            args += ["--config", self.config_file]
+        for key, value in self.cfg:
+            args += ["--cfg", f"{key}:{value}"]
+        if self.scout:
+            args.append("--scout")
+        return args
+
+    @classmethod
+    def client_of(cls, *endpoints: str) -> ZenohSettings:
+        """A client of the router(s) at ``endpoints``."""
+        return cls(mode="client", connect=tuple(endpoints))
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """Add the standard Zenoh connection flags to ``parser``."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--mode", choices=MODES, help="Zenoh session mode")
+    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to listen on (repeatable)")
+    group.add_argument("--config", dest="zenoh_config", metavar="FILE",
+                       help="Zenoh JSON5 configuration file")
+    group.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
+                       help="Zenoh configuration override, VALUE in JSON5 (repeatable)")
+    group.add_argument("--scout", action="store_true",
+                       help="enable multicast scouting (off by default)")  # fmt: skip
+
+
+def _split_cfg(values: Sequence[str]) -> tuple[tuple[str, str], ...]:
+    pairs = []
+    for item in values:
+        key, sep, value = item.partition(":")
+        if not (sep and key):
+            raise ConfigError(field="--cfg", problem=f"{item!r} is not KEY:VALUE")
+        pairs.append((key, value))
+    return tuple(pairs)
+
+
+def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    """The :class:`ZenohSettings` of flags added by :func:`add_zenoh_args`."""
+    return ZenohSettings(
+        mode=cast(Mode | None, args.mode),
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        config_file=args.zenoh_config,
+        cfg=_split_cfg(args.cfg),
+        scout=bool(args.scout),
+    )
+
+
+def zenoh_config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The Zenoh configuration of flags added by :func:`add_zenoh_args`."""
+    return settings_from_args(args).to_config()
+
+
+def free_tcp_port(host: str = LOOPBACK) -> int:
+    """A TCP port on ``host`` that was free a moment ago (bind port 0, read it, release)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def router_settings(port: int, host: str = LOOPBACK) -> ZenohSettings:
+    """A router listening on ``tcp/<host>:<port>``, scouting off."""
+    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host),))
+
+
+def open_router(port: int, host: str = LOOPBACK) -> zenoh.Session:
+    """A Zenoh router running inside this process; close the session to stop it."""
+    return zenoh.open(router_settings(port, host).to_config())
+
+
+def open_session(config: zenoh.Config, *, timeout_s: float = 0.0,
+                 retry_s: float = 0.2) -> zenoh.Session:  # fmt: skip
+    """``zenoh.open(config)``, retried for up to ``timeout_s`` (a router may still be starting).
+
+    Raises :class:`zenoh.ZError` if it cannot connect in time.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError:
+            if time.monotonic() + retry_s > deadline:
+                raise
+            time.sleep(retry_s)
+
+
+__all__ = [
+    "LOOPBACK",
+    "MODES",
+    "Mode",
+    "ZenohSettings",
+    "add_zenoh_args",
+    "free_tcp_port",
+    "loopback_endpoint",
+    "open_router",
+    "open_session",
+    "router_settings",
+    "settings_from_args",
+    "zenoh_config_from_args",
+]

@@ -1,0 +1,136 @@
+"""The :class:`~agent.runtime.transport.Transport` over a Zenoh session.
+
+Every subscriber, liveliness token and publisher declared here is tracked, and
+:meth:`ZenohTransport.close` undeclares them all before closing the session: a Python
+callback subscriber left open keeps the interpreter from exiting. Use it as a context
+manager, or call ``close()`` in a ``finally``.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from .transport import Callback, Handle, LivelinessCallback, Transport
+
+PUBLISHER_CACHE = 64
+"""Declared publishers kept per session (least recently used are undeclared)."""
+
+
+class ZenohTransport(Transport):
+    """Zenoh behind the narrow transport interface.
+
+    ``session`` an open Zenoh session, closed by :meth:`close` (``owns_session=False``
+    leaves it open); ``express`` sends each message at once instead of letting Zenoh
+    batch them (lower latency, more CPU). Puts use congestion control ``DROP``: a
+    saturated link loses messages rather than blocking the control loop.
+    """
+
+    def __init__(self, session: zenoh.Session, *, owns_session: bool = True,
+                 express: bool = False) -> None:  # fmt: skip
+        self.session = session
+        self._owns = owns_session
+        self._express = express
+        self._lock = threading.RLock()
+        self._declared: list[Handle] = []
+        self._publishers: OrderedDict[str, zenoh.Publisher] = OrderedDict()
+        self._closed = False
+        self.callback_errors = 0
+        self.published = 0
+
+    @classmethod
+    def open(cls, config: zenoh.Config, *, express: bool = False) -> ZenohTransport:
+        """Open a session with ``config`` (see :mod:`agent.runtime.zenoh_config`)."""
+        return cls(zenoh.open(config), express=express)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _track(self, entity: Any) -> Handle:
+        handle = Handle(entity.undeclare)
+        with self._lock:
+            if self._closed:
+                handle.undeclare()
+                raise RuntimeError("transport is closed")
+            self._declared = [h for h in self._declared if h.active]
+            self._declared.append(handle)
+        return handle
+
+    def publish(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP, express=self._express
+                )
+                self._publishers[key] = publisher
+                if len(self._publishers) > PUBLISHER_CACHE:
+                    _, oldest = self._publishers.popitem(last=False)
+                    oldest.undeclare()  # type: ignore[no-untyped-call]
+            else:
+                self._publishers.move_to_end(key)
+            self.published += 1
+        publisher.put(payload)
+
+    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._call(callback, str(sample.key_expr), sample.payload.to_bytes())
+
+        self._check_open()
+        return self._track(self.session.declare_subscriber(key_expr, on_sample))
+
+    def declare_liveliness(self, key: str) -> Handle:
+        self._check_open()
+        return self._track(self.session.liveliness().declare_token(key))
+
+    def subscribe_liveliness(
+        self, key_expr: str, callback: LivelinessCallback, *, history: bool = True
+    ) -> Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self._call(callback, str(sample.key_expr), alive)
+
+        self._check_open()
+        subscriber = self.session.liveliness().declare_subscriber(
+            key_expr, on_sample, history=history
+        )
+        return self._track(subscriber)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("transport is closed")
+
+    def close(self) -> None:
+        """Undeclare subscribers, tokens and publishers, then close the session."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            declared, self._declared = self._declared, []
+            publishers = list(self._publishers.values())
+            self._publishers.clear()
+        try:
+            for handle in reversed(declared):
+                _quietly(handle.undeclare)
+            for publisher in publishers:
+                _quietly(publisher.undeclare)
+        finally:
+            if self._owns:
+                self.session.close()  # type: ignore[no-untyped-call]
+
+
+def _quietly(undeclare: Callable[[], object]) -> None:
+    try:
+        undeclare()
+    except zenoh.ZError:
+        pass  # already gone with its session; nothing left to release
+
+
+__all__ = ["PUBLISHER_CACHE", "ZenohTransport"]
