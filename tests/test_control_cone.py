@@ -61,3 +61,35 @@ def test_nnls_is_optimal(gens: list[list[float]], target: list[float]) -> None:
     assert np.all(grad >= -scale)
     assert np.all(np.abs(grad[lam > 1e-9]) <= scale)
     assert np.isclose(r, np.linalg.norm(A.T @ lam - b))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=1, max_size=7),
+       st.tuples(st.floats(-5, 5), st.floats(-5, 5)))
+def test_closed_form_2d_cone_agrees_with_nnls(
+    gens: list[tuple[float, float]], target: tuple[float, float]
+) -> None:
+    A = np.array(gens)
+    A = A[np.linalg.norm(A, axis=1) > 1e-3]
+    b = np.array(target)
+    if A.shape[0] == 0 or np.linalg.norm(b) < 1e-3:
+        return
+    hull = cone.Cone(A)
+    _, r = cone.nnls(A, b)
+    nb = np.linalg.norm(b)
+    if r > 1e-5 * nb:
+        assert not hull.contains(b)
+        assert np.isclose(hull.distance(b), r, rtol=1e-6, atol=1e-9)
+    elif r < 1e-9 * nb:
+        assert hull.contains(b)
+    uniq = A[cone.unique_directions(A)]
+    if uniq.shape[0] and not np.isclose(
+        np.max(np.diff(np.sort(np.r_[np.arctan2(uniq[:, 1], uniq[:, 0]),
+                                      np.arctan2(uniq[:, 1], uniq[:, 0]).min() + 2 * np.pi]))),
+        np.pi, atol=1e-6,
+    ):
+        assert hull.covers_space == cone.covers_space(uniq)
+        want = {tuple(np.round(uniq[i] / np.linalg.norm(uniq[i]), 9))
+                for i in cone.boundary_set(uniq)}
+        got = {tuple(np.round(hull.A[i] / np.linalg.norm(hull.A[i]), 9)) for i in hull.boundary}
+        assert got == want

@@ -8,6 +8,8 @@ which for the handful of generators a robot sees converges in a few iterations.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -131,3 +133,89 @@ def ray_offset(v: FloatArray, q: FloatArray) -> FloatArray:
     if vv <= _EPS:
         return -q.copy()
     return (float(v @ q) / vv) * v - q
+
+
+class Cone:
+    """``Cone(rows of A)`` with its boundary set and whole-space test, computed once.
+
+    In 2-D everything has a closed form from the generators' angles: sort them; if the
+    largest circular gap between neighbours exceeds ``pi`` the cone is the sector that
+    gap leaves (boundary: its two end generators), if every gap is below ``pi`` it is the
+    whole plane, and a generator is a boundary (eq. 34) iff the two gaps beside it sum to
+    at least ``pi``. Other dimensions, and the knife-edge case of a gap of exactly
+    ``pi``, use :func:`nnls`.
+    """
+
+    __slots__ = ("A", "_ang_tol", "_covers", "_start", "_two_d", "_width", "boundary")
+
+    def __init__(self, A: FloatArray, ang_tol: float = math.sqrt(2e-9)) -> None:
+        # ang_tol matches unique_directions: cos(angle) > 1 - 1e-9 counts as parallel
+        self._two_d = False
+        self._ang_tol = ang_tol
+        self._start = 0.0
+        self._width = 0.0
+        if A.shape[0]:
+            A = A[np.einsum("ij,ij->i", A, A) > _EPS * _EPS]
+        if A.shape[1] == 2 and A.shape[0] > 0:
+            ang = np.arctan2(A[:, 1], A[:, 0])
+            order = np.argsort(ang)
+            a = ang[order]
+            keep = np.r_[True, np.diff(a) > ang_tol]
+            if keep.sum() > 1 and (a[0] + 2 * np.pi - a[-1]) <= ang_tol:
+                keep[-1] = False  # the same direction on both sides of -pi
+            order, a = order[keep], a[keep]
+            K = a.shape[0]
+            gaps = np.diff(np.r_[a, a[0] + 2 * np.pi])  # gap after generator i
+            big = float(gaps.max())
+            if abs(big - np.pi) > 1e-7:
+                self._two_d = True
+                self.A = A[order]
+                if big > np.pi:
+                    j = int(np.argmax(gaps))
+                    self._start = float(a[(j + 1) % K])
+                    self._width = 2 * np.pi - big
+                    self._covers = False
+                    ends = {(j + 1) % K, j}
+                    self.boundary = np.array(sorted(ends), dtype=np.int64)
+                else:
+                    self._covers = True
+                    before = np.roll(gaps, 1)
+                    merged = before + gaps  # the gap left if generator i were removed
+                    self.boundary = np.flatnonzero(merged >= np.pi - 1e-12).astype(np.int64)
+                return
+        self.A = A[unique_directions(A)] if A.shape[0] else A
+        self.boundary = boundary_set(self.A)
+        self._covers = covers_space(self.A) if self.A.shape[0] else False
+
+    @property
+    def covers_space(self) -> bool:
+        return self._covers
+
+    def contains(self, b: FloatArray, rel_tol: float = 1e-7) -> bool:
+        """Whether ``b`` lies in the cone."""
+        nb = float(np.linalg.norm(b))
+        if nb <= _EPS:
+            return True
+        if self.A.shape[0] == 0:
+            return False
+        if self._two_d:
+            if self._covers:
+                return True
+            d = (float(np.arctan2(b[1], b[0])) - self._start) % (2 * np.pi)
+            tol = max(rel_tol, self._ang_tol)  # merged near-parallel generators
+            return d <= self._width + tol or d >= 2 * np.pi - tol
+        return in_cone(self.A, b, rel_tol)
+
+    def distance(self, b: FloatArray) -> float:
+        """Distance from ``b`` to the cone."""
+        if self.contains(b):
+            return 0.0
+        if self._two_d:
+            out = math.inf
+            for i in self.boundary:
+                v = self.A[i]
+                t = float(v @ b)
+                out = min(out, float(np.linalg.norm(b)) if t <= 0 else
+                          float(np.linalg.norm(ray_offset(v, b))))
+            return out
+        return distance_to_cone(self.A, b)

@@ -214,6 +214,8 @@ class Controller:
     def _shape_step(self, det: Detection, e: FloatArray, dt: float) -> None:
         """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted."""
         cfg = self.config
+        if det.risk == RiskLevel.COMPLETELY_FREE and self._at_user_shape():
+            return
         omega, sdot = rebound_rates(self.Q, self.s, self.Q_r, self.s_r, cfg.k_rebound,
                                     self._basis)
         if det.risk == RiskLevel.RESTRICTED_FREE and float(np.linalg.norm(e)) > 1e-9:
@@ -228,3 +230,11 @@ class Controller:
         nw = omega.shape[0]
         self.Q = cayley_step(self.Q, hat(z[:nw], self._basis, self.k), dt)
         self.s = np.clip(self.s + dt * z[nw:], cfg.s_min, cfg.s_max)
+        if det.risk == RiskLevel.COMPLETELY_FREE and (
+            float(np.abs(self.Q - self.Q_r).max()) < 1e-6
+            and float(np.abs(self.s - self.s_r).max()) < 1e-6
+        ):
+            self.reset()  # rebound complete: snap to exactly the user's shape
+
+    def _at_user_shape(self) -> bool:
+        return bool(np.array_equal(self.s, self.s_r) and np.array_equal(self.Q, self.Q_r))

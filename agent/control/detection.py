@@ -34,6 +34,7 @@ class Detection:
     q2: FloatArray
     grad_H: FloatArray
     boundary: NDArray[np.int64]
+    hull: cone.Cone
 
 
 def lookahead_set(
@@ -77,28 +78,21 @@ def detect(
     ``grad_h_d^T q2 >= 0``; if none qualifies, the distance to the cone).
     """
     q2 = grad_V - q1
-    k = q2.shape[0]
-    if grad_H.shape[0] == 0:
-        return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, np.zeros((0, k)),
-                         np.zeros(0, dtype=np.int64))
-    uniq = cone.unique_directions(grad_H)
-    A = grad_H[uniq]
+    hull = cone.Cone(grad_H)
+    A, boundary = hull.A, hull.boundary
     if A.shape[0] == 0:
-        return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, A,
-                         np.zeros(0, dtype=np.int64))
-    boundary = cone.boundary_set(A)
-    inside = cone.in_cone(A, q2)
-    if not inside:
+        return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, A, boundary, hull)
+    if not hull.contains(q2):
         masked = [i for i in boundary if float(A[i] @ q2) >= 0.0]
         if masked:
             D = min(_ray_distance(A[i], q2) for i in masked)
         else:
-            D = cone.distance_to_cone(A, q2)
-        return Detection(RiskLevel.RESTRICTED_FREE, D, q1, q2, A, boundary)
-    risk = RiskLevel.STRONG_DEADLOCK if cone.covers_space(A) else RiskLevel.WEAK_DEADLOCK
+            D = hull.distance(q2)
+        return Detection(RiskLevel.RESTRICTED_FREE, D, q1, q2, A, boundary, hull)
+    risk = RiskLevel.STRONG_DEADLOCK if hull.covers_space else RiskLevel.WEAK_DEADLOCK
     valid = [i for i in boundary if float(A[i] @ e) >= 0.0] or list(boundary)
     if valid:
         D = -min(float(np.linalg.norm(cone.ray_offset(A[i], q2))) for i in valid)
     else:
         D = 0.0
-    return Detection(risk, D, q1, q2, A, boundary)
+    return Detection(risk, D, q1, q2, A, boundary, hull)

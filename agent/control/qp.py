@@ -83,6 +83,7 @@ class ClfMcbfQp:
         self._capacity = 0
         self._solver: piqp.DenseSolver | None = None
         self._fixed = 1 + self._speed_G.shape[0]
+        self._rows_used = 0
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -90,6 +91,7 @@ class ClfMcbfQp:
             return
         cap = max(rows, 2 * self._capacity, 8)
         self._capacity = cap
+        self._rows_used = 0
         self._G = np.zeros((self._fixed + cap, self.m + 1), order="F")
         self._h = np.ones(self._fixed + cap)
         self._G[1 : self._fixed] = self._speed_G
@@ -126,12 +128,15 @@ class ClfMcbfQp:
             h[0] = -LfV_plus_gamma
             G[f : f + M, : self.m] = -Lgh
             h[f : f + M] = rhs
-            G[f + M :, :] = 0.0
-            h[f + M :] = 1.0
+            if self._rows_used > M:  # clear rows the previous cycle used
+                G[f + M : f + self._rows_used, :] = 0.0
+                h[f + M : f + self._rows_used] = 1.0
+            self._rows_used = M
             c = np.zeros(self.m + 1)
             if u_bar is not None:
                 c[: self.m] = -u_bar
-            if not (np.all(np.isfinite(G)) and np.all(np.isfinite(h)) and np.all(np.isfinite(c))):
+            if not (np.isfinite(Lgh).all() and np.isfinite(rhs).all() and np.isfinite(c).all()
+                    and np.isfinite(LgV).all() and math.isfinite(LfV_plus_gamma)):
                 return self._failed("non-finite constraint data", M, t0)
             self._solver.update(c=c, G=G, h_u=h)
             status = self._solver.solve()

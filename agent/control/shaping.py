@@ -77,8 +77,10 @@ def grad_V_rates(
 
 
 def cayley_step(Q: FloatArray, W: FloatArray, dt: float) -> FloatArray:
-    """``Q exp(W dt)`` by the Cayley transform: exactly orthogonal for skew ``W``."""
+    """``Q exp(W dt)``: exact in 2-D, the Cayley transform (exactly orthogonal) above."""
     k = Q.shape[0]
+    if k == 2:
+        return Q @ rotation_2d(float(W[1, 0]) * dt)
     A = 0.5 * dt * W
     return Q @ np.linalg.solve(np.eye(k) - A, np.eye(k) + A)
 
@@ -266,7 +268,7 @@ def escape(
             continue
         Q, s = fit
         q2_new = P_of(Q, s) @ e - det.q1
-        if not cone.in_cone(det.grad_H, q2_new, rel_tol=1e-6):
+        if not det.hull.contains(q2_new, rel_tol=1e-6):
             return Q, s
     return None
 
