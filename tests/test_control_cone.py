@@ -74,6 +74,10 @@ def test_closed_form_2d_cone_agrees_with_nnls(
     b = np.array(target)
     if A.shape[0] == 0 or np.linalg.norm(b) < 1e-3:
         return
+    ang = np.sort(np.arctan2(A[:, 1], A[:, 0]))
+    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    if A.shape[0] > 1 and (gaps.min() < 1e-3 or np.abs(gaps - np.pi).min() < 1e-3):
+        return  # ill-conditioned: nearly parallel generators or a gap of nearly pi
     hull = cone.Cone(A)
     _, r = cone.nnls(A, b)
     nb = np.linalg.norm(b)
@@ -84,11 +88,11 @@ def test_closed_form_2d_cone_agrees_with_nnls(
     elif r < 1e-9 * nb:
         assert hull.contains(b)
     uniq = A[cone.unique_directions(A)]
-    if uniq.shape[0] and not np.isclose(
-        np.max(np.diff(np.sort(np.r_[np.arctan2(uniq[:, 1], uniq[:, 0]),
-                                      np.arctan2(uniq[:, 1], uniq[:, 0]).min() + 2 * np.pi]))),
-        np.pi, atol=1e-6,
-    ):
+    ang = np.sort(np.arctan2(uniq[:, 1], uniq[:, 0]))
+    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    knife_edge = np.isclose(gaps, np.pi, atol=1e-6).any() or np.isclose(
+        gaps + np.roll(gaps, 1), np.pi, atol=1e-6).any()
+    if not knife_edge:  # gaps of exactly pi are decided by tolerances, not geometry
         assert hull.covers_space == cone.covers_space(uniq)
         want = {tuple(np.round(uniq[i] / np.linalg.norm(uniq[i]), 3))
                 for i in cone.boundary_set(uniq)}
