@@ -342,9 +342,9 @@ class RobotState(FixedMessage):
 
     @classmethod
     def decode(cls, data: Buffer, *, topic: str = "") -> RobotState:
+        cls._check_header(data, topic)
         if len(data) != cls.SIZE:
             raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
-        cls._check_header(data, topic)
         (_, _, _, robot_id, seq, stamp_ns, x, y, heading, vx, vy, omega, goal_error, D,
          theta, s0, s1, s2, radius, solve_us, cycle_us, tasks, n_rows, risk, k, ok,
          at_goal) = cls.STRUCT.unpack(data)  # fmt: skip
@@ -423,9 +423,9 @@ class VelocityCommand(FixedMessage):
 
     @classmethod
     def decode(cls, data: Buffer, *, topic: str = "") -> VelocityCommand:
+        cls._check_header(data, topic)
         if len(data) != cls.SIZE:
             raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
-        cls._check_header(data, topic)
         _, _, _, robot_id, seq, stamp_ns, vx, vy, omega = cls.STRUCT.unpack(data)
         try:
             return cls(robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, vx=vx, vy=vy, omega=omega)
@@ -482,9 +482,9 @@ class MocapPose(FixedMessage):
 
     @classmethod
     def decode(cls, data: Buffer, *, topic: str = "") -> MocapPose:
+        cls._check_header(data, topic)
         if len(data) != cls.SIZE:
             raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
-        cls._check_header(data, topic)
         _, _, _, robot_id, seq, stamp_ns, x, y, heading = cls.STRUCT.unpack(data)
         try:
             return cls(robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, x=x, y=y, heading=heading)

@@ -1,0 +1,293 @@
+"""The MCAP log layout: round trips, Foxglove channels, truncated/corrupt/killed files."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.data_stream import ReadDataStream
+from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import breakup_chunk
+
+from agent.control.types import RiskLevel
+from agent.errors import ConfigError, LogError
+from agent.wire import foxglove
+from agent.wire.mcap_log import (
+    EVENTS_TOPIC,
+    RUN_TOPIC,
+    SCENE_MAP_TOPIC,
+    SCENE_ROBOTS_TOPIC,
+    LogDamagedWarning,
+    LogReader,
+    LogWriter,
+    read_log,
+    robot_topic,
+)
+from agent.wire.messages import Event, EventKind, MocapPose, RobotState, RunInfo, VelocityCommand
+from agent.wire.scene import LogScene, SceneRobot, Station
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = LogScene(
+    name="swap",
+    bounds=(-2.0, -2.0, 2.0, 2.0),
+    circles=((0.0, 0.8, 0.3),),
+    polygons=(((1.0, 1.0), (1.5, 1.0), (1.5, 1.5)),),
+    robots=(
+        SceneRobot(id=0, radius=0.2, start=(-1.0, 0.0), goal=(1.0, 0.0)),
+        SceneRobot(id=1, radius=0.2, start=(1.0, 0.0), goal=(-1.0, 0.0)),
+    ),
+    stations=(Station(name="A", x=0.0, y=-1.5, radius=0.4),),
+    extra={"shaping": True},
+)
+RUN = RunInfo(stamp_ns=0, run_id="r1", scenario="swap", n_robots=2, shaping=True, seed=3)
+
+
+def state(i: int, robot: int) -> RobotState:
+    return RobotState(
+        robot_id=robot, stamp_ns=i * 50_000_000, seq=i, x=-1.0 + 0.001 * i, y=0.1 * robot,
+        heading=0.0, vx=0.02, vy=0.0, omega=0.0, goal_error=2.0 - 0.001 * i,
+        risk=RiskLevel(i % 4), D=float("inf") if i % 4 == 0 else 0.5, theta=0.1,
+        s=(1.0, 0.5), solve_time_us=100, cycle_time_us=900, n_constraints=2, qp_success=True,
+        tasks_done=0, at_goal=False, radius=0.2,
+    )  # fmt: skip
+
+
+def write_run(out: io.BytesIO | Path, steps: int = 1500, **options: object) -> list[RobotState]:
+    states = []
+    with LogWriter(out, source="test", scene=SCENE, run=RUN, **options) as log:  # type: ignore[arg-type]
+        for i in range(steps):
+            for robot in (0, 1):
+                s = state(i, robot)
+                states.append(s)
+                log.write(s, log_time_ns=s.stamp_ns + 1_000)
+                cmd = VelocityCommand(robot_id=robot, stamp_ns=s.stamp_ns, seq=i, vx=0.02, vy=0)
+                log.write(cmd, log_time_ns=s.stamp_ns + 2_000)
+                pose = MocapPose(robot_id=robot, stamp_ns=s.stamp_ns, seq=i, x=s.x, y=s.y)
+                log.write(pose, log_time_ns=s.stamp_ns + 500)
+            if i == 700:
+                event = Event(robot_id=1, stamp_ns=s.stamp_ns, kind=EventKind.ENTERED_WEAK_DEADLOCK,
+                              value=-0.2, other=0, detail="swap")  # fmt: skip
+                log.write(event, log_time_ns=s.stamp_ns)
+    return states
+
+
+def test_round_trip_through_bytes() -> None:
+    buf = io.BytesIO()
+    states = write_run(buf)
+    contents = read_log(io.BytesIO(buf.getvalue()))
+    assert contents.complete and contents.problems == ()
+    assert contents.source == {"layout": "1", "source": "test", "run_id": "r1"}
+    assert contents.scene == SCENE
+    assert contents.run_info() == RUN
+    assert set(contents.topics()) >= {robot_topic(0, "state"), robot_topic(1, "cmd"),
+                                      robot_topic(1, "mocap"), EVENTS_TOPIC, RUN_TOPIC,
+                                      SCENE_MAP_TOPIC, SCENE_ROBOTS_TOPIC}  # fmt: skip
+    table = contents.table(RobotState)
+    assert len(table.rows) == len(states) and table.rejected == 0
+    order = np.lexsort((table.rows["robot_id"], table.rows["seq"]))
+    np.testing.assert_array_equal(table.rows["x"][order], [s.x for s in states])
+    np.testing.assert_array_equal(table.publish_time_ns[order], [s.stamp_ns for s in states])
+    np.testing.assert_array_equal(table.log_time_ns - table.publish_time_ns, 1_000)
+    assert len(contents.table(VelocityCommand).rows) == len(states)
+    assert len(contents.table(MocapPose).rows) == len(states)
+    [(t, event)] = contents.events()
+    assert event.kind is EventKind.ENTERED_WEAK_DEADLOCK and event.other == 0
+    assert t == 700 * 50_000_000
+    times = [m.log_time_ns for m in contents.messages()]
+    assert times == sorted(times)
+
+
+def test_files_are_standard_mcap(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    write_run(path, steps=300)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {s.name: s for s in summary.schemas.values()}
+        channels = {c.topic: c for c in summary.channels.values()}
+        count = sum(1 for _ in reader.iter_messages())
+    assert count == read_log(path).message_count
+    assert schemas["unjam.RobotState"].encoding == "unjam-binary"
+    assert b"schema version 1" in schemas["unjam.RobotState"].data
+    assert channels[robot_topic(0, "state")].message_encoding == "unjam-binary"
+    assert channels[robot_topic(0, "state")].metadata == {"robot_id": "0"}
+    fox = schemas[foxglove.SCHEMA_NAME]
+    assert fox.encoding == "jsonschema"
+    assert json.loads(fox.data)["properties"]["entities"]["type"] == "array"
+    assert channels[SCENE_ROBOTS_TOPIC].message_encoding == "json"
+    assert len(summary.chunk_indexes) > 1
+
+
+def test_foxglove_scene_updates() -> None:
+    buf = io.BytesIO()
+    write_run(buf, steps=200, scene_hz=10.0)
+    contents = read_log(io.BytesIO(buf.getvalue()))
+    robots = contents.channel(SCENE_ROBOTS_TOPIC)
+    assert robots is not None
+    # 200 steps of 50 ms = 10 s of log time at 10 Hz.
+    assert 95 <= len(robots) <= 101
+    update = json.loads(robots.payloads[-1])
+    ids = {e["id"] for e in update["entities"]}
+    assert ids == {"robot/0", "robot/1"}
+    for entity in update["entities"]:
+        assert set(entity) >= {"timestamp", "frame_id", "id", "lifetime", "cylinders", "arrows",
+                               "texts", "lines", "cubes", "spheres", "triangles", "models"}
+        [cylinder] = entity["cylinders"]
+        risk = RiskLevel[next(m["value"] for m in entity["metadata"] if m["key"] == "risk").upper()]
+        rgba = tuple(cylinder["color"][c] for c in "rgba")
+        assert rgba == foxglove.RISK_COLOURS[risk]
+        assert cylinder["size"]["x"] == pytest.approx(0.4)
+    scene_map = contents.channel(SCENE_MAP_TOPIC)
+    assert scene_map is not None and len(scene_map) >= 2  # re-sent for seeking
+    map_ids = {e["id"] for e in json.loads(scene_map.payloads[0])["entities"]}
+    assert map_ids == {"map/bounds", "map/circle/0", "map/polygon/0", "map/station/A",
+                       "map/goal/0", "map/goal/1"}  # fmt: skip
+    quiet = io.BytesIO()
+    write_run(quiet, steps=50, scene_hz=0.0)
+    assert SCENE_ROBOTS_TOPIC not in read_log(io.BytesIO(quiet.getvalue())).topics()
+
+
+def chunk_ends(data: bytes) -> list[tuple[int, int, int]]:
+    """(end offset, message count, start offset) of every chunk, from the file's summary."""
+    reader = make_reader(io.BytesIO(data))
+    summary = reader.get_summary()
+    assert summary is not None
+    out = []
+    for index in summary.chunk_indexes:
+        start, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+        stream = io.BytesIO(data[start + 9 : end])
+        chunk = Chunk.read(ReadDataStream(stream))
+        n = sum(isinstance(r, Message) for r in breakup_chunk(chunk))
+        out.append((end, n, start))
+    return out
+
+
+def test_truncated_files_keep_every_complete_chunk() -> None:
+    buf = io.BytesIO()
+    write_run(buf)
+    data = buf.getvalue()
+    ends = chunk_ends(data)
+    assert len(ends) >= 5
+    first_end = ends[0][0]
+    for cut in (first_end - 1, first_end, first_end + 7, len(data) // 3, len(data) // 2,
+                ends[-1][0] - 3, ends[-1][0] + 1):  # fmt: skip
+        expected = sum(n for end, n, _ in ends if end <= cut)
+        with pytest.warns(LogDamagedWarning, match="did not finish"):
+            contents = read_log(io.BytesIO(data[:cut]))
+        assert contents.message_count == expected, cut
+        assert not contents.complete
+        assert contents.scene == SCENE  # metadata comes first
+        rows = contents.table(RobotState).rows
+        for robot in (0, 1):  # what is kept is a prefix of what was written
+            seq = np.sort(rows["seq"][rows["robot_id"] == robot])
+            np.testing.assert_array_equal(seq, np.arange(len(seq)))
+    assert read_log(io.BytesIO(data[:-5])).problems == ()  # only the footer is gone
+
+
+def test_a_corrupt_chunk_is_skipped_and_reading_goes_on() -> None:
+    buf = io.BytesIO()
+    write_run(buf)
+    data = bytearray(buf.getvalue())
+    ends = chunk_ends(bytes(data))
+    start = ends[2][2]
+    data[start + 60] ^= 0xFF
+    with pytest.warns(LogDamagedWarning, match=f"corrupt chunk record at offset {start}"):
+        contents = read_log(io.BytesIO(bytes(data)))
+    assert contents.complete
+    lost = ends[2][1]
+    assert contents.message_count == sum(n for _, n, _ in ends) - lost
+    assert len(contents.problems) == 1
+
+
+def test_files_that_are_not_mcap_raise_log_error(tmp_path: Path) -> None:
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(os.urandom(5000))
+    with pytest.raises(LogError, match="not an MCAP file") as info:
+        read_log(garbage)
+    assert info.value.path == str(garbage)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LogError, match="empty"):
+        read_log(empty)
+    with pytest.raises(LogError, match="no MCAP header"):
+        read_log(io.BytesIO(b"\x89MCAP0\r\n"))
+    with pytest.raises(LogError, match="cannot read"):
+        read_log(tmp_path / "missing.mcap")
+    with pytest.raises(LogError, match="not an MCAP file"):
+        LogReader(io.BytesIO(b"PK\x03\x04 a zip file")).read()
+
+
+def test_bad_writer_options_fail_at_construction() -> None:
+    with pytest.raises(ConfigError, match="chunk_size"):
+        LogWriter(io.BytesIO(), chunk_size=10)
+    with pytest.raises(ConfigError, match="compression"):
+        LogWriter(io.BytesIO(), compression="brotli")
+
+
+def test_wall_clock_flush_closes_chunks_by_time() -> None:
+    now = [0.0]
+    buf = io.BytesIO()
+    with LogWriter(buf, flush_interval_s=1.0, clock=lambda: now[0], scene_hz=0) as log:
+        for i in range(10):
+            now[0] = i * 0.5
+            log.write(state(i, 0), log_time_ns=i)
+        on_disk = read_log(io.BytesIO(buf.getvalue()), warn=False)
+    # Chunks closed at t = 1, 2, 3 and 4 s, after messages 2, 4, 6 and 8.
+    assert on_disk.message_count == 9
+    assert read_log(io.BytesIO(buf.getvalue())).message_count == 10
+
+
+WRITER = textwrap.dedent(
+    """
+    import sys
+    from agent.control.types import RiskLevel
+    from agent.wire.mcap_log import LogWriter
+    from agent.wire.messages import RobotState
+    from agent.wire.scene import LogScene
+
+    log = LogWriter(sys.argv[1], source="recorder", scene=LogScene(name="killed"),
+                    chunk_size=4096, flush_interval_s=0.05)
+    i = 0
+    while True:
+        log.write(RobotState(robot_id=i % 5, stamp_ns=i, seq=i, x=0.0, y=0.0, heading=0.0,
+                             vx=0.0, vy=0.0, omega=0.0, goal_error=1.0,
+                             risk=RiskLevel.COMPLETELY_FREE, D=1.0, theta=0.0, s=(1.0, 1.0),
+                             solve_time_us=0, cycle_time_us=0, n_constraints=0,
+                             qp_success=True, tasks_done=0, at_goal=False, radius=0.2),
+                  log_time_ns=i)
+        i += 1
+    """
+)
+
+
+def test_a_writer_killed_with_sigkill_leaves_a_readable_file(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 60
+        while not (path.exists() and path.stat().st_size > 50_000):
+            assert proc.poll() is None, "writer died on its own"
+            assert time.monotonic() < deadline, "writer wrote nothing"
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    with pytest.warns(LogDamagedWarning, match="did not finish"):
+        contents = read_log(path)
+    assert contents.scene == LogScene(name="killed")
+    assert contents.source["source"] == "recorder"
+    seq = contents.table(RobotState).rows["seq"]
+    assert len(seq) > 1000
+    np.testing.assert_array_equal(np.sort(seq), np.arange(len(seq)))
