@@ -1,14 +1,165 @@
-"""Subcommands of this package for the ``unjam`` console script."""
+"""``unjam sim`` and ``unjam bench navigation``: thin parsers over :mod:`sim_backend.batch`.
+
+JSON field names printed here are a contract (see ``issues show 2``).
+"""
 
 from __future__ import annotations
 
 import argparse
-from typing import Any
+import json
+import sys
+from typing import IO, Any
 
-SubParsers = "argparse._SubParsersAction[argparse.ArgumentParser]"
+from .batch import NavigationBenchmark, SettingSummary, format_mean_std, navigation_benchmark
+from .batch import simulate as simulate_run
+from .metrics import RunMetrics
+from .scenario import list_scenarios
 
 
 def register(commands: Any, bench: Any) -> None:
-    """Add this package's subcommands to ``commands`` and benchmarks to ``bench``."""
-    del commands, bench
-    _ = argparse
+    """Add ``sim`` to ``commands`` and ``navigation`` to ``bench``."""
+    sim = commands.add_parser(
+        "sim", help="run one scenario in the batch simulator and print its metrics",
+        description="Run one scenario (a shipped name or a TOML path) in the deterministic "
+                    f"batch simulator. Shipped: {', '.join(list_scenarios())}.",
+    )
+    sim.add_argument("scenario", metavar="SCENARIO", help="shipped name or path to a .toml file")
+    sim.add_argument("--shaping", choices=("on", "off"), default=None,
+                     help="CLF shaping module on or off (default: the scenario's)")
+    sim.add_argument("--seed", type=_non_negative, default=None,
+                     help="seed of the scenario's random generators")
+    sim.add_argument("--steps", type=_positive, default=None, help="step limit")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.add_argument("--out", metavar="FILE.mcap", default=None, help="write an MCAP log")
+    sim.set_defaults(func=_sim)
+
+    nav = bench.add_parser(
+        "navigation", help="Table II: circle20 over random obstacle layouts, shaping on/off",
+        description="The Table II protocol: circle20 with obstacle seed = trial index, for "
+                    "shaping on and off. Controller time is measured per worker process.",
+    )
+    nav.add_argument("--trials", type=_positive, default=50, help="trials per setting")
+    nav.add_argument("--workers", type=_positive, default=2, help="worker processes")
+    nav.add_argument("--steps", type=_positive, default=None, help="step limit per trial")
+    nav.add_argument("--scenario", default="circle20", help=argparse.SUPPRESS)
+    nav.add_argument("--json", action="store_true", help="print one JSON object")
+    nav.set_defaults(func=_bench_navigation)
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
+    return value
+
+
+def _sim(args: argparse.Namespace) -> int:
+    shaping = None if args.shaping is None else args.shaping == "on"
+    metrics = simulate_run(args.scenario, shaping=shaping, seed=args.seed, steps=args.steps,
+                           out=args.out)
+    if args.json:
+        data = metrics.to_json()
+        if args.out:
+            data["mcap"] = str(args.out)
+        print(json.dumps(data))
+    else:
+        print(format_run(metrics))
+        if args.out:
+            print(f"log:                 {args.out}")
+    return 0
+
+
+def format_run(m: RunMetrics) -> str:
+    """Human-readable metrics of one run."""
+    ct = "-" if m.completion_time_s is None else f"{m.completion_time_s:.2f} s"
+    risk = ", ".join(f"{k} {v:.1%}" for k, v in m.risk_time_share.items())
+    lines = [
+        f"scenario:            {m.scenario} (seed {m.seed}, shaping "
+        f"{'on' if m.shaping else 'off'}, {m.robots} robots, {m.steps} steps of {m.dt:g} s)",
+        f"success:             {'yes' if m.success else 'no'} "
+        f"({m.robots_at_goal}/{m.robots} robots at goal)",
+        f"completion time:     {ct}",
+        f"path length:         {m.path_length_m:.2f} m (mean per robot)",
+        f"cycle time:          p50 {_us(m.cycle_time_us.p50)}, p99 {_us(m.cycle_time_us.p99)}",
+        f"min robot gap:       {_m(m.min_robot_gap_m)}",
+        f"min obstacle gap:    {_m(m.min_obstacle_gap_m)}",
+        f"collisions:          {m.collisions}",
+        f"QP failures:         {m.qp_failures}",
+        f"risk time share:     {risk}",
+    ]
+    return "\n".join(lines)
+
+
+def _bench_navigation(args: argparse.Namespace) -> int:
+    bar = ProgressBar(sys.stderr, label=f"{args.scenario} trials")
+    result = navigation_benchmark(args.trials, workers=args.workers, scenario=args.scenario,
+                                  steps=args.steps, progress=bar)
+    bar.close()
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(format_benchmark(result))
+    return 0
+
+
+def format_benchmark(b: NavigationBenchmark) -> str:
+    """Table II-style text table of both settings."""
+    head = (f"{'':<12} {'SR':>5}  {'T_f [s]':>14}  {'L_t [m]':>14}  {'T_c [us]':>14}  "
+            f"{'p50/p99 [us]':>13}  {'at goal':>7}  {'gap r/o [m]':>14}")
+    rows = [f"{b.scenario}: {b.shaping_on.trials} trials per setting (Table II protocol)", head]
+    for name, s in (("shaping on", b.shaping_on), ("shaping off", b.shaping_off)):
+        rows.append(_row(name, s))
+    collisions = b.shaping_on.collisions + b.shaping_off.collisions
+    rows.append(f"collisions: {collisions}")
+    return "\n".join(rows)
+
+
+def _row(name: str, s: SettingSummary) -> str:
+    ct = s.cycle_time_us
+    tc = f"{ct.mean:.0f} ± {ct.std:.0f}"
+    pp = f"{ct.p50:.0f}/{ct.p99:.0f}"
+    gaps = f"{_short(s.min_robot_gap_m)}/{_short(s.min_obstacle_gap_m)}"
+    return (f"{name:<12} {s.success_rate:>5.0%}  {format_mean_std(s.completion_time_s):>14}  "
+            f"{format_mean_std(s.path_length_m):>14}  {tc:>14}  {pp:>13}  "
+            f"{s.robots_at_goal:>7.0%}  {gaps:>14}")
+
+
+class ProgressBar:
+    """A one-line text progress bar, redrawn in place on a terminal stream."""
+
+    def __init__(self, stream: IO[str], *, label: str = "", width: int = 30) -> None:
+        self.stream = stream
+        self.label = label
+        self.width = width
+        self._drawn = False
+
+    def __call__(self, done: int, total: int) -> None:
+        filled = self.width * done // max(total, 1)
+        bar = "#" * filled + "-" * (self.width - filled)
+        self.stream.write(f"\r{self.label} [{bar}] {done}/{total}")
+        self.stream.flush()
+        self._drawn = True
+
+    def close(self) -> None:
+        if self._drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _us(x: float) -> str:
+    return f"{x:.0f} us"
+
+
+def _m(x: float | None) -> str:
+    return "-" if x is None else f"{x:.4f} m"
+
+
+def _short(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"

@@ -1,0 +1,280 @@
+"""Per-run metrics of a :class:`~sim_backend.runner.Trace` (the columns of Table II).
+
+- success: every robot within its task's tolerance (0.05 m of its goal) before the
+  step limit; completion time: the first such time [s];
+- path length per robot [m] over the whole run (and its mean);
+- controller time per cycle, p50 and p99 [microseconds] over all robot-cycles;
+- minimum robot-robot and robot-obstacle clearance, surface to surface [m], exact for
+  discs and polygons (see :func:`sim_backend.geometry.polygon_gap`);
+- collisions: how many times a pair (robot-robot or robot-obstacle) started
+  overlapping by more than :data:`COLLISION_TOL_M`;
+- share of robot-cycles in each risk level (keys ``RISK_LABELS``).
+
+Everything is a pure function of the trace's arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.control.types import RISK_LABELS
+
+from . import geometry
+from .runner import Trace
+
+FloatArray = NDArray[np.float64]
+COLLISION_TOL_M = 1e-3
+"""Overlap [m] beyond which two bodies count as colliding (the safety criterion)."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Percentiles:
+    """``p50``, ``p99``, ``mean``, ``std`` of a sample [microseconds]."""
+
+    p50: float
+    p99: float
+    mean: float
+    std: float
+
+    @staticmethod
+    def of_seconds(sample_s: FloatArray) -> Percentiles:
+        us = np.asarray(sample_s, dtype=np.float64).ravel() * 1e6
+        if us.size == 0:
+            return Percentiles(p50=math.nan, p99=math.nan, mean=math.nan, std=math.nan)
+        p50, p99 = np.percentile(us, [50.0, 99.0])
+        return Percentiles(p50=float(p50), p99=float(p99), mean=float(us.mean()),
+                           std=float(us.std()))
+
+    def to_json(self) -> dict[str, float | None]:
+        return {k: _finite_or_none(getattr(self, k)) for k in ("p50", "p99", "mean", "std")}
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Clearances:
+    """Minimum surface-to-surface gaps [m] (``None``: no such pair) and collision onsets."""
+
+    min_robot_gap_m: float | None
+    min_obstacle_gap_m: float | None
+    robot_collisions: int
+    obstacle_collisions: int
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RunMetrics:
+    """Metrics of one run; :meth:`to_json` gives the ``unjam sim --json`` object."""
+
+    scenario: str
+    seed: int
+    shaping: bool
+    robots: int
+    steps: int
+    dt: float
+    success: bool
+    completion_time_s: float | None
+    robots_at_goal: int
+    path_length_m: float
+    path_length_per_robot_m: tuple[float, ...]
+    cycle_time_us: Percentiles
+    solve_time_us: Percentiles
+    min_robot_gap_m: float | None
+    min_obstacle_gap_m: float | None
+    collisions: int
+    qp_failures: int
+    risk_time_share: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict; field names are a contract (see the CLI)."""
+        return {
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "shaping": self.shaping,
+            "robots": self.robots,
+            "steps": self.steps,
+            "dt_s": self.dt,
+            "success": self.success,
+            "completion_time_s": self.completion_time_s,
+            "robots_at_goal": self.robots_at_goal,
+            "path_length_m": self.path_length_m,
+            "path_length_per_robot_m": list(self.path_length_per_robot_m),
+            "cycle_time_us": self.cycle_time_us.to_json(),
+            "solve_time_us": self.solve_time_us.to_json(),
+            "min_robot_gap_m": self.min_robot_gap_m,
+            "min_obstacle_gap_m": self.min_obstacle_gap_m,
+            "collisions": self.collisions,
+            "qp_failures": self.qp_failures,
+            "risk_time_share": dict(self.risk_time_share),
+        }
+
+
+def compute_metrics(trace: Trace) -> RunMetrics:
+    """All metrics of ``trace``."""
+    sc = trace.scenario
+    lengths = path_lengths(trace.positions)
+    clear = clearances(trace)
+    done = trace.completion_step is not None
+    return RunMetrics(
+        scenario=sc.name,
+        seed=sc.seed,
+        shaping=sc.shaping,
+        robots=len(sc.robots),
+        steps=trace.steps,
+        dt=trace.dt,
+        success=done,
+        completion_time_s=None if trace.completion_step is None
+        else trace.completion_step * trace.dt,
+        robots_at_goal=int(trace.done[-1].sum()),
+        path_length_m=float(lengths.mean()) if lengths.size else 0.0,
+        path_length_per_robot_m=tuple(float(x) for x in lengths),
+        cycle_time_us=Percentiles.of_seconds(trace.cycle_time_s),
+        solve_time_us=Percentiles.of_seconds(trace.solve_time_s),
+        min_robot_gap_m=clear.min_robot_gap_m,
+        min_obstacle_gap_m=clear.min_obstacle_gap_m,
+        collisions=clear.robot_collisions + clear.obstacle_collisions,
+        qp_failures=int(np.count_nonzero(~trace.qp_success)),
+        risk_time_share=risk_time_share(trace.risk),
+    )
+
+
+def path_lengths(positions: FloatArray) -> FloatArray:
+    """Length [m] of each robot's polyline; ``positions`` [T+1, N, 2] -> [N]."""
+    if positions.shape[0] < 2:
+        return np.zeros(positions.shape[1])
+    step = np.diff(positions, axis=0)
+    out: FloatArray = np.hypot(step[..., 0], step[..., 1]).sum(axis=0)
+    return out
+
+
+def risk_time_share(risk: NDArray[np.int8]) -> dict[str, float]:
+    """Share of robot-cycles in each risk level, keyed by ``RISK_LABELS``."""
+    counts = np.bincount(risk.ravel().astype(np.int64), minlength=len(RISK_LABELS))
+    total = int(counts.sum())
+    return {label: (float(counts[i]) / total if total else 0.0)
+            for i, label in enumerate(RISK_LABELS)}
+
+
+def clearances(trace: Trace, tol: float = COLLISION_TOL_M) -> Clearances:
+    """Minimum gaps and collision onsets over every recorded state of ``trace``."""
+    sc = trace.scenario
+    P, H = trace.positions, trace.headings
+    radii = np.array([r.radius for r in sc.robots])
+    fps = [r.footprint_array() for r in sc.robots]
+    N = len(radii)
+
+    # robot-robot: bounding-disc gaps bound the exact gaps from below
+    ii, jj = np.triu_indices(N, k=1)
+    diff = P[:, ii] - P[:, jj]
+    d = np.hypot(diff[..., 0], diff[..., 1])
+    lower = d - radii[ii] - radii[jj]
+    exact_pairs = np.array([fps[i] is None and fps[j] is None for i, j in zip(ii, jj,
+                                                                              strict=True)],
+                           dtype=bool).reshape(-1)
+
+    def robot_gap(t: int, p: int) -> float:
+        i, j = int(ii[p]), int(jj[p])
+        return _body_gap(fps[i], radii[i], P[t, i], H[t, i], fps[j], radii[j], P[t, j],
+                         H[t, j])
+
+    rr_min, rr_hits = _refined_min(lower, exact_pairs, robot_gap, tol)
+
+    # robot-obstacle: one column per (robot, obstacle)
+    cols: list[FloatArray] = []
+    exact_cols: list[bool] = []
+    refine: list[Callable[[int], float]] = []
+    for i in range(N):
+        for c in sc.circles:
+            dc = np.hypot(P[:, i, 0] - c.center[0], P[:, i, 1] - c.center[1])
+            cols.append(dc - radii[i] - c.radius)
+            exact_cols.append(fps[i] is None)
+            refine.append(_circle_refiner(fps[i], P[:, i], H[:, i], c.center, c.radius))
+        for poly in sc.polygons:
+            verts = poly.array()
+            cols.append(geometry.signed_distance(P[:, i], verts) - radii[i])
+            exact_cols.append(fps[i] is None)
+            refine.append(_polygon_refiner(fps[i], P[:, i], H[:, i], verts))
+    if cols:
+        lower_o = np.stack(cols, axis=1)
+
+        def obstacle_gap(t: int, p: int) -> float:
+            return refine[p](t)
+
+        ro_min, ro_hits = _refined_min(lower_o, np.array(exact_cols), obstacle_gap, tol)
+    else:
+        ro_min, ro_hits = None, 0
+    return Clearances(min_robot_gap_m=rr_min, min_obstacle_gap_m=ro_min,
+                      robot_collisions=rr_hits, obstacle_collisions=ro_hits)
+
+
+def _refined_min(lower: FloatArray, exact: NDArray[np.bool_],
+                 gap: Callable[[int, int], float], tol: float) -> tuple[float | None, int]:
+    """Exact minimum and collision onsets of a gap matrix known from below.
+
+    ``lower`` [T, P] lower bounds of the gaps (exact in columns where ``exact``);
+    ``gap(t, p)`` the exact gap. Only entries that could be colliding or could be the
+    minimum are refined.
+    """
+    if lower.size == 0:
+        return None, 0
+    values = lower.copy()
+    known = np.broadcast_to(exact[None, :], lower.shape).copy()
+    for t, p in np.argwhere(~known & (lower < -tol)):
+        values[t, p] = gap(int(t), int(p))
+        known[t, p] = True
+    best = float(values[known].min()) if known.any() else math.inf
+    candidates = np.argwhere(~known)
+    order = np.argsort(lower[~known], kind="stable")
+    for c in order:
+        t, p = candidates[c]
+        if lower[t, p] >= best:
+            break
+        values[t, p] = gap(int(t), int(p))
+        best = min(best, float(values[t, p]))
+    colliding = values < -tol
+    onsets = colliding[0].sum() + (colliding[1:] & ~colliding[:-1]).sum()
+    return best, int(onsets)
+
+
+def _body_gap(fa: FloatArray | None, ra: float, pa: FloatArray, ha: float,
+              fb: FloatArray | None, rb: float, pb: FloatArray, hb: float) -> float:
+    if fa is None and fb is None:
+        return float(math.hypot(pa[0] - pb[0], pa[1] - pb[1]) - ra - rb)
+    if fa is None:
+        assert fb is not None
+        poly = geometry.posed(fb, float(pb[0]), float(pb[1]), float(hb))
+        return float(geometry.signed_distance(pa[None, :], poly)[0]) - ra
+    if fb is None:
+        poly = geometry.posed(fa, float(pa[0]), float(pa[1]), float(ha))
+        return float(geometry.signed_distance(pb[None, :], poly)[0]) - rb
+    return geometry.polygon_gap(geometry.posed(fa, float(pa[0]), float(pa[1]), float(ha)),
+                                geometry.posed(fb, float(pb[0]), float(pb[1]), float(hb)))
+
+
+def _circle_refiner(fp: FloatArray | None, P: FloatArray, H: FloatArray,
+                    center: tuple[float, float], radius: float) -> Callable[[int], float]:
+    c = np.array([center])
+
+    def gap(t: int) -> float:
+        assert fp is not None  # disc robots' columns are exact and never refined
+        poly = geometry.posed(fp, float(P[t, 0]), float(P[t, 1]), float(H[t]))
+        return float(geometry.signed_distance(c, poly)[0]) - radius
+
+    return gap
+
+
+def _polygon_refiner(fp: FloatArray | None, P: FloatArray, H: FloatArray,
+                     verts: FloatArray) -> Callable[[int], float]:
+    def gap(t: int) -> float:
+        assert fp is not None
+        return geometry.polygon_gap(
+            geometry.posed(fp, float(P[t, 0]), float(P[t, 1]), float(H[t])), verts)
+
+    return gap
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None

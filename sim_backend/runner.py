@@ -1,0 +1,421 @@
+"""The deterministic synchronous batch runner.
+
+Each control cycle, in order: every robot evaluates its task and senses (from the
+poses at the start of the cycle), every robot's own :class:`Controller` computes its
+command, then every robot's model advances by ``dt``. No robot sees another's command
+of the same cycle, and nothing depends on wall-clock time, so the same scenario and
+seed give the same trajectories, bit for bit.
+
+Sensing (what goes into each robot's :class:`Observation`):
+
+- neighbours: every other robot whose centre lies within
+  ``sensing_radius + own radius + its radius`` of the robot's centre, i.e. whose
+  bounding disc is at most ``sensing_radius`` from the robot's bounding disc;
+- obstacles: every obstacle whose surface is within ``sensing_radius`` of the robot's
+  bounding disc (circle: ``|p - c| - r_c - r <= R_s``; polygon: signed distance of the
+  centre minus ``r``);
+- the workspace bounds (``world.bounds``), always.
+
+The run is recorded in memory as a :class:`Trace` (per-step arrays for the metrics).
+A :class:`RunObserver` sees every cycle as a :class:`StepFrame`, so a log writer
+(MCAP) can follow a run without the runner knowing the format.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.control.config import ControllerConfig
+from agent.control.types import (
+    ControlOutput,
+    Neighbours,
+    Observation,
+    Obstacles,
+    Polygon,
+    RiskLevel,
+)
+from agent.tasks import Task, TaskStatus
+
+from . import geometry
+from .models import Model, ModelState
+from .scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+class ControllerLike(Protocol):
+    """What the runner needs from a controller (``agent.control.controller.Controller``)."""
+
+    def step(self, obs: Observation) -> ControlOutput: ...
+
+    def reset(self) -> None: ...
+
+
+ControllerFactory = Callable[[ControllerConfig, int], ControllerLike]
+"""Builds one robot's controller from its config and the model's state dimension."""
+
+
+def default_controller(config: ControllerConfig, n: int) -> ControllerLike:
+    """The deadlock-aware controller of ``agent.control``."""
+    from agent.control.controller import Controller
+
+    return Controller(config, n=n)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SimEvent:
+    """Something that happened to one robot at ``time_ns`` [ns of simulated time].
+
+    ``kind`` is the lower-case name of an ``agent.wire.messages.EventKind``, with
+    ``value`` as that kind defines it: ``"entered_weak_deadlock"`` and
+    ``"entered_strong_deadlock"`` (``value`` = ``D``), ``"left_deadlock"`` (``value`` =
+    the episode's length [s]), ``"goal_reached"`` (``value`` = goal error [m]),
+    ``"qp_failed"`` (``detail`` = solver status).
+    """
+
+    time_ns: int
+    robot: int
+    kind: str
+    value: float = 0.0
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class StepFrame:
+    """One control cycle as an observer sees it (poses before the cycle's motion).
+
+    ``poses`` [N, n]; ``velocities`` [N, 2] world-frame velocity each robot had when
+    sensing [m/s]; ``commands`` [N, m]; ``errors`` [N, k] task errors; ``done`` [N];
+    ``outputs`` each robot's controller output; ``events`` of this cycle.
+    """
+
+    step: int
+    time_ns: int
+    ids: NDArray[np.int64]
+    poses: FloatArray
+    velocities: FloatArray
+    commands: FloatArray
+    errors: FloatArray
+    done: BoolArray
+    outputs: tuple[ControlOutput, ...]
+    events: tuple[SimEvent, ...]
+
+
+class RunObserver(Protocol):
+    """Follows a run: called before the first cycle, after each cycle, at the end."""
+
+    def on_start(self, scenario: Scenario) -> None: ...
+
+    def on_step(self, frame: StepFrame) -> None: ...
+
+    def on_end(self, trace: Trace) -> None: ...
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class Trace:
+    """A finished run, recorded per control cycle (``T`` cycles, ``N`` robots).
+
+    ``poses`` [T+1, N, n] (row ``t`` is the state at time ``t * dt``); ``velocities``
+    [T, N, 2] world-frame velocity applied during cycle ``t`` [m/s]; ``commands``
+    [T, N, m]; ``goal_error`` [T+1, N] task error norms [m]; ``done`` [T+1, N];
+    ``risk`` [T, N] (``RiskLevel`` values); ``D`` [T, N]; ``shape_theta`` [T, N] [rad];
+    ``shape_s`` [T, N, k]; ``delta`` [T, N] CLF slack; ``cycle_time_s``,
+    ``solve_time_s`` [T, N] [s]; ``qp_success`` [T, N]; ``n_constraints`` [T, N];
+    ``completion_step`` the first cycle at whose start every task was done, if any.
+    """
+
+    scenario: Scenario
+    dt: float
+    ids: NDArray[np.int64]
+    poses: FloatArray
+    velocities: FloatArray
+    commands: FloatArray
+    goal_error: FloatArray
+    done: BoolArray
+    risk: NDArray[np.int8]
+    D: FloatArray
+    shape_theta: FloatArray
+    shape_s: FloatArray
+    delta: FloatArray
+    cycle_time_s: FloatArray
+    solve_time_s: FloatArray
+    qp_success: BoolArray
+    n_constraints: NDArray[np.int32]
+    completion_step: int | None
+    events: tuple[SimEvent, ...]
+
+    @property
+    def steps(self) -> int:
+        """Control cycles run, ``T``."""
+        return int(self.risk.shape[0])
+
+    @property
+    def positions(self) -> FloatArray:
+        """[T+1, N, 2] [m; world frame]."""
+        return self.poses[:, :, :2]
+
+    @property
+    def headings(self) -> FloatArray:
+        """[T+1, N] [rad] (zeros for the integrator)."""
+        if self.poses.shape[2] >= 3:
+            return self.poses[:, :, 2]
+        return np.zeros(self.poses.shape[:2])
+
+
+class Simulation:
+    """A fleet stepping in lockstep; :func:`run` drives one to the end.
+
+    ``controller_factory`` builds each robot's controller (default: the
+    deadlock-aware controller); tests inject doubles here.
+    """
+
+    def __init__(self, scenario: Scenario,
+                 controller_factory: ControllerFactory | None = None) -> None:
+        self.scenario = scenario
+        factory = controller_factory or default_controller
+        robots = scenario.robots
+        self.ids = np.array([r.id for r in robots], dtype=np.int64)
+        self.n = scenario.model.n
+        self.dt = scenario.world.dt
+        self._dt_ns = round(self.dt * 1e9)
+        self.models: list[Model] = [scenario.make_model(r.id) for r in robots]
+        self.tasks: list[Task] = [scenario.task(r.id) for r in robots]
+        configs = [scenario.controller_config(r.id) for r in robots]
+        self.controllers = [factory(c, self.n) for c in configs]
+        self.states: list[ModelState] = [
+            m.initial(scenario.initial_pose(r.id)) for m, r in zip(self.models, robots,
+                                                                   strict=True)
+        ]
+        self._index = {int(i): k for k, i in enumerate(self.ids)}
+        self._radii = np.array([r.radius for r in robots])
+        self._sensing = np.array([c.sensing_radius for c in configs])
+        fps = [r.footprint_array() for r in robots]
+        self._footprints: tuple[Polygon | None, ...] | None = (
+            tuple(None if f is None else Polygon(f) for f in fps)
+            if any(f is not None for f in fps) else None
+        )
+        obstacles = scenario.obstacles()
+        self._circles = obstacles.circles
+        self._polygons = obstacles.polygons
+        self._bounds = obstacles.bounds
+        self.step_index = 0
+        self._risk = [RiskLevel.COMPLETELY_FREE] * len(robots)
+        self._was_done = [False] * len(robots)
+        self._qp_ok = [True] * len(robots)
+        self._deadlock_since = [0] * len(robots)
+
+    @property
+    def poses(self) -> FloatArray:
+        """[N, n] current poses."""
+        return np.array([s.x for s in self.states])
+
+    def evaluate_tasks(self) -> list[TaskStatus]:
+        """Every robot's task at the current poses."""
+        poses = self.poses
+        out = []
+        for task, state in zip(self.tasks, self.states, strict=True):
+            peers = {pid: poses[self._index[pid], :2] for pid in task.peers}
+            out.append(task.evaluate(state.x, peers))
+        return out
+
+    def observations(self, statuses: Sequence[TaskStatus]) -> list[Observation]:
+        """What each robot senses now (see the module docstring)."""
+        poses = self.poses
+        P = poses[:, :2]
+        headings = poses[:, 2] if self.n >= 3 else np.zeros(len(P))
+        r, Rs = self._radii, self._sensing
+        diff = P[:, None, :] - P[None, :, :]
+        dist = np.hypot(diff[..., 0], diff[..., 1])
+        near = dist <= Rs[:, None] + r[:, None] + r[None, :]
+        np.fill_diagonal(near, False)
+        C = self._circles
+        if C.shape[0]:
+            dc = np.hypot(P[:, None, 0] - C[None, :, 0], P[:, None, 1] - C[None, :, 1])
+            sees_circle = dc - C[None, :, 2] - r[:, None] <= Rs[:, None]
+        else:
+            sees_circle = np.zeros((len(P), 0), dtype=bool)
+        if self._polygons:
+            sd = np.stack([geometry.signed_distance(P, p.vertices) for p in self._polygons],
+                          axis=1)
+            sees_polygon = sd - r[:, None] <= Rs[:, None]
+        else:
+            sees_polygon = np.zeros((len(P), 0), dtype=bool)
+        out = []
+        for i, status in enumerate(statuses):
+            idx = np.flatnonzero(near[i])
+            fps = self._footprints
+            neighbours = Neighbours(
+                ids=self.ids[idx], positions=P[idx], radii=r[idx], headings=headings[idx],
+                footprints=None if fps is None else tuple(fps[j] for j in idx),
+            )
+            obstacles = Obstacles(
+                circles=C[sees_circle[i]],
+                polygons=tuple(p for p, s in zip(self._polygons, sees_polygon[i], strict=True)
+                               if s),
+                bounds=self._bounds,
+            )
+            out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
+                                   obstacles=obstacles, u_bar=status.u_bar))
+        return out
+
+    def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],
+                                                            list[SimEvent]]:
+        """One control cycle from already evaluated ``statuses``; advances the models."""
+        observations = self.observations(statuses)
+        outputs = [c.step(o) for c, o in zip(self.controllers, observations, strict=True)]
+        events = self._events(statuses, outputs)
+        self.states = [m.step(s, o.u, self.dt)
+                       for m, s, o in zip(self.models, self.states, outputs, strict=True)]
+        self.step_index += 1
+        return outputs, events
+
+    def _events(self, statuses: Sequence[TaskStatus],
+                outputs: Sequence[ControlOutput]) -> list[SimEvent]:
+        t = self.step_index * self._dt_ns
+        weak = RiskLevel.WEAK_DEADLOCK
+        events = []
+        for i, (status, out) in enumerate(zip(statuses, outputs, strict=True)):
+            rid = int(self.ids[i])
+            if status.done and not self._was_done[i]:
+                events.append(SimEvent(time_ns=t, robot=rid, kind="goal_reached",
+                                       value=status.error_norm))
+            self._was_done[i] = status.done
+            old, new = self._risk[i], out.risk
+            if new == RiskLevel.STRONG_DEADLOCK and old != new:
+                events.append(SimEvent(time_ns=t, robot=rid, kind="entered_strong_deadlock",
+                                       value=out.D))
+            elif new == weak and old < weak:
+                events.append(SimEvent(time_ns=t, robot=rid, kind="entered_weak_deadlock",
+                                       value=out.D))
+            if new >= weak and old < weak:
+                self._deadlock_since[i] = t
+            elif new < weak and old >= weak:
+                length_s = (t - self._deadlock_since[i]) * 1e-9
+                events.append(SimEvent(time_ns=t, robot=rid, kind="left_deadlock",
+                                       value=length_s))
+            self._risk[i] = new
+            if not out.success and self._qp_ok[i]:
+                events.append(SimEvent(time_ns=t, robot=rid, kind="qp_failed",
+                                       detail=out.status))
+            self._qp_ok[i] = out.success
+        return events
+
+    def time_ns(self) -> int:
+        return self.step_index * self._dt_ns
+
+
+def run(scenario: Scenario, *, controller_factory: ControllerFactory | None = None,
+        observer: RunObserver | None = None, stop_when_done: bool = True) -> Trace:
+    """Run ``scenario`` for ``world.steps`` cycles (or until every task is done).
+
+    Switch shaping or change the step limit with :meth:`Scenario.with_options` first.
+    """
+    sim = Simulation(scenario, controller_factory)
+    T, N, n = scenario.world.steps, len(scenario.robots), sim.n
+    m = sim.models[0].m if sim.models else n
+    k = 2
+    rec = _Recorder(T, N, n, m, k)
+    if observer is not None:
+        observer.on_start(scenario)
+    completion: int | None = None
+    events: list[SimEvent] = []
+    velocities = np.zeros((N, 2))
+    for t in range(T):
+        statuses = sim.evaluate_tasks()
+        rec.state(t, sim.poses, statuses)
+        if completion is None and all(s.done for s in statuses):
+            completion = t
+            if stop_when_done:
+                rec.truncate(t)
+                break
+        poses = sim.poses
+        outputs, step_events = sim.step(statuses)
+        velocities_next = np.array([mod.world_velocity(s)
+                                    for mod, s in zip(sim.models, sim.states, strict=True)])
+        rec.cycle(t, outputs, velocities_next)
+        events += step_events
+        if observer is not None:
+            observer.on_step(StepFrame(
+                step=t, time_ns=t * sim._dt_ns, ids=sim.ids, poses=poses,
+                velocities=velocities, commands=rec.commands[t].copy(),
+                errors=np.array([s.e for s in statuses]),
+                done=np.array([s.done for s in statuses]), outputs=tuple(outputs),
+                events=tuple(step_events),
+            ))
+        velocities = velocities_next
+    else:
+        statuses = sim.evaluate_tasks()
+        rec.state(T, sim.poses, statuses)
+        if completion is None and all(s.done for s in statuses):
+            completion = T
+    trace = rec.trace(scenario, sim.ids, completion, tuple(events))
+    if observer is not None:
+        observer.on_end(trace)
+    return trace
+
+
+class _Recorder:
+    """Preallocated per-step arrays of one run."""
+
+    def __init__(self, T: int, N: int, n: int, m: int, k: int) -> None:
+        self.T = T
+        self.poses = np.zeros((T + 1, N, n))
+        self.goal_error = np.zeros((T + 1, N))
+        self.done = np.zeros((T + 1, N), dtype=bool)
+        self.velocities = np.zeros((T, N, 2))
+        self.commands = np.zeros((T, N, m))
+        self.risk = np.zeros((T, N), dtype=np.int8)
+        self.D = np.zeros((T, N))
+        self.shape_theta = np.zeros((T, N))
+        self.shape_s = np.zeros((T, N, k))
+        self.delta = np.zeros((T, N))
+        self.cycle_time_s = np.zeros((T, N))
+        self.solve_time_s = np.zeros((T, N))
+        self.qp_success = np.zeros((T, N), dtype=bool)
+        self.n_constraints = np.zeros((T, N), dtype=np.int32)
+
+    def state(self, t: int, poses: FloatArray, statuses: Sequence[TaskStatus]) -> None:
+        self.poses[t] = poses
+        self.goal_error[t] = [s.error_norm for s in statuses]
+        self.done[t] = [s.done for s in statuses]
+
+    def cycle(self, t: int, outputs: Sequence[ControlOutput], velocities: FloatArray) -> None:
+        self.velocities[t] = velocities
+        for i, o in enumerate(outputs):
+            self.commands[t, i] = o.u
+            self.risk[t, i] = int(o.risk)
+            self.D[t, i] = o.D
+            self.shape_theta[t, i] = o.theta
+            s = np.asarray(o.s, dtype=np.float64)
+            self.shape_s[t, i, : s.shape[0]] = s[: self.shape_s.shape[2]]
+            self.delta[t, i] = o.delta
+            self.cycle_time_s[t, i] = o.cycle_time_s
+            self.solve_time_s[t, i] = o.solve_time_s
+            self.qp_success[t, i] = o.success
+            self.n_constraints[t, i] = o.n_constraints
+
+    def truncate(self, t: int) -> None:
+        """Keep cycles ``< t`` and states ``<= t``."""
+        self.T = t
+        for name in ("poses", "goal_error", "done"):
+            setattr(self, name, getattr(self, name)[: t + 1])
+        for name in ("velocities", "commands", "risk", "D", "shape_theta", "shape_s", "delta",
+                     "cycle_time_s", "solve_time_s", "qp_success", "n_constraints"):
+            setattr(self, name, getattr(self, name)[:t])
+
+    def trace(self, scenario: Scenario, ids: NDArray[np.int64], completion: int | None,
+              events: tuple[SimEvent, ...]) -> Trace:
+        return Trace(
+            scenario=scenario, dt=scenario.world.dt, ids=ids, poses=self.poses,
+            velocities=self.velocities, commands=self.commands, goal_error=self.goal_error,
+            done=self.done, risk=self.risk, D=self.D, shape_theta=self.shape_theta,
+            shape_s=self.shape_s, delta=self.delta, cycle_time_s=self.cycle_time_s,
+            solve_time_s=self.solve_time_s, qp_success=self.qp_success,
+            n_constraints=self.n_constraints, completion_step=completion, events=events,
+        )
