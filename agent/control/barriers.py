@@ -50,6 +50,16 @@ def _radial(
     return BarrierRows(h=0.5 * (r2 - d2), grad_h=grad, kind=_kinds(kind, centres.shape[0]))
 
 
+def discs(x: FloatArray, centres: FloatArray, d: FloatArray, kind: NDArray[np.int8]) -> BarrierRows:
+    """Disc robot vs ``K`` discs of any kind in one pass: ``h = 0.5 (|p - c|^2 - d^2)``.
+
+    The fused form of :func:`robot_discs` and :func:`circle_obstacles` for the control
+    loop: ``centres`` [K, 2], ``d`` [K] safety distances [m], ``kind`` [K] per row.
+    """
+    rows = _radial(x, centres, d * d, 1.0, BarrierKind.ROBOT)
+    return BarrierRows(h=rows.h, grad_h=rows.grad_h, kind=kind)
+
+
 def robot_discs(
     x: FloatArray,
     positions: FloatArray,

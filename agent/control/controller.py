@@ -21,7 +21,7 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from . import barriers, geometry
+from . import barriers, cone, geometry
 from .config import ControllerConfig
 from .detection import Detection, detect, lookahead_set, stabilizing_terms
 from .qp import ClfMcbfQp, QpResult
@@ -81,6 +81,9 @@ class Controller:
             s_min=config.s_min,
             s_max=config.s_max,
         )
+        self._zero_k = np.zeros(k)
+        self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
+        self._empty_cone = cone.Cone(np.zeros((0, k)))
         self.reset()
 
     def reset(self) -> None:
@@ -104,9 +107,16 @@ class Controller:
         nb = obs.neighbours
         ob = obs.obstacles
         if body.footprint is None:
-            if nb.count:
+            C = ob.circles.shape[0]
+            if nb.count and C:  # one fused pass over robots and circles
+                parts.append(barriers.discs(
+                    x, np.concatenate([nb.positions, ob.circles[:, :2]]),
+                    np.concatenate([nb.radii, ob.circles[:, 2]]) + body.radius,
+                    np.repeat(self._disc_kinds, (nb.count, C)),
+                ))
+            elif nb.count:
                 parts.append(barriers.robot_discs(x, nb.positions, nb.radii + body.radius))
-            if ob.circles.shape[0]:
+            elif C:
                 parts.append(barriers.circle_obstacles(x, ob.circles, body.radius))
             if ob.polygons:
                 parts.append(barriers.polygon_obstacles(x, ob.polygons, body.radius))
@@ -198,11 +208,13 @@ class Controller:
     def _detect(self, obs: Observation, rows: BarrierRows, res: QpResult, Pe: FloatArray,
                 gamma_V: float, g: FloatArray, e: FloatArray) -> Detection:
         k = self.k
-        if rows.count == 0 or gamma_V <= 0.0 or float(np.linalg.norm(e)) <= (
-            self.config.detect_min_error
+        if rows.count == 0 or gamma_V <= 0.0 or float(e @ e) <= (
+            self.config.detect_min_error ** 2
         ):
-            return detect(Pe, np.zeros(k), np.zeros((0, k)), e)
+            return self._free(Pe)
         idx = lookahead_set(rows.h, self._rho[rows.kind], res.active)
+        if idx.shape[0] == 0:
+            return self._free(Pe)
         grad_H = rows.grad_h[idx, :k]
         if obs.u_bar is not None:
             f_gubar = (g @ np.asarray(obs.u_bar, dtype=float))[:k]
@@ -210,6 +222,11 @@ class Controller:
             f_gubar = np.zeros(k)
         q1, _ = stabilizing_terms(Pe, f_gubar, None, self.config.p, gamma_V)
         return detect(Pe, q1, grad_H, e)
+
+    def _free(self, Pe: FloatArray) -> Detection:
+        """Completely deadlock-free: ``|H_rho| = 0`` (Sec. IV-B, item 1)."""
+        return Detection(RiskLevel.COMPLETELY_FREE, math.inf, self._zero_k, Pe,
+                         self._empty_cone.A, self._empty_cone.boundary, self._empty_cone)
 
     def _shape_step(self, det: Detection, e: FloatArray, dt: float) -> None:
         """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted."""

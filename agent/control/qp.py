@@ -84,6 +84,7 @@ class ClfMcbfQp:
         self._solver: piqp.DenseSolver | None = None
         self._fixed = 1 + self._speed_G.shape[0]
         self._rows_used = 0
+        self._c_set = False
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -92,6 +93,7 @@ class ClfMcbfQp:
         cap = max(rows, 2 * self._capacity, 8)
         self._capacity = cap
         self._rows_used = 0
+        self._c_set = False
         self._G = np.zeros((self._fixed + cap, self.m + 1), order="F")
         self._h = np.ones(self._fixed + cap)
         self._G[1 : self._fixed] = self._speed_G
@@ -132,13 +134,20 @@ class ClfMcbfQp:
                 G[f + M : f + self._rows_used, :] = 0.0
                 h[f + M : f + self._rows_used] = 1.0
             self._rows_used = M
-            c = np.zeros(self.m + 1)
+            # one reduction: a NaN or inf anywhere makes the sum non-finite
+            check = float(np.sum(G[: f + M])) + float(np.sum(h[: f + M]))
             if u_bar is not None:
-                c[: self.m] = -u_bar
-            if not (np.isfinite(Lgh).all() and np.isfinite(rhs).all() and np.isfinite(c).all()
-                    and np.isfinite(LgV).all() and math.isfinite(LfV_plus_gamma)):
+                check += float(np.sum(u_bar))
+            if not math.isfinite(check):
                 return self._failed("non-finite constraint data", M, t0)
-            self._solver.update(c=c, G=G, h_u=h)
+            if u_bar is not None or self._c_set:
+                c = np.zeros(self.m + 1)
+                if u_bar is not None:
+                    c[: self.m] = -u_bar
+                self._solver.update(c=c, G=G, h_u=h)
+                self._c_set = u_bar is not None
+            else:
+                self._solver.update(G=G, h_u=h)
             status = self._solver.solve()
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
@@ -148,11 +157,10 @@ class ClfMcbfQp:
         res = self._solver.result
         z = np.asarray(res.x)
         y = np.asarray(res.z_u)
-        slack = h[f : f + M] - G[f : f + M] @ z
+        hr = h[f : f + M]
+        slack = hr - G[f : f + M] @ z
         lam = y[f : f + M]
-        active = (slack <= self.active_tol * np.maximum(1.0, np.abs(h[f : f + M]))) | (
-            lam > self.active_tol
-        )
+        active = (slack <= self.active_tol * np.maximum(1.0, np.abs(hr))) | (lam > self.active_tol)
         return QpResult(
             u=z[: self.m].copy(),
             delta=float(z[self.m]),
