@@ -1,0 +1,245 @@
+"""Real Zenoh sessions on loopback (scouting off), the shared flags, and clean shutdown."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from agent.errors import ConfigError
+from agent.runtime.shutdown import ShutdownSignal
+from agent.runtime.transport import LinkModel, LossyLink
+from agent.runtime.zenoh_config import (
+    ZenohSettings,
+    add_zenoh_args,
+    free_tcp_port,
+    loopback_endpoint,
+    open_router,
+    open_session,
+    settings_from_args,
+    zenoh_config_from_args,
+)
+from agent.runtime.zenoh_transport import ZenohTransport
+from agent.wire import keys
+from agent.wire.messages import MocapPose, decode
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 20.0,
+             poke: Callable[[], None] | None = None) -> bool:  # fmt: skip
+    """Poll ``condition`` (calling ``poke`` each round, e.g. to republish) until a deadline."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        if poke is not None:
+            poke()
+        time.sleep(0.02)
+    return True
+
+
+def setting(config: zenoh.Config, key: str) -> object:
+    return json.loads(config.get_json(key))
+
+
+@pytest.fixture
+def router_port() -> Iterator[int]:
+    port = free_tcp_port()
+    router = open_router(port)
+    try:
+        yield port
+    finally:
+        router.close()
+
+
+def client(port: int) -> ZenohTransport:
+    return ZenohTransport(open_session(ZenohSettings.client_of(loopback_endpoint(port)).to_config(),
+                                       timeout_s=20))  # fmt: skip
+
+
+def test_two_sessions_exchange_messages_through_a_router(router_port: int) -> None:
+    with client(router_port) as agent, client(router_port) as backend:
+        got: list[tuple[str, bytes]] = []
+        agent.subscribe(keys.mocap_key("t", 3), lambda k, p: got.append((k, p)))
+        pose = MocapPose(robot_id=3, stamp_ns=time.time_ns(), seq=1, x=1.0, y=2.0)
+        publish = lambda: backend.publish(keys.mocap_key("t", 3), pose.encode())  # noqa: E731
+        assert wait_for(lambda: bool(got), poke=publish)
+        key, payload = got[0]
+        assert key == "unjam/t/mocap/3" and decode(payload) == pose
+        backend.publish(keys.mocap_key("t", 4), pose.encode())  # not subscribed
+        assert all(k == "unjam/t/mocap/3" for k, _ in got)
+
+
+def test_two_peers_connect_directly_with_scouting_off() -> None:
+    port = free_tcp_port()
+    listener = ZenohSettings(mode="peer", listen=(loopback_endpoint(port),))
+    dialer = ZenohSettings(mode="peer", connect=(loopback_endpoint(port),))
+    assert setting(listener.to_config(), "scouting/multicast/enabled") is False
+    a, b = ZenohTransport.open(listener.to_config()), ZenohTransport.open(dialer.to_config())
+    with a, b:
+        got: list[bytes] = []
+        a.subscribe("unjam/t/**", lambda k, p: got.append(p))
+        assert wait_for(lambda: bool(got), poke=lambda: b.publish("unjam/t/cmd/1", b"hello"))
+
+
+def test_liveliness_token_disappears_when_its_session_closes(router_port: int) -> None:
+    with client(router_port) as watcher:
+        seen: list[tuple[str, bool]] = []
+        lock = threading.Lock()
+
+        def on_change(key: str, alive: bool) -> None:
+            with lock:
+                seen.append((key, alive))
+
+        watcher.subscribe_liveliness(keys.all_alive_expr("t"), on_change)
+        agent = client(router_port)
+        try:
+            agent.declare_liveliness(keys.alive_key("t", 5))
+            assert wait_for(lambda: ("unjam/t/alive/5", True) in seen)
+        finally:
+            agent.close()
+        assert wait_for(lambda: ("unjam/t/alive/5", False) in seen)
+        assert agent.session.is_closed()
+
+
+def test_close_undeclares_everything_and_is_idempotent(router_port: int) -> None:
+    t = client(router_port)
+    t.subscribe("unjam/t/**", lambda k, p: None)
+    t.subscribe_liveliness("unjam/t/alive/*", lambda k, a: None)
+    t.declare_liveliness("unjam/t/alive/1")
+    t.publish("unjam/t/cmd/1", b"x")
+    t.close()
+    t.close()
+    assert t.session.is_closed()
+    t.publish("unjam/t/cmd/1", b"after close")  # does nothing
+    with pytest.raises(RuntimeError, match="closed"):
+        t.subscribe("unjam/t/**", lambda k, p: None)
+
+
+def test_lossy_link_over_zenoh_delivers_late_on_its_own_thread(router_port: int) -> None:
+    with client(router_port) as sender:
+        link = LossyLink(client(router_port), LinkModel(delay_s=0.05, jitter_s=0.01, seed=2))
+        try:
+            got: list[str] = []
+            on_event = lambda k, p: got.append(threading.current_thread().name)  # noqa: E731
+            link.subscribe("unjam/t/event/*", on_event)
+            assert wait_for(lambda: bool(got), poke=lambda: sender.publish("unjam/t/event/1", b"e"))
+            assert set(got) == {"lossy-link"}
+        finally:
+            link.close()
+        assert link.inner.session.is_closed()  # type: ignore[attr-defined]
+
+
+SUBSCRIBER = textwrap.dedent(
+    """
+    import sys
+    from agent.runtime.shutdown import ShutdownSignal
+    from agent.runtime.zenoh_config import ZenohSettings, loopback_endpoint
+    from agent.runtime.zenoh_transport import ZenohTransport
+
+    settings = ZenohSettings(mode="peer", listen=(loopback_endpoint(int(sys.argv[1])),))
+    with ShutdownSignal() as stop, ZenohTransport.open(settings.to_config()) as transport:
+        transport.subscribe("unjam/**", lambda key, payload: None)
+        transport.subscribe_liveliness("unjam/*/alive/*", lambda key, alive: None)
+        transport.declare_liveliness("unjam/t/alive/0")
+        print("ready", flush=True)
+        stop.wait()
+    print("closed", flush=True)
+    """
+)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_subscribed_process_exits_within_2s_of_a_signal(sig: signal.Signals) -> None:
+    port = free_tcp_port()
+    with subprocess.Popen(
+        [sys.executable, "-c", SUBSCRIBER, str(port)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    ) as proc:
+        try:
+            assert proc.stdout is not None
+            assert proc.stdout.readline().strip() == "ready"
+            proc.send_signal(sig)
+            proc.wait(timeout=2.0)  # the hang this guards against never ends
+            assert proc.returncode == 0
+            assert proc.stdout.read().strip() == "closed"
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=30)
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_zenoh_args(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_standard_flags_build_the_config() -> None:
+    args = parse("--mode", "client", "--connect", "tcp/10.0.0.1:7447", "--connect",
+                 "tcp/10.0.0.2:7447", "--cfg", "transport/unicast/max_links:2")  # fmt: skip
+    config = zenoh_config_from_args(args)
+    assert setting(config, "mode") == "client"
+    assert setting(config, "connect/endpoints") == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
+    assert setting(config, "transport/unicast/max_links") == 2
+    assert setting(config, "scouting/multicast/enabled") is False
+    scouting = zenoh_config_from_args(parse("--scout"))
+    assert setting(scouting, "scouting/multicast/enabled") is True
+    settings = settings_from_args(args)
+    assert settings_from_args(parse(*settings.to_args())) == settings
+
+
+def test_bad_flags_name_the_flag(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="--connect"):
+        ZenohSettings(connect=("localhost:7447",))
+    with pytest.raises(ConfigError, match="--cfg"):
+        zenoh_config_from_args(parse("--cfg", "no-colon"))
+    with pytest.raises(ConfigError, match="--cfg bogus/key"):
+        ZenohSettings(cfg=(("bogus/key", "1"),)).to_config()
+    missing = str(tmp_path / "nope.json5")
+    with pytest.raises(ConfigError, match=r"nope\.json5: --config"):
+        ZenohSettings(config_file=missing).to_config()
+
+
+def test_config_file_is_applied_then_flags_win(tmp_path: Path) -> None:
+    path = tmp_path / "zenoh.json5"
+    path.write_text(json.dumps({"mode": "client", "connect": {"endpoints": ["tcp/1.2.3.4:7447"]}}))
+    config = zenoh_config_from_args(parse("--config", str(path), "--mode", "peer"))
+    assert setting(config, "mode") == "peer"
+    assert setting(config, "connect/endpoints") == ["tcp/1.2.3.4:7447"]
+
+
+def test_open_session_waits_for_a_router_that_starts_late() -> None:
+    port = free_tcp_port()
+    config = ZenohSettings.client_of(loopback_endpoint(port)).to_config()
+    with pytest.raises(zenoh.ZError):
+        open_session(config)
+    router = open_router(port)
+    try:
+        session = open_session(config, timeout_s=20)
+        session.close()
+    finally:
+        router.close()
+
+
+def test_shutdown_signal_sets_the_event_then_interrupts() -> None:
+    previous = signal.getsignal(signal.SIGTERM)
+    with ShutdownSignal() as stop:
+        assert not stop.requested
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.wait(20)
+        assert stop.received == signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGTERM)
+    assert signal.getsignal(signal.SIGTERM) == previous
