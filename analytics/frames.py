@@ -68,6 +68,9 @@ AT_GOAL = "at_goal"
 RADIUS = "radius"
 """Radius of the robot's disc (bounding disc for polygons) [m]."""
 
+OMEGA = "omega"
+"""Commanded turn rate [rad/s] (commands table)."""
+
 KIND = "kind"
 """Event kind (str), e.g. ``TASK_COMPLETED``."""
 VALUE = "value"
@@ -114,6 +117,16 @@ EVENT_COLUMNS: Mapping[str, str] = {
 }
 """Events table: column name -> dtype."""
 
+COMMAND_COLUMNS: Mapping[str, str] = {
+    TRIAL: "str",
+    T_S: "float64",
+    ROBOT: "int64",
+    VX: "float64",
+    VY: "float64",
+    OMEGA: "float64",
+}
+"""Commands table (the velocity each controller asked for): column name -> dtype."""
+
 STATE_SORT = (TRIAL, ROBOT, T_S)
 """Canonical row order of a states table."""
 
@@ -135,6 +148,11 @@ def empty_states() -> pd.DataFrame:
 def empty_events() -> pd.DataFrame:
     """An events table with no rows and every column."""
     return _empty(EVENT_COLUMNS)
+
+
+def empty_commands() -> pd.DataFrame:
+    """A commands table with no rows and every column."""
+    return _empty(COMMAND_COLUMNS)
 
 
 def _check(frame: pd.DataFrame, columns: Mapping[str, str], source: str) -> pd.DataFrame:
@@ -176,7 +194,30 @@ def validate_states(frame: pd.DataFrame, *, source: str = "states") -> pd.DataFr
     risk = out[RISK].to_numpy()
     if risk.size and (risk.min() < 0 or risk.max() > len(RISK_NAMES) - 1):
         raise LogError(path=source, problem="risk levels must lie in 0..3")
+    if _is_sorted(out):
+        return out.reset_index(drop=True)
     return out.sort_values(list(STATE_SORT), kind="stable").reset_index(drop=True)
+
+
+def _is_sorted(states: pd.DataFrame) -> bool:
+    """Whether rows are in ``STATE_SORT`` order (categorical trials by category order)."""
+    if len(states) < 2:
+        return True
+    trial = states[TRIAL]
+    if isinstance(trial.dtype, pd.CategoricalDtype):
+        keys = [trial.cat.codes.to_numpy()]
+    elif trial.is_monotonic_increasing:
+        keys = [pd.factorize(trial)[0]]
+    else:
+        return False
+    keys += [states[ROBOT].to_numpy(), states[T_S].to_numpy()]
+    ok = np.ones(len(states) - 1, dtype=bool)
+    decided = np.zeros(len(states) - 1, dtype=bool)
+    for key in keys:
+        step = np.diff(key)
+        ok &= decided | (step >= 0)
+        decided |= step > 0
+    return bool(ok.all())
 
 
 def validate_events(frame: pd.DataFrame, *, source: str = "events") -> pd.DataFrame:
@@ -283,15 +324,20 @@ class MapInfo:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class Runs:
-    """One group of trials as loaded: the tables, each trial's map, what the loader lost.
+    """One group of trials as loaded: states, events and commands tables, each trial's map,
+    and what the loader lost.
 
     ``maps`` maps a trial label to its workspace (trials without one are absent);
-    ``warnings`` are the loader's human-readable notes on what could not be read.
+    ``info`` a trial label to what its logs say about it (``scenario``, ``shaping``
+    ``"on"``/``"off"``, ``seed``, ``sources``); ``warnings`` the loader's notes, in words,
+    on what could not be read.
     """
 
     states: pd.DataFrame
     events: pd.DataFrame = field(default_factory=empty_events)
+    commands: pd.DataFrame = field(default_factory=empty_commands)
     maps: Mapping[str, MapInfo] = field(default_factory=dict)
+    info: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
 
     @property
@@ -306,3 +352,8 @@ class Runs:
         if trial is None and self.maps:
             return next(iter(self.maps.values()))
         return MapInfo.around(self.states)
+
+    def describe(self, key: str) -> str | None:
+        """The value of ``info[trial][key]`` if every trial has the same one, else None."""
+        values = {self.info.get(t, {}).get(key) for t in self.trials}
+        return values.pop() if len(values) == 1 else None

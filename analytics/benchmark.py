@@ -1,0 +1,179 @@
+"""``unjam bench analytics``: how long loading and every metric take against the MCAP floor.
+
+The benchmark writes a synthetic fleet log (``analytics.synthetic``; 20 robots, 1 hour,
+20 Hz by default: about 1.44 M ``RobotState`` messages) with the real
+``agent.wire.mcap_log.LogWriter``, caches it under the system temp directory (writing
+it takes a minute), then times
+
+* ``bare_read_s``: a loop over ``mcap.reader.make_reader(f).iter_messages()`` that
+  decodes nothing, the floor for the format in Python;
+* ``analytics_s``: ``load_logs`` plus ``analyse`` (every metric of the report), run in
+  a fresh child process whose peak resident memory (``ru_maxrss``) is ``peak_rss_mb``.
+
+``ratio = analytics_s / bare_read_s``; the target is at most 2, with peak RSS < 2 GB.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agent.wire.mcap_log import LAYOUT_VERSION
+from analytics import frames as f
+from analytics.export import write_states_log
+from analytics.synthetic import synthetic_run
+
+GENERATOR_VERSION = 2
+"""Bumped when the synthetic log changes, so cached logs are rewritten."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BenchResult:
+    """The numbers ``unjam bench analytics`` prints (and writes as JSON)."""
+
+    messages: int
+    state_messages: int
+    robots: int
+    minutes: float
+    rate_hz: float
+    file_mb: float
+    bare_read_s: float
+    analytics_s: float
+    load_s: float
+    metrics_s: float
+    ratio: float
+    peak_rss_mb: float
+    bare_msgs_per_s: float
+    log: str
+
+
+def write_synthetic_log(
+    path: str | Path, *, robots: int = 20, minutes: float = 60.0, rate_hz: float = 20.0,
+    seed: int = 0,
+) -> int:
+    """Write a synthetic run (``analytics.synthetic``) as an unjam MCAP log, with a
+    ``task_completed`` event per finished task; returns the messages written."""
+    states, world = synthetic_run(robots=robots, duration_s=60.0 * minutes, rate_hz=rate_hz,
+                                  seed=seed, trial=f"bench-{robots}x{minutes:g}min")  # fmt: skip
+    done = states[f.TASKS_DONE].to_numpy()
+    finished = np.r_[False, (np.diff(done) > 0) & (np.diff(states[f.ROBOT].to_numpy()) == 0)]
+    events = states.loc[finished, [f.TRIAL, f.T_S, f.ROBOT, f.TASKS_DONE]]
+    events = events.rename(columns={f.TASKS_DONE: f.VALUE}).assign(
+        **{f.KIND: f.TASK_COMPLETED, f.DETAIL: ""}
+    )
+    return write_states_log(path, states, events=events, map_info=world)
+
+
+def cached_log(*, robots: int, minutes: float, rate_hz: float, seed: int = 0,
+               cache_dir: str | Path | None = None) -> Path:  # fmt: skip
+    """The synthetic log for these sizes, written once into ``cache_dir`` (default: temp)."""
+    folder = Path(cache_dir or Path(tempfile.gettempdir()) / "unjam-bench")
+    folder.mkdir(parents=True, exist_ok=True)
+    name = (f"analytics-r{robots}-m{minutes:g}-hz{rate_hz:g}-s{seed}"
+            f"-l{LAYOUT_VERSION}-g{GENERATOR_VERSION}.mcap")  # fmt: skip
+    path = folder / name
+    if not path.exists():
+        partial = folder / f".{name}.{os.getpid()}.partial"
+        write_synthetic_log(partial, robots=robots, minutes=minutes, rate_hz=rate_hz, seed=seed)
+        partial.replace(path)
+    return path
+
+
+def bare_read(path: str | Path) -> tuple[int, float]:
+    """Messages in the file and seconds for a loop over the mcap reader decoding nothing."""
+    from mcap.reader import make_reader
+
+    start = time.perf_counter()
+    count = 0
+    with open(path, "rb") as stream:
+        for _ in make_reader(stream).iter_messages():
+            count += 1
+    return count, time.perf_counter() - start
+
+
+def timed_analytics(path: str | Path) -> dict[str, float]:
+    """Seconds to load ``path`` and to compute every metric, and this process's peak RSS."""
+    from analytics.analysis import analyse
+    from analytics.load import load_logs
+
+    start = time.perf_counter()
+    runs = load_logs([path])
+    loaded = time.perf_counter()
+    analysis = analyse(runs)
+    done = time.perf_counter()
+    rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {
+        "load_s": loaded - start,
+        "metrics_s": done - loaded,
+        "analytics_s": done - start,
+        "peak_rss_mb": rss_kb / 1024.0,
+        "state_messages": float(len(runs.states)),
+        "robots": float(analysis.summary["robots"]),
+    }
+
+
+def _child(path: str) -> None:
+    print(json.dumps(timed_analytics(path)))
+
+
+def run_benchmark(*, robots: int = 20, minutes: float = 60.0, rate_hz: float = 20.0,
+                  repeat: int = 1, cache_dir: str | Path | None = None) -> BenchResult:  # fmt: skip
+    """Generate (or reuse) the log, then time the bare read and the analytics (best of
+    ``repeat``); the analytics run in a child process so that its peak RSS is its own."""
+    path = cached_log(robots=robots, minutes=minutes, rate_hz=rate_hz, cache_dir=cache_dir)
+    bare = math.inf
+    child: dict[str, float] = {}
+    messages = 0
+    for _ in range(max(1, repeat)):
+        messages, seconds = bare_read(path)
+        bare = min(bare, seconds)
+        code = f"from analytics.benchmark import _child; _child({str(path)!r})"
+        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                             text=True)  # fmt: skip
+        result = json.loads(out.stdout.strip().splitlines()[-1])
+        if not child or result["analytics_s"] < child["analytics_s"]:
+            child = result
+    return BenchResult(
+        messages=messages,
+        state_messages=int(child["state_messages"]),
+        robots=robots,
+        minutes=minutes,
+        rate_hz=rate_hz,
+        file_mb=path.stat().st_size / 1e6,
+        bare_read_s=bare,
+        analytics_s=child["analytics_s"],
+        load_s=child["load_s"],
+        metrics_s=child["metrics_s"],
+        ratio=child["analytics_s"] / bare,
+        peak_rss_mb=child["peak_rss_mb"],
+        bare_msgs_per_s=messages / bare,
+        log=str(path),
+    )
+
+
+def as_json(result: BenchResult) -> str:
+    return json.dumps(asdict(result), indent=2)
+
+
+def as_text(result: BenchResult) -> str:
+    return "\n".join([
+        f"log: {result.log} ({result.file_mb:.1f} MB, {result.messages} messages, "
+        f"{result.state_messages} robot states; {result.robots} robots, "
+        f"{result.minutes:g} min at {result.rate_hz:g} Hz)",
+        f"bare mcap read:  {result.bare_read_s:7.2f} s  ({result.bare_msgs_per_s / 1e3:.0f} k "
+        "messages/s)",
+        f"load + metrics:  {result.analytics_s:7.2f} s  (load {result.load_s:.2f} s, metrics "
+        f"{result.metrics_s:.2f} s)",
+        f"ratio:           {result.ratio:7.2f}  (target <= 2)",
+        f"peak RSS:        {result.peak_rss_mb:7.0f} MB (target < 2048)",
+    ])  # fmt: skip

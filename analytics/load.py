@@ -1,0 +1,363 @@
+"""Read unjam MCAP logs (``agent.wire.mcap_log`` layout) into the tidy tables of ``frames``.
+
+``load_logs(paths)`` takes any mix of recorder logs, per-agent local logs and batch
+simulator logs, of one or several runs, and returns one ``Runs``:
+
+* every file is read with ``agent.wire.mcap_log.read_log``, which keeps what is intact
+  in a truncated or corrupt file; what was lost is given as one ``LogDamagedWarning``
+  per file and kept in ``Runs.warnings``. A file that is not MCAP raises ``LogError``.
+* a file belongs to the trial named by its ``/run`` message (``RunInfo.run_id``), else
+  by the ``run_id`` of its ``unjam.log`` metadata, else by its file name. Files of one
+  trial (a recorder log and the robots' local logs) are merged, and messages present
+  in several of them are kept once: ``RobotState`` by (robot, ``stamp_ns``, ``seq``),
+  events by (robot, ``stamp_ns``, kind, value).
+* ``RobotState`` payloads are decoded together (``LogContents.table``, one
+  ``np.frombuffer`` per file), never one Python object per message.
+* time ``t_s`` is the message's ``stamp_ns`` (fleet clock) in seconds from the run's
+  start: the ``RunInfo`` stamp if it lies at most ``RUN_START_SLACK_S`` before the first
+  state, else the first state of the trial.
+* the map is the ``unjam.scene`` metadata (``LogScene``), as a ``MapInfo``.
+
+The CLF shape of a state has scales ``s = (s_1, s_2)`` (eq. 30; wire fields ``s0, s1``);
+they become ``shape_s1`` and ``shape_s2``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from agent.control.types import Obstacles, Polygon
+from agent.errors import LogError
+from agent.wire.mcap_log import LogContents, LogDamagedWarning, read_log
+from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand, robot_state_columns
+from agent.wire.scene import LogScene
+from analytics.frames import (
+    AT_GOAL,
+    CYCLE_TIME_US,
+    DETAIL,
+    EVENT_COLUMNS,
+    GOAL_ERROR,
+    HEADING,
+    KIND,
+    OMEGA,
+    RADIUS,
+    RISK,
+    ROBOT,
+    SHAPE_S1,
+    SHAPE_S2,
+    SHAPE_THETA,
+    SOLVE_TIME_US,
+    STATE_COLUMNS,
+    T_S,
+    TASKS_DONE,
+    TRIAL,
+    VALUE,
+    VX,
+    VY,
+    D,
+    MapInfo,
+    Runs,
+    Station,
+    X,
+    Y,
+    empty_events,
+    validate_events,
+    validate_states,
+)
+from analytics.timebase import sample_period
+
+RUN_START_SLACK_S = 60.0
+"""A ``RunInfo`` stamp this much before the first state still counts as the run's start."""
+
+STAMP_NS = "stamp_ns"
+"""Extra states/commands column: the message's fleet-clock stamp [ns]."""
+SEQ = "seq"
+"""Extra states column: the robot's cycle counter."""
+OTHER = "other"
+"""Extra events column: the other robot involved (-1 for none)."""
+
+_WIRE_TO_STATES = {
+    "robot_id": ROBOT, "x": X, "y": Y, "heading": HEADING, "vx": VX, "vy": VY,
+    "goal_error": GOAL_ERROR, "risk": RISK, "D": D, "theta": SHAPE_THETA,
+    "s0": SHAPE_S1, "s1": SHAPE_S2, "solve_time_us": SOLVE_TIME_US,
+    "cycle_time_us": CYCLE_TIME_US, "tasks_done": TASKS_DONE, "at_goal": AT_GOAL,
+    "radius": RADIUS, "omega": OMEGA, "qp_success": "qp_success",
+    "n_constraints": "n_constraints", "seq": SEQ, "stamp_ns": STAMP_NS,
+}  # fmt: skip
+"""``robot_state_columns`` key -> states column (extra columns after ``STATE_COLUMNS``)."""
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class LogFile:
+    """What one file holds, before trials are merged.
+
+    ``trial`` its run label; ``source`` the writer (``recorder``, ``agent``, ``batch``
+    or ``unknown``); ``states`` wire columns of its ``RobotState`` messages (plus
+    ``stamp_ns``); ``run_start_ns`` the ``RunInfo`` stamp, if any; ``problems`` what
+    the reader lost.
+    """
+
+    path: str
+    trial: str
+    source: str
+    states: dict[str, NDArray[np.generic]]
+    commands: dict[str, NDArray[np.generic]]
+    events: pd.DataFrame
+    scene: LogScene | None
+    run_start_ns: int | None
+    info: dict[str, str]
+    problems: tuple[str, ...]
+    rejected: int
+    complete: bool
+
+    @property
+    def state_count(self) -> int:
+        return int(self.states[STAMP_NS].size)
+
+
+def _trial_of(contents: LogContents, path: str) -> tuple[str, int | None, dict[str, str]]:
+    """Trial label, ``RunInfo`` stamp [ns] and description of the run a file belongs to."""
+    run = contents.run_info()
+    if run is not None:
+        info = {"scenario": run.scenario, "shaping": "on" if run.shaping else "off",
+                "seed": str(run.seed), "robots": str(run.n_robots)}  # fmt: skip
+        return run.run_id, run.stamp_ns, info
+    label = contents.source.get("run_id")
+    return (label or Path(path).stem), None, {}
+
+
+def _events_of(contents: LogContents, trial: str) -> pd.DataFrame:
+    decoded = contents.events()
+    if not decoded:
+        return empty_events()
+    return pd.DataFrame(
+        {
+            TRIAL: trial,
+            STAMP_NS: np.array([e.stamp_ns for _, e in decoded], dtype=np.int64),
+            ROBOT: np.array([-1 if e.robot_id == NO_ROBOT else e.robot_id for _, e in decoded],
+                            dtype=np.int64),
+            KIND: [e.kind.name.lower() for _, e in decoded],
+            VALUE: np.array([e.value for _, e in decoded], dtype=np.float64),
+            DETAIL: [e.detail for _, e in decoded],
+            OTHER: np.array([-1 if e.other is None else e.other for _, e in decoded],
+                            dtype=np.int64),
+        }
+    )
+
+
+def read_file(path: str | Path) -> LogFile:
+    """One log file's contents as columns; ``LogError`` if it is not an MCAP log."""
+    name = str(path)
+    contents = read_log(name, warn=False)
+    trial, run_start, info = _trial_of(contents, name)
+    table = contents.table(RobotState)
+    columns = robot_state_columns(table.rows)
+    states: dict[str, NDArray[np.generic]] = {"stamp_ns": table.publish_time_ns}
+    states |= {key: value for key, value in columns.items() if key != "stamp_ns"}
+    cmd = contents.table(VelocityCommand)
+    commands: dict[str, NDArray[np.generic]] = {
+        ROBOT: cmd.rows["robot_id"].astype(np.int64), STAMP_NS: cmd.publish_time_ns,
+        VX: cmd.rows["vx"].copy(), VY: cmd.rows["vy"].copy(), OMEGA: cmd.rows["omega"].copy(),
+    }  # fmt: skip
+    return LogFile(
+        path=name,
+        trial=trial,
+        source=contents.source.get("source", "unknown"),
+        states=states,
+        commands=commands,
+        events=_events_of(contents, trial),
+        scene=contents.scene,
+        run_start_ns=run_start,
+        info=info,
+        problems=contents.problems,
+        rejected=table.rejected + cmd.rejected,
+        complete=contents.complete,
+    )
+
+
+def map_info(scene: LogScene, states: pd.DataFrame | None = None) -> MapInfo:
+    """The ``MapInfo`` of a log's scene (bounds from the data if the scene has none)."""
+    obstacles = Obstacles(
+        circles=np.array(scene.circles, dtype=np.float64).reshape(-1, 3),
+        polygons=tuple(Polygon(vertices=np.array(p, dtype=np.float64)) for p in scene.polygons),
+    )
+    stations = tuple(Station(name=s.name, x=s.x, y=s.y, radius=s.radius) for s in scene.stations)
+    if scene.bounds is not None:
+        xmin, ymin, xmax, ymax = scene.bounds
+        bounds = (xmin, xmax, ymin, ymax)
+    else:
+        xs = [c[0] - c[2] for c in scene.circles] + [c[0] + c[2] for c in scene.circles]
+        ys = [c[1] - c[2] for c in scene.circles] + [c[1] + c[2] for c in scene.circles]
+        for poly in scene.polygons:
+            xs += [p[0] for p in poly]
+            ys += [p[1] for p in poly]
+        for s in scene.stations:
+            xs += [s.x - s.radius, s.x + s.radius]
+            ys += [s.y - s.radius, s.y + s.radius]
+        if states is not None and len(states):
+            around = MapInfo.around(states).bounds
+            xs += [around[0], around[1]]
+            ys += [around[2], around[3]]
+        if not xs:
+            return MapInfo(bounds=(0.0, 1.0, 0.0, 1.0), obstacles=obstacles, stations=stations)
+        pad = 0.25
+        bounds = (min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad)
+    return MapInfo(bounds=bounds, obstacles=obstacles, stations=stations)
+
+
+def _concat(parts: Sequence[dict[str, NDArray[np.generic]]]) -> dict[str, NDArray[np.generic]]:
+    keys = parts[0].keys()
+    return {k: np.concatenate([p[k] for p in parts]) for k in keys}
+
+
+def _unique_rows(*keys: NDArray[np.generic]) -> NDArray[np.int64]:
+    """Indices of the first occurrence of each distinct key tuple, in input order."""
+    order = np.lexsort(keys[::-1])
+    sorted_keys = [k[order] for k in keys]
+    first = np.ones(order.size, dtype=bool)
+    if order.size > 1:
+        same = np.ones(order.size - 1, dtype=bool)
+        for k in sorted_keys:
+            same &= k[1:] == k[:-1]
+        first[1:] = ~same
+    return np.sort(order[first])
+
+
+def _trial_start(files: Sequence[LogFile], stamps: NDArray[np.int64]) -> int:
+    first = int(stamps.min()) if stamps.size else 0
+    starts = [f.run_start_ns for f in files if f.run_start_ns is not None]
+    if starts:
+        run = min(starts)
+        if 0 <= first - run <= RUN_START_SLACK_S * 1e9 or not stamps.size:
+            return run
+    return first
+
+
+def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd.DataFrame,
+                                                                 pd.DataFrame, int]:  # fmt: skip
+    """States, commands and events of one trial's files, merged, deduplicated, sorted."""
+    states = _concat([f.states for f in files])
+    commands = _concat([f.commands for f in files])
+    dropped = 0
+    if len(files) > 1:
+        keep = _unique_rows(states["robot_id"], states[STAMP_NS], states["seq"])
+        dropped = states[STAMP_NS].size - keep.size
+        states = {k: v[keep] for k, v in states.items()}
+        keep = _unique_rows(commands[ROBOT], commands[STAMP_NS])
+        commands = {k: v[keep] for k, v in commands.items()}
+    stamps = np.asarray(states[STAMP_NS], dtype=np.int64)
+    t0 = _trial_start(files, stamps)
+    order = np.lexsort((stamps, states["robot_id"]))
+    data: dict[str, object] = {TRIAL: pd.Categorical.from_codes(np.zeros(order.size, np.int32),
+                                                                pd.Index([trial]))}  # fmt: skip
+    data[T_S] = (stamps[order] - t0) * 1e-9
+    for wire, column in _WIRE_TO_STATES.items():
+        data[column] = states[wire][order]
+    frame = pd.DataFrame(data)
+    frame = frame[[*STATE_COLUMNS, *[c for c in frame.columns if c not in STATE_COLUMNS]]]
+
+    cmd_order = np.lexsort((commands[STAMP_NS], commands[ROBOT]))
+    cmd = pd.DataFrame({k: v[cmd_order] for k, v in commands.items()})
+    cmd.insert(0, TRIAL, trial)
+    cmd.insert(1, T_S, (cmd[STAMP_NS].to_numpy(np.int64) - t0) * 1e-9)
+
+    events = pd.concat([f.events for f in files if not f.events.empty] or [empty_events()],
+                       ignore_index=True)
+    if not events.empty:
+        events = events.drop_duplicates([ROBOT, STAMP_NS, KIND, VALUE])
+        events[T_S] = (events[STAMP_NS].to_numpy(np.int64) - t0) * 1e-9
+        events = events[[*EVENT_COLUMNS, *[c for c in events.columns if c not in EVENT_COLUMNS]]]
+    return frame, cmd, events, dropped
+
+
+def _largest_gap(states: pd.DataFrame) -> tuple[float, float] | None:
+    """The longest stretch [s] without any robot state, if over 10 sample periods."""
+    t = np.unique(states[T_S].to_numpy(np.float64))
+    if t.size < 3:
+        return None
+    step = np.diff(t)
+    k = int(np.argmax(step))
+    return (float(t[k]), float(t[k + 1])) if step[k] > 10 * sample_period(states) else None
+
+
+def _describe(file: LogFile, frame: pd.DataFrame | None) -> str:
+    lost = "; ".join(file.problems)
+    if file.rejected:
+        lost += f"; {file.rejected} payloads did not decode and were dropped"
+    if file.state_count and frame is not None and len(frame):
+        kept = (f"kept {file.state_count} robot states of trial {file.trial!r} up to "
+                f"t = {frame[T_S].max():.1f} s")  # fmt: skip
+        gap = _largest_gap(frame)
+        if gap is not None:
+            kept += f", with no states from t = {gap[0]:.1f} s to {gap[1]:.1f} s"
+    else:
+        kept = "kept no robot states"
+    return f"{file.path}: {lost.strip('; ')}; {kept}"
+
+
+def load_logs(paths: Iterable[str | Path], *, warn: bool = True) -> Runs:
+    """Every trial in ``paths`` as one ``Runs`` (see the module docstring).
+
+    Raises ``LogError`` if a file is not MCAP or no file holds any robot state; damaged
+    files give what is intact, one ``LogDamagedWarning`` each (unless ``warn=False``)
+    and a line in ``Runs.warnings``.
+    """
+    files = [read_file(p) for p in paths]
+    if not files:
+        raise LogError(path="", problem="no log files given")
+    by_trial: dict[str, list[LogFile]] = {}
+    for f in files:
+        by_trial.setdefault(f.trial, []).append(f)
+    state_frames, command_frames, event_frames = [], [], []
+    maps: dict[str, MapInfo] = {}
+    info: dict[str, dict[str, str]] = {}
+    notes: list[str] = []
+    for trial, group in by_trial.items():
+        with_states = [f for f in group if f.state_count]
+        info[trial] = {k: v for f in group for k, v in f.info.items()}
+        info[trial]["sources"] = ", ".join(sorted({f.source for f in group}))
+        frame = None
+        if with_states:
+            frame, commands, events, _ = _merge_trial(trial, with_states)
+            state_frames.append(frame)
+            command_frames.append(commands)
+            event_frames.append(events)
+            scene = next((f.scene for f in group if f.scene is not None), None)
+            if scene is not None:
+                maps[trial] = map_info(scene, frame)
+        for f in group:
+            if f.problems or f.rejected:
+                notes.append(_describe(f, frame))
+                if warn:
+                    warnings.warn(LogDamagedWarning(notes[-1]), stacklevel=2)
+            elif not f.state_count:
+                notes.append(f"{f.path}: no robot states")
+    if not state_frames:
+        raise LogError(path=", ".join(f.path for f in files), problem="no robot states in any log")
+    trials = [t for t, group in by_trial.items() if any(f.state_count for f in group)]
+    states = _stack_states(state_frames, trials)
+    events = pd.concat(event_frames, ignore_index=True) if event_frames else empty_events()
+    return Runs(
+        states=validate_states(states, source="logs"),
+        events=validate_events(events, source="logs") if len(events) else empty_events(),
+        commands=pd.concat(command_frames, ignore_index=True),
+        maps=maps,
+        info=info,
+        warnings=tuple(notes),
+    )
+
+
+def _stack_states(frames: Sequence[pd.DataFrame], trials: Sequence[str]) -> pd.DataFrame:
+    """Trial frames one after the other, ``trial`` a categorical in that order."""
+    if len(frames) == 1:
+        return frames[0]
+    codes = np.concatenate([np.full(len(f), k, dtype=np.int32) for k, f in enumerate(frames)])
+    stacked = pd.concat([f.drop(columns=[TRIAL]) for f in frames], ignore_index=True)
+    stacked.insert(0, TRIAL, pd.Series(pd.Categorical.from_codes(codes, pd.Index(list(trials)))))
+    return stacked

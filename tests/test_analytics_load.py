@@ -1,0 +1,149 @@
+"""Loading unjam MCAP logs: round trip, merged per-agent logs, damaged and foreign files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from agent.errors import LogError
+from agent.wire.mcap_log import LogDamagedWarning, LogWriter
+from agent.wire.messages import RunInfo
+from analytics.analysis import analyse
+from analytics.export import write_states_log
+from analytics.frames import STATE_COLUMNS
+from analytics.load import load_logs
+from analytics.navigation import task_counts
+from analytics.synthetic import factory_map, synthetic_run
+
+
+@pytest.fixture(scope="module")
+def run() -> pd.DataFrame:
+    states, _ = synthetic_run(robots=3, duration_s=30.0, rate_hz=10.0, seed=4, trial="r1")
+    return states
+
+
+def _events(states: pd.DataFrame) -> pd.DataFrame:
+    done = states["tasks_done"].to_numpy()
+    new = np.r_[False, (np.diff(done) > 0) & (np.diff(states["robot"].to_numpy()) == 0)]
+    rows = states.loc[new, ["trial", "t_s", "robot", "tasks_done"]]
+    return rows.rename(columns={"tasks_done": "value"}).assign(kind="task_completed", detail="")
+
+
+def test_round_trip_keeps_every_column(tmp_path: Path, run: pd.DataFrame) -> None:
+    path = tmp_path / "r1.mcap"
+    world = factory_map()
+    write_states_log(path, run, events=_events(run), map_info=world, shaping=False)
+    loaded = load_logs([path])
+    assert loaded.trials == ("r1",)
+    assert loaded.warnings == ()
+    for column, dtype in STATE_COLUMNS.items():
+        got, want = loaded.states[column], run[column]
+        if dtype == "str":
+            assert got.astype(str).tolist() == want.astype(str).tolist()
+        elif column in ("solve_time_us", "cycle_time_us"):
+            np.testing.assert_array_equal(got.to_numpy(), np.floor(want.to_numpy()))
+        elif column == "t_s":
+            np.testing.assert_allclose(got.to_numpy(), want.to_numpy(), atol=1e-9)
+        else:
+            np.testing.assert_array_equal(got.to_numpy(), want.to_numpy(), err_msg=column)
+    assert loaded.info["r1"]["shaping"] == "off"
+    assert loaded.describe("shaping") == "off"
+    world_back = loaded.maps["r1"]
+    assert world_back.bounds == world.bounds
+    np.testing.assert_allclose(world_back.obstacles.circles, world.obstacles.circles)
+    assert [s.name for s in world_back.stations] == ["A", "B", "C", "D"]
+    # Tasks come from the task_completed events and agree with the counter.
+    assert (loaded.events["kind"] == "task_completed").sum() == len(_events(run))
+    from_events = task_counts(loaded.states, loaded.events).groupby("robot")["tasks"].max()
+    from_counter = task_counts(run).groupby("robot")["tasks"].max()
+    assert from_events.tolist() == from_counter.tolist()
+
+
+def test_recorder_and_agent_logs_of_one_run_merge_without_duplicates(
+    tmp_path: Path, run: pd.DataFrame
+) -> None:
+    # The recorder missed the middle ten seconds; each robot's local log has its own states.
+    run = run.assign(seq=run.groupby("robot").cumcount())
+    gap = (run["t_s"] >= 10.0) & (run["t_s"] < 20.0)
+    write_states_log(tmp_path / "recorder.mcap", run.loc[~gap], source="recorder")
+    for robot in range(3):
+        mine = run.loc[run["robot"] == robot]
+        write_states_log(tmp_path / f"agent{robot}.mcap", mine, source="agent", robot_id=robot,
+                         run_id="r1")
+    loaded = load_logs(sorted(tmp_path.glob("*.mcap")))
+    assert loaded.trials == ("r1",)
+    assert len(loaded.states) == len(run)
+    assert not loaded.states.duplicated(["robot", "t_s"]).any()
+    np.testing.assert_allclose(loaded.states["x"], run["x"])
+    assert loaded.info["r1"]["sources"] == "agent, recorder"
+
+
+def test_several_trials_load_side_by_side(tmp_path: Path) -> None:
+    for k in range(3):
+        states, world = synthetic_run(robots=2, duration_s=20.0, rate_hz=5.0, seed=k,
+                                      trial=f"trial-{k}")
+        write_states_log(tmp_path / f"t{k}.mcap", states, map_info=world, scene_hz=0)
+    loaded = load_logs([tmp_path / f"t{k}.mcap" for k in range(3)])
+    assert loaded.trials == ("trial-0", "trial-1", "trial-2")
+    assert len(loaded.states) == 3 * 2 * 100
+    assert set(loaded.maps) == {"trial-0", "trial-1", "trial-2"}
+    analysis = analyse(loaded)
+    assert analysis.summary["trials"] == 3
+    assert analysis.congestion["trials"].tolist() == [3]
+
+
+def _long_log(tmp_path: Path) -> tuple[Path, int]:
+    states, world = synthetic_run(robots=4, duration_s=120.0, rate_hz=20.0, seed=2, trial="long")
+    path = tmp_path / "long.mcap"
+    write_states_log(path, states, map_info=world, scene_hz=0)
+    return path, len(states)
+
+
+def test_truncated_log_keeps_what_is_intact_and_warns(tmp_path: Path) -> None:
+    path, total = _long_log(tmp_path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    with pytest.warns(LogDamagedWarning, match=r"truncated.*kept \d+ robot states"):
+        loaded = load_logs([cut])
+    assert 0.4 * total < len(loaded.states) < 0.7 * total
+    assert loaded.warnings and "cut.mcap" in loaded.warnings[0]
+    assert loaded.states["t_s"].max() < 0.7 * 120.0
+
+
+def test_corrupt_chunk_is_skipped_with_a_warning(tmp_path: Path) -> None:
+    path, total = _long_log(tmp_path)
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.warns(LogDamagedWarning, match="bad.mcap"):
+        loaded = load_logs([bad])
+    assert 0.8 * total < len(loaded.states) < total
+    assert loaded.warnings
+
+
+def test_foreign_and_empty_files_are_log_errors(tmp_path: Path) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log\n")
+    with pytest.raises(LogError, match="not an MCAP"):
+        load_logs([text])
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LogError):
+        load_logs([empty])
+    with pytest.raises(LogError):
+        load_logs([])
+
+
+def test_log_without_robot_states_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "quiet.mcap"
+    run = RunInfo(stamp_ns=0, run_id="quiet", scenario="none", n_robots=0, shaping=True)
+    with LogWriter(path, source="recorder", run=run, scene_hz=0):
+        pass
+    with pytest.raises(LogError, match="no robot states"):
+        load_logs([path])
