@@ -1,14 +1,242 @@
-"""Subcommands of this package for the ``unjam`` console script."""
+"""The fleet runtime's subcommands: ``agent``, ``sim-backend``, ``record``, ``router``, ``run``
+and ``bench fleet``.
+
+Each handler is a thin parser over a typed function of this package. Every command
+takes the standard Zenoh connection flags (:func:`add_zenoh_args`).
+
+``python -m agent.runtime.cli COMMAND ...`` runs these commands without loading the
+rest of ``unjam`` (no pandas or matplotlib): the orchestrator starts its child
+processes that way, so that each agent costs as little memory and start-up time as
+possible.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-SubParsers = "argparse._SubParsersAction[argparse.ArgumentParser]"
+from agent.errors import UnjamError
+from agent.wire import keys
+
+from .zenoh_config import add_zenoh_args, settings_from_args
+
+DEFAULT_SCENARIO = "swap3"
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 1)")
+    return value
+
+
+def _on_off(text: str) -> bool:
+    if text not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not on or off")
+    return text == "on"
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fleet", default=keys.DEFAULT_FLEET,
+                        help="fleet name, the key chunk every topic lives under")
+    parser.add_argument("--log-level", default="WARNING",
+                        choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
+    add_zenoh_args(parser)
+
+
+def _setup_logging(args: argparse.Namespace) -> None:
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")  # fmt: skip
 
 
 def register(commands: Any, bench: Any) -> None:
     """Add this package's subcommands to ``commands`` and benchmarks to ``bench``."""
-    del commands, bench
-    _ = argparse
+    agent = commands.add_parser("agent", help="one robot's control loop as a fleet process")
+    agent.add_argument("--id", type=int, required=True, dest="robot_id", help="robot id")
+    agent.add_argument("--scenario", required=True, help="shipped name or TOML path")
+    agent.add_argument("--rate", type=_positive, default=20.0, help="control rate [Hz]")
+    agent.add_argument("--shaping", type=_on_off, default=None, metavar="on|off",
+                       help="CLF shaping module (default: the scenario's)")
+    agent.add_argument("--comm-radius", type=_positive, default=3.0,
+                       help="range of the emulated radio [m]")
+    agent.add_argument("--stale-after", type=_positive, default=0.5,
+                       help="age [s] after which a neighbour counts as a stationary obstacle")
+    agent.add_argument("--loss", type=_fraction, default=0.0,
+                       help="share of received messages dropped (seeded)")
+    agent.add_argument("--delay-ms", type=float, default=0.0, help="extra receive latency [ms]")
+    agent.add_argument("--jitter-ms", type=float, default=0.0, help="latency spread [ms]")
+    agent.add_argument("--seed", type=int, default=0, help="seed of the link emulation")
+    agent.add_argument("--log", default=None, metavar="FILE.mcap",
+                       help="also write this agent's own MCAP log")
+    _common(agent)
+    agent.set_defaults(func=_agent)
+
+    backend = commands.add_parser("sim-backend",
+                                  help="simulated wheels and motion capture for a fleet")
+    backend.add_argument("--scenario", required=True, help="shipped name or TOML path")
+    backend.add_argument("--physics-hz", type=_positive, default=100.0)
+    backend.add_argument("--mocap-hz", type=_positive, default=50.0)
+    backend.add_argument("--watchdog", type=_positive, default=0.3,
+                         help="command age [s] after which a robot is stopped")
+    _common(backend)
+    backend.set_defaults(func=_backend)
+
+    record = commands.add_parser("record", help="write everything the fleet publishes to MCAP")
+    record.add_argument("--out", required=True, type=Path, help="MCAP file to write")
+    record.add_argument("--scenario", default=None, help="store this scenario's map in the log")
+    _common(record)
+    record.set_defaults(func=_record)
+
+    router = commands.add_parser("router", help="run a Zenoh router (no separate binary)")
+    router.add_argument("--port", type=int, default=7447,
+                        help="loopback port to listen on when no --listen is given")
+    _common(router)
+    router.set_defaults(func=_router)
+
+    run = commands.add_parser(
+        "run", help="run a scenario as a fleet of processes over Zenoh on this machine",
+        description="Start an embedded Zenoh router on loopback, the sim backend, the "
+        "recorder and one agent process per robot; stop when every robot is at its goal "
+        "or the duration ends; print the run's metrics.",
+    )
+    run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                     help=f"shipped name or TOML path (default: {DEFAULT_SCENARIO})")
+    run.add_argument("--robots", type=int, default=None,
+                     help="run only the first N robots of the scenario")
+    run.add_argument("--shaping", type=_on_off, default=True, metavar="on|off",
+                     help="CLF shaping module (default: on)")
+    run.add_argument("--duration", type=_positive, default=None,
+                     help="give up after this many seconds (default: the scenario's steps*dt)")
+    run.add_argument("--out", type=Path, default=Path("runs"), help="directory for the logs")
+    run.add_argument("--rate", type=_positive, default=20.0, help="agents' control rate [Hz]")
+    run.add_argument("--loss", type=_fraction, default=0.0,
+                     help="emulated share of messages each agent loses")
+    run.add_argument("--delay-ms", type=float, default=0.0, help="emulated latency [ms]")
+    run.add_argument("--agent-logs", action="store_true", help="agents write their own MCAP")
+    run.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    run.add_argument("--quiet", action="store_true", help="no live progress line")
+    run.add_argument("--log-level", default="WARNING",
+                     choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
+    run.set_defaults(func=_run)
+
+    fleet = bench.add_parser("fleet", help="N agent processes on this machine: rate, ages, CPU")
+    fleet.add_argument("--agents", type=int, nargs="+", default=[10],
+                       help="fleet sizes to measure (each one a separate run)")
+    fleet.add_argument("--duration", type=_positive, default=20.0, help="measured seconds")
+    fleet.add_argument("--rate", type=_positive, default=20.0)
+    fleet.add_argument("--json", action="store_true")
+    fleet.set_defaults(func=_bench_fleet)
+
+
+def _agent(args: argparse.Namespace) -> int:
+    from sim_backend.scenario import load_scenario
+
+    from .agent_process import AgentOptions, run_agent
+    from .transport import LinkModel
+
+    _setup_logging(args)
+    scenario = load_scenario(args.scenario)
+    options = AgentOptions(robot_id=args.robot_id, fleet=args.fleet, rate_hz=args.rate,
+                           comm_radius=args.comm_radius, stale_after_s=args.stale_after,
+                           shaping=args.shaping)  # fmt: skip
+    link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
+                     seed=args.seed)  # fmt: skip
+    return run_agent(scenario, options, settings_from_args(args),
+                     link=None if link.is_perfect else link, log_path=args.log)  # fmt: skip
+
+
+def _backend(args: argparse.Namespace) -> int:
+    from sim_backend.scenario import load_scenario
+
+    from .backend_process import BackendOptions, run_backend
+
+    _setup_logging(args)
+    options = BackendOptions(fleet=args.fleet, physics_hz=args.physics_hz,
+                             mocap_hz=args.mocap_hz, watchdog_s=args.watchdog)  # fmt: skip
+    return run_backend(load_scenario(args.scenario), options, settings_from_args(args))
+
+
+def _record(args: argparse.Namespace) -> int:
+    from .recorder import run_recorder
+
+    _setup_logging(args)
+    scene = None
+    if args.scenario is not None:
+        from sim_backend.scenario import load_scenario
+
+        from .process_support import scene_of
+
+        scene = scene_of(load_scenario(args.scenario))
+    return run_recorder(args.out, settings_from_args(args), fleet=args.fleet, scene=scene)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from .router import router_settings_of, run_router
+
+    _setup_logging(args)
+    return run_router(router_settings_of(settings_from_args(args), args.port))
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .orchestrator import RunOptions, format_summary, run_fleet
+
+    _setup_logging(args)
+    options = RunOptions(scenario=args.scenario, robots=args.robots, shaping=args.shaping,
+                         duration_s=args.duration, out_dir=args.out, rate_hz=args.rate,
+                         loss=args.loss, delay_s=args.delay_ms / 1e3,
+                         agent_logs=args.agent_logs, progress=not args.quiet)  # fmt: skip
+    result = run_fleet(options)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    else:
+        print(format_summary(result))
+    return 0 if result.clean else 1
+
+
+def _bench_fleet(args: argparse.Namespace) -> int:
+    from .fleet_bench import bench_fleet
+
+    _setup_logging(argparse.Namespace(log_level="WARNING"))
+    results = [bench_fleet(n, duration_s=args.duration, rate_hz=args.rate).to_json()
+               for n in args.agents]  # fmt: skip
+    if args.json:
+        print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+    else:
+        for r in results:
+            print(" ".join(f"{k}={v}" for k, v in r.items()))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m agent.runtime.cli``: only this package's commands (a light start-up)."""
+    parser = argparse.ArgumentParser(prog="unjam", description="unjam fleet runtime")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    bench = commands.add_parser("bench").add_subparsers(dest="bench", required=True)
+    register(commands, bench)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UnjamError as exc:
+        parser.exit(2, f"unjam: error: {exc}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,497 @@
+"""One robot as its own process: ``unjam agent --id N --scenario FILE [zenoh flags]``.
+
+The control loop runs on its own clock (default 20 Hz), asynchronously from every other
+process. Each cycle (Fig. 6 of the paper, one robot):
+
+1. take the latest own pose (``MocapPose`` from motion capture or the sim backend) and
+   the latest state of every neighbour heard from;
+2. evaluate the task (``e = p - p_goal``, eq. 45) and build the observation: live
+   neighbours within sensing range as robots, stale or lost ones as stationary disc
+   obstacles at their last known position, the scenario's obstacles and bounds;
+3. run the deadlock-aware controller (CLF-MCBF-QP, eq. 6, with Algorithm 1);
+4. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
+   ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics), plus events.
+
+Network callbacks only store the latest value; the loop never waits on the network
+(puts drop rather than block). Neighbour states arrive over a range-limited radio: the
+agent subscribes to the state keys of the spatial cells that intersect its
+communication disc (re-subscribing as it moves), drops states from beyond the exact
+communication radius, and may pass everything through a seeded :class:`LossyLink`.
+A neighbour whose latest state is older than ``stale_after_s``, or whose liveliness
+token went away, is kept as a stationary obstacle at its last known position.
+Malformed bytes are counted and logged, never raised.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.control.controller import Controller
+from agent.control.types import (
+    ControlOutput,
+    Neighbours,
+    Observation,
+    Obstacles,
+    RiskLevel,
+)
+from agent.errors import ConfigError, WireError
+from agent.tasks import Task
+from agent.wire import keys
+from agent.wire.mcap_log import LogWriter
+from agent.wire.messages import (
+    Event,
+    EventKind,
+    Message,
+    Metrics,
+    MocapPose,
+    RobotState,
+    VelocityCommand,
+)
+from sim_backend.scenario import Scenario
+
+from .process_support import (
+    MalformedCounter,
+    cpu_seconds,
+    decode_counted,
+    percentile,
+    rss_mb,
+    scene_of,
+    serve,
+)
+from .transport import Handle, LinkModel, LossyLink, Transport
+from .zenoh_config import ZenohSettings
+
+log = logging.getLogger(__name__)
+
+Clock = Callable[[], int]
+"""Fleet clock [ns] (``time.time_ns`` in distributed runs: stamps are compared across
+processes on one host or on hosts kept in sync by NTP/PTP)."""
+
+AGE_SAMPLES = 20_000
+"""Most recent neighbour-state ages kept for the p50/p99 statistics."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class AgentOptions:
+    """How one agent runs (validated when built).
+
+    ``robot_id`` which scenario robot; ``fleet`` key chunk; ``rate_hz`` control rate;
+    ``comm_radius`` [m] range of the emulated radio (states from farther are dropped);
+    ``cell_size`` [m] of the spatial state cells (default: ``comm_radius``);
+    ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle;
+    ``pose_timeout_s`` age of the own pose after which the robot is stopped;
+    ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
+    ``metrics_period_s`` how often running statistics are published.
+    """
+
+    robot_id: int
+    fleet: str = keys.DEFAULT_FLEET
+    rate_hz: float = 20.0
+    comm_radius: float = 3.0
+    cell_size: float | None = None
+    stale_after_s: float = 0.5
+    pose_timeout_s: float = 0.5
+    shaping: bool | None = None
+    metrics_period_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        keys.check_fleet(self.fleet)
+        checks = (
+            ("rate_hz", self.rate_hz), ("comm_radius", self.comm_radius),
+            ("stale_after_s", self.stale_after_s), ("pose_timeout_s", self.pose_timeout_s),
+            ("metrics_period_s", self.metrics_period_s),
+            ("cell_size", self.cell_size if self.cell_size is not None else 1.0),
+        )  # fmt: skip
+        for name, value in checks:
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(field=name, problem=f"{value!r} must be a number > 0")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def cells(self) -> float:
+        return self.comm_radius if self.cell_size is None else self.cell_size
+
+
+class _Neighbour:
+    """What the agent knows of one other robot."""
+
+    __slots__ = ("lost", "received_ns", "stale_reported", "state")
+
+    def __init__(self, state: RobotState, received_ns: int) -> None:
+        self.state = state
+        self.received_ns = received_ns
+        self.lost = False
+        self.stale_reported = False
+
+
+@dataclass(slots=True)
+class LoopStats:
+    """Timing of the control loop: cycles run, on time, and skipped periods."""
+
+    cycles: int = 0
+    on_time: int = 0
+    skipped: int = 0
+    started_s: float = 0.0
+
+    @property
+    def on_time_share(self) -> float:
+        scheduled = self.cycles + self.skipped
+        return self.on_time / scheduled if scheduled else math.nan
+
+
+class AgentNode:
+    """One robot's agent over any :class:`Transport` (Zenoh, in-memory, lossy link).
+
+    :meth:`start` declares its subscriptions and liveliness token, :meth:`cycle` runs
+    one control cycle, :meth:`run` loops on the agent's own clock until ``stop`` is set,
+    :meth:`stop` publishes the final statistics and closes the local log. Closing the
+    transport stays with its owner.
+    """
+
+    def __init__(self, scenario: Scenario, options: AgentOptions, transport: Transport, *,
+                 log_path: str | None = None, clock: Clock = time.time_ns) -> None:  # fmt: skip
+        self.options = options
+        self.id = options.robot_id
+        if options.shaping is not None:
+            scenario = scenario.with_options(shaping=options.shaping)
+        self.scenario = scenario
+        self.spec = scenario.robot(self.id)
+        self.config = scenario.controller_config(self.id)
+        self.n = scenario.model.n
+        self.controller = Controller(self.config, n=self.n)
+        self.task: Task = scenario.task(self.id)
+        self.transport = transport
+        self.clock = clock
+        obstacles = scenario.obstacles()
+        self._circles = obstacles.circles
+        self._polygons = obstacles.polygons
+        self._bounds = obstacles.bounds
+        self.malformed = MalformedCounter(f"agent {self.id}")
+        self._pose: tuple[MocapPose, int] | None = None
+        self._neighbours: dict[int, _Neighbour] = {}
+        self._lock = threading.Lock()
+        self._pending: deque[Event] = deque()
+        self._cells: dict[keys.Cell, Handle] = {}
+        self._handles: list[Handle] = []
+        self._seq = 0
+        self._risk = RiskLevel.COMPLETELY_FREE
+        self._at_goal = False
+        self._at_goal_now = False
+        self._error_now = 0.0
+        self._qp_ok = True
+        self._last_cycle_ns: int | None = None
+        self._last_logged_pose = -1
+        self._ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES)
+        self._next_metrics_s = 0.0
+        self.stats = LoopStats()
+        self.last_output: ControlOutput | None = None
+        self._log = LogWriter(log_path, source="agent", robot_id=self.id,
+                              scene=scene_of(scenario)) if log_path else None  # fmt: skip
+        self._fleet = options.fleet
+        self._state_key_cache: dict[keys.Cell, str] = {}
+        self._cmd_key = keys.cmd_key(self._fleet, self.id)
+        self._event_key = keys.event_key(self._fleet, self.id)
+
+    # -- network side (callbacks: store and return) -------------------------------------
+    def start(self) -> None:
+        """Subscribe to the own pose and to liveliness, declare the own token."""
+        t = self.transport
+        self._handles.append(t.subscribe(keys.mocap_key(self._fleet, self.id), self._on_mocap))
+        self._handles.append(t.subscribe_liveliness(keys.all_alive_expr(self._fleet),
+                                                    self._on_alive))  # fmt: skip
+        self._handles.append(t.declare_liveliness(keys.alive_key(self._fleet, self.id)))
+        x, y = self.spec.start
+        self._update_cells(x, y)
+        self._emit(EventKind.AGENT_STARTED, detail=f"rate {self.options.rate_hz:g} Hz")
+        self.stats.started_s = time.monotonic()
+
+    def _on_mocap(self, key: str, payload: bytes) -> None:
+        pose = decode_counted(MocapPose, key, payload, self.malformed)
+        if pose is not None and pose.robot_id == self.id:
+            self._pose = (pose, self.clock())
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        state = decode_counted(RobotState, key, payload, self.malformed)
+        if state is None:
+            return
+        rid = state.robot_id
+        if rid == self.id:
+            return
+        own = self._pose
+        if own is not None:  # the radio's exact range (cells only bound it from above)
+            pose = own[0]
+            if math.hypot(state.x - pose.x, state.y - pose.y) > self.options.comm_radius:
+                return
+        now = self.clock()
+        with self._lock:
+            known = self._neighbours.get(rid)
+            if known is None:
+                self._neighbours[rid] = _Neighbour(state, now)
+            elif state.stamp_ns >= known.state.stamp_ns:  # UDP-like: drop what is overtaken
+                known.state, known.received_ns = state, now
+                known.lost = known.stale_reported = False
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            rid = keys.parse_key(key).robot_id
+        except WireError as exc:
+            self.malformed.add(exc)
+            return
+        if rid is None or rid == self.id:
+            return
+        if not alive:
+            with self._lock:
+                known = self._neighbours.get(rid)
+                if known is not None:
+                    known.lost = True
+        self._emit(EventKind.NEIGHBOUR_JOINED if alive else EventKind.NEIGHBOUR_LOST, other=rid)
+
+    def _emit(self, kind: EventKind, *, value: float = 0.0, other: int | None = None,
+              detail: str = "") -> None:  # fmt: skip
+        """Queue an event (published by the loop, so callbacks never publish)."""
+        self._pending.append(Event(robot_id=self.id, stamp_ns=self.clock(), kind=kind,
+                                   value=value, other=other, detail=detail[:200]))  # fmt: skip
+
+    def _update_cells(self, x: float, y: float) -> None:
+        """Follow the cells that intersect the communication disc around ``(x, y)``."""
+        wanted = set(keys.cells_within(x, y, self.options.comm_radius, self.options.cells))
+        if wanted == self._cells.keys():
+            return
+        for cell in [c for c in self._cells if c not in wanted]:
+            self._cells.pop(cell).undeclare()
+        for cell in wanted - self._cells.keys():
+            expr = keys.cell_states_expr(self._fleet, cell)
+            self._cells[cell] = self.transport.subscribe(expr, self._on_state)
+
+    # -- control side ------------------------------------------------------------------
+    def _publish(self, key: str, message: Message, now: int) -> None:
+        data = message.encode()
+        self.transport.publish(key, data)
+        if self._log is not None:
+            self._log.write(message, log_time_ns=now, data=data)
+
+    def _flush_events(self, now: int) -> None:
+        while self._pending:
+            self._publish(self._event_key, self._pending.popleft(), now)
+
+    def _observation(self, x: np.ndarray, now: int) -> tuple[Observation, list[Event]]:
+        """Neighbours within sensing range; stale or lost ones become disc obstacles."""
+        cfg = self.config
+        px, py = float(x[0]), float(x[1])
+        stale_ns = int(self.options.stale_after_s * 1e9)
+        ids, positions, radii, headings = [], [], [], []
+        extra: list[tuple[float, float, float]] = []
+        events: list[Event] = []
+        with self._lock:
+            known = list(self._neighbours.items())
+        for rid, nb in known:
+            st = nb.state
+            reach = cfg.sensing_radius + self.spec.radius + st.radius
+            if math.hypot(st.x - px, st.y - py) > reach:
+                continue
+            age = now - st.stamp_ns
+            if nb.lost or now - nb.received_ns > stale_ns:
+                extra.append((st.x, st.y, st.radius))
+                if not nb.stale_reported:
+                    nb.stale_reported = True
+                    events.append(Event(robot_id=self.id, stamp_ns=now,
+                                        kind=EventKind.STALE_NEIGHBOUR, value=age / 1e9,
+                                        other=rid))  # fmt: skip
+                continue
+            self._ages_ms.append(age / 1e6)
+            ids.append(rid)
+            positions.append((st.x, st.y))
+            radii.append(st.radius)
+            headings.append(st.heading)
+        neighbours = Neighbours(
+            ids=np.array(ids, dtype=np.int64), positions=np.array(positions).reshape(-1, 2),
+            radii=np.array(radii, dtype=float), headings=np.array(headings, dtype=float),
+        )  # fmt: skip
+        circles = self._circles
+        if extra:
+            circles = np.vstack([circles, np.array(extra)])
+        status = self.task.evaluate(x, {})
+        obs = Observation(x=x, e=status.e, neighbours=neighbours,
+                          obstacles=Obstacles(circles=circles, polygons=self._polygons,
+                                              bounds=self._bounds),
+                          u_bar=status.u_bar)  # fmt: skip
+        self._at_goal_now = status.done
+        self._error_now = status.error_norm
+        return obs, events
+
+    def cycle(self) -> ControlOutput | None:
+        """One control cycle; the output, or ``None`` when the robot had no fresh pose."""
+        now = self.clock()
+        self._flush_events(now)
+        own = self._pose
+        dt = self.options.period_s
+        if self._last_cycle_ns is not None:
+            dt = min(max((now - self._last_cycle_ns) / 1e9, 1e-3), 5 * self.options.period_s)
+        self._last_cycle_ns = now
+        if own is None or now - own[1] > int(self.options.pose_timeout_s * 1e9):
+            self._seq += 1
+            stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
+            self._publish(self._cmd_key, stop, now)
+            return None
+        pose = own[0]
+        if self._log is not None and pose.seq != self._last_logged_pose:
+            self._log.write(pose, log_time_ns=own[1])
+            self._last_logged_pose = pose.seq
+        x = np.array([pose.x, pose.y, pose.heading][: self.n])
+        self._update_cells(pose.x, pose.y)
+        obs, events = self._observation(x, now)
+        out = self.controller.step(obs, dt=dt)
+        self.last_output = out
+        self._seq += 1
+        u = out.u
+        if self.n == 3:  # body-frame input -> world-frame command (the backend turns it back)
+            c, s = math.cos(pose.heading), math.sin(pose.heading)
+            vx, vy, omega = c * u[0] - s * u[1], s * u[0] + c * u[1], float(u[2])
+        else:
+            vx, vy, omega = float(u[0]), float(u[1]), 0.0
+        cmd = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=vx, vy=vy,
+                              omega=omega)  # fmt: skip
+        self._publish(self._cmd_key, cmd, now)
+        state = self._state(pose, out, vx, vy, omega)
+        cell = keys.cell_of(pose.x, pose.y, self.options.cells)
+        key = self._state_key_cache.get(cell)
+        if key is None:
+            key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, self.id, cell))
+        self._publish(key, state, now)
+        events += self._transitions(out, now)
+        for event in events:
+            self._publish(self._event_key, event, now)
+        return out
+
+    def _state(self, pose: MocapPose, out: ControlOutput, vx: float, vy: float,
+               omega: float) -> RobotState:  # fmt: skip
+        D = out.D if not math.isnan(out.D) else math.inf
+        return RobotState(
+            robot_id=self.id, stamp_ns=pose.stamp_ns, seq=self._seq & 0xFFFF_FFFF, x=pose.x,
+            y=pose.y, heading=pose.heading, vx=vx, vy=vy, omega=omega,
+            goal_error=self._error_now, risk=out.risk, D=D, theta=out.theta,
+            s=tuple(float(v) for v in out.s[:3]),
+            solve_time_us=min(int(out.solve_time_s * 1e6), 0xFFFF_FFFF),
+            cycle_time_us=min(int(out.cycle_time_s * 1e6), 0xFFFF_FFFF),
+            n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
+            tasks_done=int(self._at_goal_now), at_goal=self._at_goal_now,
+            radius=self.spec.radius,
+        )  # fmt: skip
+
+    def _transitions(self, out: ControlOutput, now: int) -> list[Event]:
+        """Events for risk-level changes (Sec. IV-B), goal reached, QP failure."""
+        events = []
+
+        def event(kind: EventKind, value: float = 0.0, detail: str = "") -> None:
+            events.append(Event(robot_id=self.id, stamp_ns=now, kind=kind, value=value,
+                                detail=detail[:200]))  # fmt: skip
+
+        old, new = self._risk, out.risk
+        if new != old:
+            D = out.D if math.isfinite(out.D) else 0.0
+            if new == RiskLevel.STRONG_DEADLOCK:
+                event(EventKind.ENTERED_STRONG_DEADLOCK, D)
+            elif new == RiskLevel.WEAK_DEADLOCK and old < RiskLevel.WEAK_DEADLOCK:
+                event(EventKind.ENTERED_WEAK_DEADLOCK, D)
+            elif new < RiskLevel.WEAK_DEADLOCK <= old:
+                event(EventKind.LEFT_DEADLOCK)
+            self._risk = new
+        if self._at_goal_now and not self._at_goal:
+            event(EventKind.GOAL_REACHED, self._error_now)
+            event(EventKind.TASK_COMPLETED, 1.0)
+        self._at_goal = self._at_goal_now
+        if not out.success and self._qp_ok:
+            event(EventKind.QP_FAILED, detail=out.status)
+        self._qp_ok = out.success
+        return events
+
+    # -- the loop ----------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        """Cycle at ``rate_hz`` on the monotonic clock until ``stop`` is set.
+
+        A cycle is on time when it starts within half a period of its slot and ends
+        before the next slot; slots that pass while a cycle overruns are skipped.
+        """
+        period = self.options.period_s
+        slot = time.monotonic()
+        self._next_metrics_s = slot + self.options.metrics_period_s
+        while not stop.is_set():
+            began = time.monotonic()
+            self.cycle()
+            ended = time.monotonic()
+            self.stats.cycles += 1
+            if began - slot <= 0.5 * period and ended <= slot + period:
+                self.stats.on_time += 1
+            slot += period
+            if ended > slot:  # overran: the slots already gone are skipped
+                missed = math.ceil((ended - slot) / period)
+                self.stats.skipped += missed
+                slot += missed * period
+            if ended >= self._next_metrics_s:
+                self.publish_metrics()
+                self._next_metrics_s = ended + self.options.metrics_period_s
+            stop.wait(max(0.0, slot - time.monotonic()))
+
+    def metrics(self) -> Metrics:
+        """Running statistics: rate, on-time share, neighbour-state ages, CPU, memory."""
+        elapsed = max(time.monotonic() - self.stats.started_s, 1e-9)
+        ages = list(self._ages_ms)
+        values = (
+            ("cycles", float(self.stats.cycles)),
+            ("rate_hz", self.stats.cycles / elapsed),
+            ("on_time_share", self.stats.on_time_share),
+            ("state_age_p50_ms", percentile(ages, 50)),
+            ("state_age_p99_ms", percentile(ages, 99)),
+            ("state_samples", float(len(ages))),
+            ("malformed", float(self.malformed.count)),
+            ("rss_mb", rss_mb()),
+            ("cpu_s", cpu_seconds()),
+            ("elapsed_s", elapsed),
+        )
+        return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)
+
+    def publish_metrics(self) -> None:
+        now = self.clock()
+        self._publish(keys.metrics_key(self._fleet, self.id), self.metrics(), now)
+
+    def stop(self) -> None:
+        """Final statistics and ``AGENT_STOPPED``; undeclare; close the local log."""
+        now = self.clock()
+        try:
+            self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
+            self._flush_events(now)
+            self.publish_metrics()
+        finally:
+            for handle in [*self._cells.values(), *reversed(self._handles)]:
+                handle.undeclare()
+            self._cells.clear()
+            self._handles.clear()
+            if self._log is not None:
+                self._log.close()
+
+
+def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings, *,
+              link: LinkModel | None = None, log_path: str | None = None) -> int:
+    """The ``unjam agent`` process: join the fleet, loop until SIGINT/SIGTERM, leave cleanly."""
+
+    def radio(session: Transport) -> Transport:
+        return session if link is None else LossyLink(session, link)
+
+    def build(transport: Transport) -> AgentNode:
+        return AgentNode(scenario, options, transport, log_path=log_path)
+
+    return serve(settings, build, wrap=radio)
+
+
+__all__ = ["AgentNode", "AgentOptions", "LoopStats", "run_agent"]

@@ -1,0 +1,280 @@
+"""The sim backend as a process: ``unjam sim-backend --scenario FILE [zenoh flags]``.
+
+It stands in for the wheels and the motion capture of a real fleet: every robot's
+model from :mod:`sim_backend.models` (input limits, first-order tracking lag, seeded
+velocity noise) is integrated at a fixed physics rate from the latest
+``VelocityCommand`` received for it, and each robot's ``MocapPose`` is published at
+the mocap rate. A robot whose latest command is older than the watchdog timeout is
+stopped (commanded zero), as real wheels would be, and a ``WATCHDOG_STOP`` event says
+so. Overlaps between bodies, or with obstacles, deeper than :data:`COLLISION_TOL_M`
+are reported as ``COLLISION`` events when they begin.
+
+Commands are in the world frame (``VelocityCommand``); for the holonomic base the
+backend turns them into the body frame with the robot's true heading.
+
+The physics (:class:`FleetPhysics`) knows nothing of the network; :class:`BackendNode`
+bridges it to a :class:`Transport`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.errors import ConfigError
+from agent.wire import keys
+from agent.wire.messages import NO_ROBOT, Event, EventKind, MocapPose, VelocityCommand
+from sim_backend import geometry
+from sim_backend.models import Model, ModelState
+from sim_backend.scenario import Scenario
+
+from .process_support import MalformedCounter, decode_counted, serve
+from .transport import Handle, Transport
+from .zenoh_config import ZenohSettings
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+COLLISION_TOL_M = 1e-3
+"""Overlap [m] beyond which two bodies count as colliding."""
+READY_DETAIL = "sim-backend"
+"""``detail`` of the fleet-wide ``AGENT_STARTED`` event the backend sends when it runs."""
+MAX_CATCH_UP_STEPS = 10
+"""Physics steps integrated at most per wake-up after a stall (then time is dropped)."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BackendOptions:
+    """``physics_hz`` integration rate; ``mocap_hz`` pose publication rate;
+    ``watchdog_s`` command age [s] after which a robot is stopped; ``fleet``."""
+
+    fleet: str = keys.DEFAULT_FLEET
+    physics_hz: float = 100.0
+    mocap_hz: float = 50.0
+    watchdog_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        keys.check_fleet(self.fleet)
+        for name in ("physics_hz", "mocap_hz", "watchdog_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(field=name, problem=f"{value!r} must be a number > 0")
+        if self.mocap_hz > self.physics_hz:
+            raise ConfigError(field="mocap_hz", problem="must not exceed physics_hz")
+
+
+class FleetPhysics:
+    """Every robot's model, stepped together from held commands (no network here).
+
+    ``commands`` [N, 3] the world-frame ``(vx, vy, omega)`` each robot currently applies.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        robots = scenario.robots
+        self.ids = [r.id for r in robots]
+        self.index = {rid: i for i, rid in enumerate(self.ids)}
+        self.models: list[Model] = [scenario.make_model(rid) for rid in self.ids]
+        self.states: list[ModelState] = [
+            m.initial(scenario.initial_pose(rid)) for m, rid in zip(self.models, self.ids,
+                                                                   strict=True)
+        ]  # fmt: skip
+        self.commands = np.zeros((len(robots), 3))
+        self.radii = np.array([r.radius for r in robots])
+        self.footprints = [r.footprint_array() for r in robots]
+        self.holonomic = scenario.model.n == 3
+        self._circles = np.array([[*c.center, c.radius] for c in scenario.circles]).reshape(-1, 3)
+        self._polygons = [p.array() for p in scenario.polygons]
+        self._touching: set[tuple[int, int]] = set()
+
+    def poses(self) -> FloatArray:
+        """[N, 3] ``(x, y, heading)`` [m, rad]."""
+        out = np.zeros((len(self.states), 3))
+        for i, s in enumerate(self.states):
+            out[i, : s.x.shape[0]] = s.x
+        return out
+
+    def step(self, dt: float) -> None:
+        for i, (model, state) in enumerate(zip(self.models, self.states, strict=True)):
+            vx, vy, omega = self.commands[i]
+            if self.holonomic:
+                c, s = math.cos(state.x[2]), math.sin(state.x[2])
+                u = np.array([c * vx + s * vy, -s * vx + c * vy, omega])
+            else:
+                u = np.array([vx, vy])
+            self.states[i] = model.step(state, u, dt)
+
+    def _body(self, i: int, pose: FloatArray) -> FloatArray | None:
+        fp = self.footprints[i]
+        return None if fp is None else geometry.posed(fp, *pose)
+
+    def gaps(self) -> list[tuple[int, int, float]]:
+        """``(i, j, gap)`` for body pairs whose bounding discs overlap (``j = -1 - k``
+        for obstacle ``k``: circles first, then polygons); gap [m], negative overlapping."""
+        P = self.poses()
+        out = []
+        n = len(self.ids)
+        for i in range(n):
+            for j in range(i + 1, n):
+                d = math.hypot(P[i, 0] - P[j, 0], P[i, 1] - P[j, 1])
+                gap = d - self.radii[i] - self.radii[j]
+                if gap >= 0:
+                    continue
+                a, b = self._body(i, P[i]), self._body(j, P[j])
+                if a is not None and b is not None:
+                    gap = geometry.polygon_gap(a, b)
+                elif a is not None:
+                    gap = float(geometry.signed_distance(P[j : j + 1, :2], a)[0]) - self.radii[j]
+                elif b is not None:
+                    gap = float(geometry.signed_distance(P[i : i + 1, :2], b)[0]) - self.radii[i]
+                out.append((i, j, gap))
+            for k, (cx, cy, cr) in enumerate(self._circles):
+                gap = math.hypot(P[i, 0] - cx, P[i, 1] - cy) - cr - self.radii[i]
+                if gap < 0:
+                    out.append((i, -1 - k, gap))
+            for k, poly in enumerate(self._polygons):
+                gap = float(geometry.signed_distance(P[i : i + 1, :2], poly)[0]) - self.radii[i]
+                if gap < 0:
+                    body = self._body(i, P[i])
+                    if body is not None:
+                        gap = geometry.polygon_gap(body, poly)
+                    out.append((i, -1 - len(self._circles) - k, gap))
+        return out
+
+    def new_collisions(self, tol: float = COLLISION_TOL_M) -> list[tuple[int, int, float]]:
+        """Pairs that began to overlap by more than ``tol`` since the last call."""
+        now = {(i, j): g for i, j, g in self.gaps() if g < -tol}
+        started = [(i, j, g) for (i, j), g in now.items() if (i, j) not in self._touching]
+        self._touching = set(now)
+        return started
+
+
+class BackendNode:
+    """:class:`FleetPhysics` on a :class:`Transport`: commands in, poses and events out."""
+
+    def __init__(self, scenario: Scenario, options: BackendOptions, transport: Transport, *,
+                 clock: Callable[[], int] = time.time_ns) -> None:  # fmt: skip
+        self.options = options
+        self.physics = FleetPhysics(scenario)
+        self.transport = transport
+        self.clock = clock
+        self.malformed = MalformedCounter("sim-backend")
+        n = len(self.physics.ids)
+        self._latest: list[VelocityCommand | None] = [None] * n
+        self._received = [0] * n
+        self._stopped = [True] * n
+        self._handles: list[Handle] = []
+        self._frame = 0
+        self.collisions = 0
+        fleet = options.fleet
+        self._mocap_keys = [keys.mocap_key(fleet, rid) for rid in self.physics.ids]
+        self._event_keys = [keys.event_key(fleet, rid) for rid in self.physics.ids]
+        self._fleet_event_key = keys.event_key(fleet, None)
+
+    def start(self) -> None:
+        self._handles.append(self.transport.subscribe(keys.all_cmds_expr(self.options.fleet),
+                                                      self._on_cmd))  # fmt: skip
+        self.publish_mocap()
+        self._event(NO_ROBOT, EventKind.AGENT_STARTED, detail=READY_DETAIL)
+
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        cmd = decode_counted(VelocityCommand, key, payload, self.malformed)
+        if cmd is None:
+            return
+        i = self.physics.index.get(cmd.robot_id)
+        if i is None:
+            return
+        latest = self._latest[i]
+        if latest is None or cmd.stamp_ns >= latest.stamp_ns:
+            self._latest[i] = cmd
+            self._received[i] = time.monotonic_ns()
+
+    def _event(self, robot: int, kind: EventKind, *, value: float = 0.0,
+               other: int | None = None, detail: str = "") -> None:  # fmt: skip
+        key = self._fleet_event_key if robot == NO_ROBOT else keys.event_key(
+            self.options.fleet, robot)
+        event = Event(robot_id=robot, stamp_ns=self.clock(), kind=kind, value=value,
+                      other=other, detail=detail)  # fmt: skip
+        self.transport.publish(key, event.encode())
+
+    def apply_commands(self) -> None:
+        """Hold each robot's latest command; zero it when older than the watchdog."""
+        now = time.monotonic_ns()
+        limit = int(self.options.watchdog_s * 1e9)
+        for i, cmd in enumerate(self._latest):
+            fresh = cmd is not None and now - self._received[i] <= limit
+            if fresh and cmd is not None:
+                self.physics.commands[i] = (cmd.vx, cmd.vy, cmd.omega)
+                self._stopped[i] = False
+            else:
+                self.physics.commands[i] = 0.0
+                if not self._stopped[i]:
+                    self._stopped[i] = True
+                    self._event(self.physics.ids[i], EventKind.WATCHDOG_STOP,
+                                value=(now - self._received[i]) / 1e9)  # fmt: skip
+
+    def report_collisions(self) -> None:
+        ids = self.physics.ids
+        for i, j, gap in self.physics.new_collisions():
+            self.collisions += 1
+            other = ids[j] if j >= 0 else None
+            what = f"robot {other}" if other is not None else f"obstacle {-1 - j}"
+            self._event(ids[i], EventKind.COLLISION, value=-gap, other=other,
+                        detail=f"overlaps {what}")  # fmt: skip
+
+    def publish_mocap(self) -> None:
+        self._frame += 1
+        stamp = self.clock()
+        seq = self._frame & 0xFFFF_FFFF
+        for i, (x, y, heading) in enumerate(self.physics.poses()):
+            pose = MocapPose(robot_id=self.physics.ids[i], stamp_ns=stamp, seq=seq,
+                             x=float(x), y=float(y), heading=float(heading))  # fmt: skip
+            self.transport.publish(self._mocap_keys[i], pose.encode())
+
+    def run(self, stop: threading.Event) -> None:
+        """Integrate at ``physics_hz``, publish poses at ``mocap_hz``, until ``stop``."""
+        dt = 1.0 / self.options.physics_hz
+        every = max(1, round(self.options.physics_hz / self.options.mocap_hz))
+        step = 0
+        slot = time.monotonic()
+        while not stop.is_set():
+            self.apply_commands()
+            done = 0
+            while slot <= time.monotonic() and done < MAX_CATCH_UP_STEPS:
+                self.physics.step(dt)
+                slot += dt
+                step += 1
+                done += 1
+                if step % every == 0:
+                    self.report_collisions()
+                    self.publish_mocap()
+            if done == MAX_CATCH_UP_STEPS:
+                slot = max(slot, time.monotonic())  # stalled: drop the lost time
+            stop.wait(max(0.0, slot - time.monotonic()))
+
+    def stop(self) -> None:
+        for handle in reversed(self._handles):
+            handle.undeclare()
+        self._handles.clear()
+
+
+def run_backend(scenario: Scenario, options: BackendOptions, settings: ZenohSettings) -> int:
+    """The ``unjam sim-backend`` process, until SIGINT/SIGTERM; the session always closes."""
+    return serve(settings, lambda transport: BackendNode(scenario, options, transport))
+
+
+__all__ = [
+    "COLLISION_TOL_M",
+    "READY_DETAIL",
+    "BackendNode",
+    "BackendOptions",
+    "FleetPhysics",
+    "run_backend",
+]

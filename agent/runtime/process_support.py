@@ -1,0 +1,179 @@
+"""What every fleet process needs around its transport: session start-up, counters, the map.
+
+- :func:`open_transport` opens a Zenoh session (retrying while a router starts, giving
+  up when shutdown is requested) behind the :class:`Transport` interface;
+- :class:`MalformedCounter` counts and logs bytes on a fleet topic that do not decode
+  (the first few and then every power of two, so a flood cannot drown the log);
+- :func:`scene_of` the :class:`LogScene` of a scenario, for every MCAP writer;
+- :func:`rss_mb` and :func:`percentile` small measurement helpers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import resource
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol, TypeVar
+
+from agent.errors import WireError
+from agent.wire.messages import WireMessage
+from agent.wire.scene import LogScene, SceneRobot
+from sim_backend.scenario import Scenario
+
+from .shutdown import ShutdownSignal
+from .transport import Transport
+from .zenoh_config import ZenohSettings
+
+log = logging.getLogger(__name__)
+_M = TypeVar("_M", bound=WireMessage)
+
+CONNECT_TIMEOUT_S = 15.0
+"""How long a process keeps trying to reach its router before giving up [s]."""
+
+
+def open_transport(settings: ZenohSettings, stop: threading.Event | None = None, *,
+                   timeout_s: float = CONNECT_TIMEOUT_S) -> Transport | None:  # fmt: skip
+    """A :class:`ZenohTransport` on ``settings``; ``None`` if ``stop`` was set while waiting.
+
+    Raises :class:`zenoh.ZError` when no session could be opened within ``timeout_s``.
+    """
+    import zenoh
+
+    from .zenoh_transport import ZenohTransport
+
+    deadline = time.monotonic() + timeout_s
+    while stop is None or not stop.is_set():
+        try:
+            return ZenohTransport(zenoh.open(settings.to_config()))
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            if stop is not None:
+                stop.wait(0.2)
+            else:
+                time.sleep(0.2)
+    return None
+
+
+class MalformedCounter:
+    """Counts payloads that failed to decode; logs the 1st..5th, then every power of two."""
+
+    def __init__(self, who: str) -> None:
+        self.who = who
+        self.count = 0
+        self._lock = threading.Lock()
+
+    def add(self, error: WireError) -> None:
+        with self._lock:
+            self.count += 1
+            n = self.count
+        if n <= 5 or (n & (n - 1)) == 0:
+            log.warning("%s: dropped malformed message #%d: %s", self.who, n, error)
+
+
+class Node(Protocol):
+    """A fleet process's body: declare, loop until ``stop``, undeclare."""
+
+    def start(self) -> None: ...
+
+    def run(self, stop: threading.Event) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+def serve(settings: ZenohSettings, build: Callable[[Transport], Node], *,
+          wrap: Callable[[Transport], Transport] | None = None) -> int:  # fmt: skip
+    """Run the node ``build`` makes on a Zenoh session until SIGINT/SIGTERM.
+
+    ``wrap`` puts something (a :class:`LossyLink`) between the session and the node.
+    On every exit path the node stops (undeclaring what it declared) and then the
+    transport closes, which undeclares the rest and closes the session.
+    """
+    with ShutdownSignal() as stop:
+        session = open_transport(settings, stop.event)
+        if session is None:
+            return 0
+        transport = session if wrap is None else wrap(session)
+        try:
+            node = build(transport)
+            try:
+                node.start()
+                node.run(stop.event)
+            finally:
+                node.stop()
+        finally:
+            transport.close()
+            session.close()
+    return 0
+
+
+def decode_counted(cls: type[_M], key: str, payload: bytes,
+                   counter: MalformedCounter) -> _M | None:  # fmt: skip
+    """``cls.decode(payload)``, or ``None`` after counting and logging why it failed."""
+    try:
+        return cls.decode(payload, topic=key)  # type: ignore[return-value]
+    except WireError as exc:
+        counter.add(exc)
+        return None
+
+
+def scene_of(scenario: Scenario) -> LogScene:
+    """The map of ``scenario`` as stored in MCAP logs (bounds, obstacles, starts, goals)."""
+    return LogScene(
+        name=scenario.name,
+        bounds=scenario.world.bounds_rect,
+        circles=tuple((c.center[0], c.center[1], c.radius) for c in scenario.circles),
+        polygons=tuple(p.vertices for p in scenario.polygons),
+        robots=tuple(
+            SceneRobot(id=r.id, radius=r.radius, start=r.start, goal=r.goal,
+                       footprint=r.footprint)
+            for r in scenario.robots
+        ),
+        extra={"source": scenario.source, "seed": scenario.seed,
+               "shaping": scenario.shaping},
+    )  # fmt: skip
+
+
+def rss_mb() -> float:
+    """Resident set size of this process now [MB] (peak RSS where /proc is missing)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as f:
+            pages = int(f.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except (OSError, ValueError, IndexError):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process so far [s]."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile of ``values`` (linear interpolation); NaN when empty."""
+    if not values:
+        return math.nan
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
+__all__ = [
+    "CONNECT_TIMEOUT_S",
+    "MalformedCounter",
+    "Node",
+    "cpu_seconds",
+    "decode_counted",
+    "open_transport",
+    "percentile",
+    "rss_mb",
+    "scene_of",
+    "serve",
+]

@@ -1,0 +1,91 @@
+"""The fleet recorder: ``unjam record --out run.mcap [--scenario FILE] [zenoh flags]``.
+
+Subscribes to everything the fleet publishes (``unjam/<fleet>/**``) and writes one MCAP
+file in the layout of :mod:`agent.wire.mcap_log` (one channel per topic, log time = the
+wall-clock time of reception [ns]). Bytes that are not an unjam message are counted and
+logged, never written. The writer closes a chunk at least every second, so a recorder
+killed with SIGKILL leaves a file readable up to its last complete chunk; on SIGINT or
+SIGTERM it undeclares its subscriber, closes the session, then finishes the file.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from agent.errors import WireError
+from agent.wire import keys
+from agent.wire.mcap_log import LogWriter
+from agent.wire.messages import NO_ROBOT, Event, EventKind, decode
+from agent.wire.scene import LogScene
+
+from .process_support import MalformedCounter, serve
+from .transport import Handle, Transport
+from .zenoh_config import ZenohSettings
+
+log = logging.getLogger(__name__)
+
+READY_DETAIL = "recorder"
+"""``detail`` of the fleet-wide ``AGENT_STARTED`` event the recorder sends once it listens."""
+
+
+class Recorder:
+    """Writes every fleet message received on ``transport`` to ``writer`` (thread-safe)."""
+
+    def __init__(self, transport: Transport, writer: LogWriter, *, fleet: str = keys.DEFAULT_FLEET,
+                 clock: Callable[[], int] = time.time_ns) -> None:  # fmt: skip
+        self.transport = transport
+        self.writer = writer
+        self.fleet = fleet
+        self.clock = clock
+        self.malformed = MalformedCounter("recorder")
+        self.received = 0
+        self._lock = threading.Lock()
+        self._handle: Handle | None = None
+
+    def start(self) -> None:
+        self._handle = self.transport.subscribe(keys.fleet_expr(self.fleet), self._on_sample)
+        ready = Event(robot_id=NO_ROBOT, stamp_ns=self.clock(), kind=EventKind.AGENT_STARTED,
+                      detail=READY_DETAIL)  # fmt: skip
+        self.transport.publish(keys.event_key(self.fleet, None), ready.encode())
+
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        now = self.clock()
+        try:
+            message = decode(payload, topic=key)
+        except WireError as exc:
+            self.malformed.add(exc)
+            return
+        with self._lock:
+            if self._handle is None:
+                return
+            self.writer.write(message, log_time_ns=now, data=payload)
+            self.received += 1
+
+    def run(self, stop: threading.Event) -> None:
+        """Record until ``stop`` is set (the work happens in the transport's callbacks)."""
+        while not stop.wait(0.5):
+            pass
+
+    def stop(self) -> None:
+        """Stop listening (the writer stays open for its owner to close)."""
+        with self._lock:
+            handle, self._handle = self._handle, None
+        if handle is not None:
+            handle.undeclare()
+
+
+def run_recorder(out: str | Path, settings: ZenohSettings, *, fleet: str = keys.DEFAULT_FLEET,
+                 scene: LogScene | None = None) -> int:  # fmt: skip
+    """The ``unjam record`` process, until SIGINT/SIGTERM; the file is finished last."""
+    writer = LogWriter(out, source="recorder", scene=scene)
+    try:
+        return serve(settings, lambda transport: Recorder(transport, writer, fleet=fleet))
+    finally:
+        writer.close()
+
+
+__all__ = ["READY_DETAIL", "Recorder", "run_recorder"]
