@@ -1,0 +1,158 @@
+"""Figures and reports: every plot opens with labelled axes; reports embed decodable PNGs."""
+
+from __future__ import annotations
+
+import base64
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from agent.cli import main
+from analytics import plots
+from analytics.analysis import Analysis, analyse
+from analytics.export import write_states_log
+from analytics.frames import MapInfo, Runs
+from analytics.report import ReportOptions, build_report, heatmap_interval, write_report
+from analytics.synthetic import synthetic_run
+
+
+@pytest.fixture(scope="module")
+def groups() -> dict[str, Runs]:
+    out = {}
+    for label, stalls in (("shaping on", 0.3), ("shaping off", 4.0)):
+        parts, maps = [], {}
+        for k in range(2):
+            trial = f"{label.split()[1]}-{k}"
+            states, world = synthetic_run(robots=4, duration_s=130.0, rate_hz=5.0, seed=k,
+                                          trial=trial, stall_rate_per_min=stalls)
+            parts.append(states)
+            maps[trial] = world
+        out[label] = Runs(states=pd.concat(parts, ignore_index=True), maps=maps)
+    return out
+
+
+@pytest.fixture(scope="module")
+def analysis(groups: dict[str, Runs]) -> Analysis:
+    return analyse(groups["shaping on"])
+
+
+def _decodes(png: bytes) -> tuple[int, int]:
+    with Image.open(io.BytesIO(png)) as image:
+        image.load()
+        assert image.format == "PNG"
+        size: tuple[int, int] = image.size
+    return size
+
+
+def _labelled(fig: plots.Figure) -> None:
+    visible = [ax for ax in fig.axes if ax.get_visible() and ax.get_label() != "<colorbar>"]
+    assert visible
+    for ax in visible:
+        if ax.get_xlabel():
+            assert re.search(r"\[(m|s)\]", ax.get_xlabel()), ax.get_xlabel()
+    assert any(ax.get_ylabel() for ax in visible)
+    width, height = _decodes(plots.figure_png(fig))
+    assert width > 300 and height > 150
+
+
+def test_congestion_bars_show_min_max_error_bars(analysis: Analysis) -> None:
+    fig = plots.congestion_bars({"on": analysis.congestion})
+    ax = fig.axes[0]
+    assert ax.get_ylabel() == "congestion level [%]"
+    assert ax.get_xlabel() == "time interval [s]"
+    assert ax.get_legend() is not None
+    bars = [p.get_height() for p in ax.patches]
+    np.testing.assert_allclose(bars, 100 * analysis.congestion["mean"].to_numpy())
+    _labelled(fig)
+
+
+def test_heatmaps_draw_the_map_and_state_the_cap(analysis: Analysis,
+                                                 groups: dict[str, Runs]) -> None:  # fmt: skip
+    world = groups["shaping on"].map_for()
+    fig = plots.occupancy_heatmaps(analysis.occupancy, world, cap=0.5)
+    panels = [ax for ax in fig.axes if ax.get_visible() and ax.get_xlabel() == "x [m]"]
+    assert len(panels) == analysis.occupancy.intervals == 3
+    assert all(len(ax.patches) >= 1 + len(world.obstacles.circles) for ax in panels)
+    colorbar = [ax for ax in fig.axes if "capped at 50%" in ax.get_ylabel()]
+    assert colorbar
+    _labelled(fig)
+
+
+def test_every_figure_opens_with_labelled_axes(groups: dict[str, Runs],
+                                               analysis: Analysis) -> None:  # fmt: skip
+    runs = groups["shaping on"]
+    world = runs.map_for()
+    for fig in (
+        plots.task_counts(analysis.tasks),
+        plots.trajectories(runs.states, world),
+        plots.risk_timelines(runs.states),
+        plots.shape_parameters(runs.states),
+        plots.congestion_timeline({"on": analysis.levels}),
+    ):
+        _labelled(fig)
+        assert any(ax.get_legend() is not None for ax in fig.axes) or fig.legends
+
+
+def test_heatmap_interval_widens_to_keep_panels_few(groups: dict[str, Runs]) -> None:
+    runs = groups["shaping on"]  # 130 s: three 60 s panels fit in 8
+    assert heatmap_interval(runs, ReportOptions()) == 60.0
+    assert heatmap_interval(runs, ReportOptions(max_heatmaps=2)) == 120.0
+
+
+def test_html_report_is_self_contained_with_decodable_images(
+    tmp_path: Path, groups: dict[str, Runs]
+) -> None:
+    report = build_report(groups)
+    assert list(report.summary.columns) == ["label", "shaping on", "shaping off", "change"]
+    assert report.summary.loc["congestion_mean", "change"] > 0
+    [path] = write_report(report, tmp_path / "report.html", "html")
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
+    assert "<table>" in text and "congestion level" in text
+    assert "src=\"http" not in text and "<link" not in text  # nothing fetched from elsewhere
+    images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
+    assert len(images) == len(report.figures) >= 7
+    for data in images:
+        _decodes(base64.b64decode(data))
+
+
+def test_markdown_and_png_reports_write_files_next_to_the_output(
+    tmp_path: Path, groups: dict[str, Runs]
+) -> None:
+    report = build_report({"shaping on": groups["shaping on"]})
+    written = write_report(report, tmp_path / "out" / "fleet.md", "md")
+    markdown = written[0].read_text(encoding="utf-8")
+    assert written[0].name == "fleet.md"
+    for png in written[1:]:
+        assert png.parent == written[0].parent and png.name.startswith("fleet-")
+        assert f"]({png.name})" in markdown
+        _decodes(png.read_bytes())
+    assert "| metric | shaping on |" in markdown
+    pngs = write_report(report, tmp_path / "png" / "fleet.png", "png")
+    assert [p.name for p in pngs] == [p.name for p in written[1:]]
+
+
+def test_unjam_report_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    world = MapInfo(bounds=(0.0, 6.0, 0.0, 4.0))
+    for name, stalls, shaping in (("a", 0.0, True), ("b", 6.0, False)):
+        states, _ = synthetic_run(robots=3, duration_s=40.0, rate_hz=5.0, seed=1, trial=name,
+                                  stall_rate_per_min=stalls)
+        write_states_log(tmp_path / f"{name}.mcap", states, map_info=world, shaping=shaping,
+                         scene_hz=0)
+    out = tmp_path / "r.html"
+    code = main(["report", str(tmp_path / "a.mcap"), "--compare", str(tmp_path / "b.mcap"),
+                 "-o", str(out), "--interval", "20"])  # fmt: skip
+    assert code == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    text = out.read_text(encoding="utf-8")
+    assert "shaping on" in text and "shaping off" in text
+    assert main(["report", str(tmp_path / "missing.mcap"), "-o", str(out)]) == 2
+    notes = tmp_path / "notes.mcap"
+    notes.write_text("hello")
+    assert main(["report", str(notes), "-o", str(out)]) == 2
+    assert "not an MCAP" in capsys.readouterr().err
