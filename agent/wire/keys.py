@@ -184,22 +184,20 @@ def all_alive_expr(fleet: str = DEFAULT_FLEET) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/alive/*"
 
 
+def _decimal(chunk: str, key: str, what: str, *, signed: bool = False) -> int:
+    digits = chunk[1:] if signed and chunk.startswith("-") else chunk
+    if not (digits.isascii() and digits.isdigit()) or (len(digits) > 1 and digits[0] == "0"):
+        raise WireError(problem=f"{what} {chunk!r} is not a decimal integer", topic=key)
+    return int(chunk)
+
+
 def _parse_id(chunk: str, key: str, *, fleet_wide: bool = False) -> int | None:
     if fleet_wide and chunk == FLEET_WIDE:
         return None
-    if not chunk.isdigit() or not chunk.isascii() or (len(chunk) > 1 and chunk[0] == "0"):
-        raise WireError(problem=f"robot id {chunk!r} is not a decimal integer", topic=key)
-    value = int(chunk)
+    value = _decimal(chunk, key, "robot id")
     if value > MAX_ROBOT_ID:
         raise WireError(problem=f"robot id {value} is out of range", topic=key)
     return value
-
-
-def _parse_int(chunk: str, key: str) -> int:
-    body = chunk[1:] if chunk.startswith("-") else chunk
-    if not body.isdigit() or not body.isascii() or (len(body) > 1 and body[0] == "0"):
-        raise WireError(problem=f"cell coordinate {chunk!r} is not an integer", topic=key)
-    return int(chunk)
 
 
 _ARITY = {
@@ -228,7 +226,8 @@ def parse_key(key: str) -> KeyInfo:
     if topic is Topic.RUN:
         return KeyInfo(fleet, topic, None, None)
     if topic is Topic.STATE:
-        cell = (_parse_int(chunks[3], key), _parse_int(chunks[4], key))
+        cell = (_decimal(chunks[3], key, "cell coordinate", signed=True),
+                _decimal(chunks[4], key, "cell coordinate", signed=True))  # fmt: skip
         return KeyInfo(fleet, topic, _parse_id(chunks[5], key), cell)
     fleet_wide = topic in (Topic.EVENT, Topic.METRICS)
     return KeyInfo(fleet, topic, _parse_id(chunks[3], key, fleet_wide=fleet_wide), None)

@@ -235,12 +235,14 @@ class LogWriter:
         """Log ``message`` at ``log_time_ns``; ``data`` its encoding if the caller has it."""
         if self._closed:
             raise LogError(path=self.path, problem="write after close")
-        cls = type(message)
         topic = topic_for(message)
-        robot = getattr(message, "robot_id", NO_ROBOT)
-        metadata = {"robot_id": str(robot)} if cls in _ROBOT_TOPICS else {}
-        channel = self._channel(topic, cls.SCHEMA_NAME, ENCODING, cls.schema_text(), ENCODING,
-                                metadata)  # fmt: skip
+        channel = self._channels.get(topic)
+        if channel is None:
+            cls = type(message)
+            robot = getattr(message, "robot_id", NO_ROBOT)
+            metadata = {"robot_id": str(robot)} if cls in _ROBOT_TOPICS else {}
+            channel = self._channel(topic, cls.SCHEMA_NAME, ENCODING, cls.schema_text(),
+                                    ENCODING, metadata)  # fmt: skip
         if self._scene_period_ns:
             self._maybe_scene(log_time_ns)
         self._writer.add_message(

@@ -21,10 +21,10 @@ import math
 import operator
 import struct
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from enum import IntEnum
-from typing import Any, ClassVar, NamedTuple, TypeAlias, TypeVar, cast
+from typing import Any, ClassVar, NamedTuple, Self, TypeAlias, TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -232,8 +232,8 @@ def _all_finite(rows: NDArray[np.void], names: Sequence[str]) -> NDArray[np.bool
     return ok
 
 
-_POSE_FIELDS = ("x", "y", "heading")
-_TWIST_FIELDS = ("vx", "vy", "omega")
+_POSE_FIELDS: tuple[str, str, str] = ("x", "y", "heading")
+_TWIST_FIELDS: tuple[str, str, str] = ("vx", "vy", "omega")
 
 
 @_fixed_layout
@@ -380,9 +380,54 @@ class RobotState(FixedMessage):
         return ok
 
 
+class _RobotTriple(FixedMessage):
+    """A fixed message of ``robot_id, seq, stamp_ns`` and three finite floats ``FLOATS``."""
+
+    __slots__ = ()
+
+    FLOATS: ClassVar[tuple[str, str, str]]
+
+    @staticmethod
+    def layout(floats: tuple[str, str, str]) -> tuple[tuple[str, str], ...]:
+        ids = (("robot_id", "I"), ("seq", "I"), ("stamp_ns", "q"))
+        return (*_HEADER_LAYOUT, *ids, *((name, "d") for name in floats))
+
+    def __post_init__(self) -> None:
+        cls = type(self)
+        robot_id, stamp_ns, seq = (getattr(self, n) for n in ("robot_id", "stamp_ns", "seq"))
+        _check_uint(cls, "robot_id", robot_id, MAX_ROBOT_ID)
+        _check_stamp(cls, stamp_ns)
+        _check_uint(cls, "seq", seq, _U32)
+        _check_finite(cls, self.FLOATS, self)
+
+    def encode(self) -> bytes:
+        a, b, c = (getattr(self, n) for n in self.FLOATS)
+        robot_id, seq, stamp_ns = (getattr(self, n) for n in ("robot_id", "seq", "stamp_ns"))
+        return self.STRUCT.pack(MAGIC, self.VERSION, self.TYPE, robot_id, seq, stamp_ns, a, b, c)
+
+    @classmethod
+    def decode(cls, data: Buffer, *, topic: str = "") -> Self:
+        cls._check_header(data, topic)
+        if len(data) != cls.SIZE:
+            raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
+        _, _, _, robot_id, seq, stamp_ns, a, b, c = cls.STRUCT.unpack(data)
+        values = dict(zip(cls.FLOATS, (a, b, c), strict=True))
+        build: Callable[..., Self] = cls  # the concrete dataclass's keyword constructor
+        try:
+            return build(robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, **values)
+        except WireError as exc:
+            raise WireError(problem=exc.problem, topic=topic) from None
+
+    @classmethod
+    def valid_rows(cls, rows: NDArray[np.void]) -> NDArray[np.bool_]:
+        ok = _header_ok(cls, rows) & (rows["robot_id"] <= MAX_ROBOT_ID)
+        ok &= _all_finite(rows, cls.FLOATS)
+        return ok
+
+
 @_fixed_layout
 @dataclass(frozen=True, kw_only=True, slots=True)
-class VelocityCommand(FixedMessage):
+class VelocityCommand(_RobotTriple):
     """The velocity a robot's controller asks its base for (the QP's ``u``, eq. 6).
 
     ``vx``, ``vy`` [m/s; world frame], ``omega`` [rad/s] (zero for the integrator model);
@@ -391,15 +436,8 @@ class VelocityCommand(FixedMessage):
 
     TYPE: ClassVar[MessageType] = MessageType.VELOCITY_COMMAND
     SCHEMA_NAME: ClassVar[str] = "unjam.VelocityCommand"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (
-        *_HEADER_LAYOUT,
-        ("robot_id", "I"),
-        ("seq", "I"),
-        ("stamp_ns", "q"),
-        ("vx", "d"),
-        ("vy", "d"),
-        ("omega", "d"),
-    )
+    FLOATS: ClassVar[tuple[str, str, str]] = _TWIST_FIELDS
+    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = _RobotTriple.layout(_TWIST_FIELDS)
 
     robot_id: int
     stamp_ns: int
@@ -408,40 +446,10 @@ class VelocityCommand(FixedMessage):
     vy: float
     omega: float = 0.0
 
-    def __post_init__(self) -> None:
-        cls = type(self)
-        _check_uint(cls, "robot_id", self.robot_id, MAX_ROBOT_ID)
-        _check_stamp(cls, self.stamp_ns)
-        _check_uint(cls, "seq", self.seq, _U32)
-        _check_finite(cls, _TWIST_FIELDS, self)
-
-    def encode(self) -> bytes:
-        return self.STRUCT.pack(
-            MAGIC, self.VERSION, self.TYPE, self.robot_id, self.seq, self.stamp_ns,
-            self.vx, self.vy, self.omega,
-        )  # fmt: skip
-
-    @classmethod
-    def decode(cls, data: Buffer, *, topic: str = "") -> VelocityCommand:
-        cls._check_header(data, topic)
-        if len(data) != cls.SIZE:
-            raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
-        _, _, _, robot_id, seq, stamp_ns, vx, vy, omega = cls.STRUCT.unpack(data)
-        try:
-            return cls(robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, vx=vx, vy=vy, omega=omega)
-        except WireError as exc:
-            raise WireError(problem=exc.problem, topic=topic) from None
-
-    @classmethod
-    def valid_rows(cls, rows: NDArray[np.void]) -> NDArray[np.bool_]:
-        ok = _header_ok(cls, rows) & (rows["robot_id"] <= MAX_ROBOT_ID)
-        ok &= _all_finite(rows, _TWIST_FIELDS)
-        return ok
-
 
 @_fixed_layout
 @dataclass(frozen=True, kw_only=True, slots=True)
-class MocapPose(FixedMessage):
+class MocapPose(_RobotTriple):
     """A robot's measured pose, as motion capture (or the sim backend) reports it.
 
     ``x``, ``y`` [m; world frame], ``heading`` [rad]; ``stamp_ns`` measurement time [ns];
@@ -450,15 +458,8 @@ class MocapPose(FixedMessage):
 
     TYPE: ClassVar[MessageType] = MessageType.MOCAP_POSE
     SCHEMA_NAME: ClassVar[str] = "unjam.MocapPose"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (
-        *_HEADER_LAYOUT,
-        ("robot_id", "I"),
-        ("seq", "I"),
-        ("stamp_ns", "q"),
-        ("x", "d"),
-        ("y", "d"),
-        ("heading", "d"),
-    )
+    FLOATS: ClassVar[tuple[str, str, str]] = _POSE_FIELDS
+    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = _RobotTriple.layout(_POSE_FIELDS)
 
     robot_id: int
     stamp_ns: int
@@ -466,36 +467,6 @@ class MocapPose(FixedMessage):
     x: float
     y: float
     heading: float = 0.0
-
-    def __post_init__(self) -> None:
-        cls = type(self)
-        _check_uint(cls, "robot_id", self.robot_id, MAX_ROBOT_ID)
-        _check_stamp(cls, self.stamp_ns)
-        _check_uint(cls, "seq", self.seq, _U32)
-        _check_finite(cls, _POSE_FIELDS, self)
-
-    def encode(self) -> bytes:
-        return self.STRUCT.pack(
-            MAGIC, self.VERSION, self.TYPE, self.robot_id, self.seq, self.stamp_ns,
-            self.x, self.y, self.heading,
-        )  # fmt: skip
-
-    @classmethod
-    def decode(cls, data: Buffer, *, topic: str = "") -> MocapPose:
-        cls._check_header(data, topic)
-        if len(data) != cls.SIZE:
-            raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
-        _, _, _, robot_id, seq, stamp_ns, x, y, heading = cls.STRUCT.unpack(data)
-        try:
-            return cls(robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, x=x, y=y, heading=heading)
-        except WireError as exc:
-            raise WireError(problem=exc.problem, topic=topic) from None
-
-    @classmethod
-    def valid_rows(cls, rows: NDArray[np.void]) -> NDArray[np.bool_]:
-        ok = _header_ok(cls, rows) & (rows["robot_id"] <= MAX_ROBOT_ID)
-        ok &= _all_finite(rows, _POSE_FIELDS)
-        return ok
 
 
 class _Cursor:
