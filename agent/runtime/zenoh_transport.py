@@ -77,7 +77,12 @@ class ZenohTransport(Transport):
             else:
                 self._publishers.move_to_end(key)
             self.published += 1
-        publisher.put(payload)
+        try:
+            publisher.put(payload)
+        except zenoh.ZError:
+            if not self._closed:
+                raise
+            # Closed by another thread meanwhile: a dead radio, as documented.
 
     def subscribe(self, key_expr: str, callback: Callback) -> Handle:
         def on_sample(sample: zenoh.Sample) -> None:

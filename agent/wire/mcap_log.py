@@ -36,7 +36,7 @@ import time
 import warnings
 import zlib
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, BinaryIO, NamedTuple, cast
@@ -154,7 +154,9 @@ class LogWriter:
     ``chunk_size`` [bytes]; ``flush_interval_s`` wall time after which an open chunk is
     closed (``None``: only by size, as a batch run wants); ``scene_hz`` rate of
     ``/scene/robots`` updates in log time (0 disables the Foxglove channels);
-    ``compression`` ``zstd``, ``lz4`` or ``none``.
+    ``compression`` ``zstd``, ``lz4`` or ``none``. Log times and message stamps should
+    share one clock (wall time for live processes, simulated time for batch runs), or
+    Foxglove's timeline will span both.
     """
 
     def __init__(
@@ -384,7 +386,6 @@ class LogContents:
     problems: tuple[str, ...]
     complete: bool
     profile: str = ""
-    _cache: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def message_count(self) -> int:
