@@ -291,3 +291,15 @@ def test_a_writer_killed_with_sigkill_leaves_a_readable_file(tmp_path: Path) -> 
     seq = contents.table(RobotState).rows["seq"]
     assert len(seq) > 1000
     np.testing.assert_array_equal(np.sort(seq), np.arange(len(seq)))
+
+
+def test_the_wire_and_the_memory_transport_never_import_zenoh() -> None:
+    code = (
+        "import sys, agent.wire.mcap_log, agent.wire.keys, agent.wire.foxglove, "
+        "agent.runtime.transport\n"
+        "print('zenoh' in sys.modules)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                            text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"
