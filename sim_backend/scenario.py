@@ -94,7 +94,7 @@ MODEL_DIMS: dict[str, int] = {"integrator": 2, "holonomic": 3}
 """State (and input) dimension of each model kind."""
 
 SCENARIO_DIR = "scenarios"
-_GEN_ATTEMPTS_PER_ITEM = 20_000
+_GEN_ATTEMPTS_PER_ITEM = 2_000
 
 
 # ---------------------------------------------------------------------------- values
@@ -574,11 +574,11 @@ class _Parser:
     def simple_polygon(self, t: _Table, key: str) -> tuple[Point, ...]:
         verts = t.points(key, at_least=3)
         arr = np.asarray(verts, dtype=np.float64)
+        if not geometry.is_simple(arr):
+            t.fail(key, "polygon edges cross (it must be simple)")
         area = geometry.signed_area(arr)
         if abs(area) < 1e-12:
             t.fail(key, "polygon has zero area")
-        if not geometry.is_simple(arr):
-            t.fail(key, "polygon edges cross (it must be simple)")
         return verts if area > 0 else tuple(reversed(verts))
 
     def shape(self, t: _Table, default: _Shape | None) -> _Shape:
