@@ -92,6 +92,8 @@ def register(commands: Any, bench: Any) -> None:
     backend = commands.add_parser("sim-backend",
                                   help="simulated wheels and motion capture for a fleet")
     backend.add_argument("--scenario", required=True, help="shipped name or TOML path")
+    backend.add_argument("--robots", type=int, default=None,
+                         help="simulate only the first N robots of the scenario")
     backend.add_argument("--physics-hz", type=_positive, default=100.0)
     backend.add_argument("--mocap-hz", type=_positive, default=50.0)
     backend.add_argument("--watchdog", type=_positive, default=0.3,
@@ -102,6 +104,8 @@ def register(commands: Any, bench: Any) -> None:
     record = commands.add_parser("record", help="write everything the fleet publishes to MCAP")
     record.add_argument("--out", required=True, type=Path, help="MCAP file to write")
     record.add_argument("--scenario", default=None, help="store this scenario's map in the log")
+    record.add_argument("--robots", type=int, default=None,
+                        help="only the first N robots of the scenario are in the map")
     _common(record)
     record.set_defaults(func=_record)
 
@@ -167,11 +171,13 @@ def _backend(args: argparse.Namespace) -> int:
     from sim_backend.scenario import load_scenario
 
     from .backend_process import BackendOptions, run_backend
+    from .process_support import first_robots
 
     _setup_logging(args)
     options = BackendOptions(fleet=args.fleet, physics_hz=args.physics_hz,
                              mocap_hz=args.mocap_hz, watchdog_s=args.watchdog)  # fmt: skip
-    return run_backend(load_scenario(args.scenario), options, settings_from_args(args))
+    scenario = first_robots(load_scenario(args.scenario), args.robots)
+    return run_backend(scenario, options, settings_from_args(args))
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -182,9 +188,9 @@ def _record(args: argparse.Namespace) -> int:
     if args.scenario is not None:
         from sim_backend.scenario import load_scenario
 
-        from .process_support import scene_of
+        from .process_support import first_robots, scene_of
 
-        scene = scene_of(load_scenario(args.scenario))
+        scene = scene_of(first_robots(load_scenario(args.scenario), args.robots))
     return run_recorder(args.out, settings_from_args(args), fleet=args.fleet, scene=scene)
 
 

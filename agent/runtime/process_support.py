@@ -17,9 +17,10 @@ import resource
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Protocol, TypeVar
 
-from agent.errors import WireError
+from agent.errors import ConfigError, WireError
 from agent.wire.messages import WireMessage
 from agent.wire.scene import LogScene, SceneRobot
 from sim_backend.scenario import Scenario
@@ -75,6 +76,30 @@ class MalformedCounter:
             log.warning("%s: dropped malformed message #%d: %s", self.who, n, error)
 
 
+PARENT_ENV = "UNJAM_PARENT_PID"
+"""Environment variable naming the process whose death should stop this one."""
+
+
+def watch_parent(stop: threading.Event, period_s: float = 0.5) -> None:
+    """Set ``stop`` when the process named by ``$UNJAM_PARENT_PID`` is gone.
+
+    An orchestrator killed with SIGKILL cannot stop its children; this way they notice
+    (they are re-parented) and shut down cleanly instead of running on as orphans.
+    """
+    text = os.environ.get(PARENT_ENV, "")
+    if not text.isdigit():
+        return
+    parent = int(text)
+
+    def watch() -> None:
+        while not stop.wait(period_s):
+            if os.getppid() != parent:
+                log.warning("parent process %d is gone: shutting down", parent)
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 class Node(Protocol):
     """A fleet process's body: declare, loop until ``stop``, undeclare."""
 
@@ -94,6 +119,7 @@ def serve(settings: ZenohSettings, build: Callable[[Transport], Node], *,
     transport closes, which undeclares the rest and closes the session.
     """
     with ShutdownSignal() as stop:
+        watch_parent(stop.event)
         session = open_transport(settings, stop.event)
         if session is None:
             return 0
@@ -119,6 +145,15 @@ def decode_counted(cls: type[_M], key: str, payload: bytes,
     except WireError as exc:
         counter.add(exc)
         return None
+
+
+def first_robots(scenario: Scenario, count: int | None) -> Scenario:
+    """``scenario`` with only its first ``count`` robots (all of them for ``None``)."""
+    if count is None:
+        return scenario
+    if not 1 <= count <= len(scenario.robots):
+        raise ConfigError(field="--robots", problem=f"{count} is not in 1..{len(scenario.robots)}")
+    return replace(scenario, robots=scenario.robots[:count])
 
 
 def scene_of(scenario: Scenario) -> LogScene:
@@ -167,13 +202,16 @@ def percentile(values: Sequence[float], q: float) -> float:
 
 __all__ = [
     "CONNECT_TIMEOUT_S",
+    "PARENT_ENV",
     "MalformedCounter",
     "Node",
     "cpu_seconds",
     "decode_counted",
+    "first_robots",
     "open_transport",
     "percentile",
     "rss_mb",
     "scene_of",
     "serve",
+    "watch_parent",
 ]

@@ -1,0 +1,117 @@
+"""The metrics of a distributed run, from its recorder's MCAP log.
+
+The same :class:`~sim_backend.metrics.RunMetrics` as ``unjam sim --json``, computed from
+what the fleet published instead of a batch trace:
+
+- ground truth is the sim backend's ``MocapPose`` stream (every robot in each frame,
+  one stamp per frame): success and completion time (every robot within
+  :data:`~agent.tasks.GOAL_TOLERANCE_M` of its goal), path lengths, minimum robot-robot
+  and robot-obstacle clearances (surface to surface, bounding discs);
+- each agent's ``RobotState`` gives the controller times per cycle, QP failures and the
+  share of robot-cycles in each risk level (Sec. IV-B);
+- collisions are the backend's ``COLLISION`` events.
+
+Times count from the run's start (its ``RunInfo`` stamp, else the first frame).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.tasks import GOAL_TOLERANCE_M
+from agent.wire.mcap_log import LogContents, read_log
+from agent.wire.messages import EventKind, MocapPose, RobotState
+from sim_backend import geometry
+from sim_backend.metrics import Percentiles, RunMetrics, risk_time_share
+from sim_backend.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+
+
+def mocap_frames(contents: LogContents, ids: list[int]) -> tuple[NDArray[np.int64], FloatArray]:
+    """Frames in which every robot of ``ids`` has a pose: stamps [F] [ns], poses [F, N, 3]."""
+    table = contents.table(MocapPose)
+    rows = table.rows
+    index = {rid: i for i, rid in enumerate(ids)}
+    if rows.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, len(ids), 3))
+    stamps, frame = np.unique(rows["stamp_ns"], return_inverse=True)
+    robot = np.array([index.get(int(r), -1) for r in rows["robot_id"]])
+    keep = robot >= 0
+    poses = np.full((stamps.size, len(ids), 3), np.nan)
+    for k, name in enumerate(("x", "y", "heading")):
+        poses[frame[keep], robot[keep], k] = rows[name][keep]
+    whole = ~np.isnan(poses[:, :, 0]).any(axis=1)
+    return stamps[whole].astype(np.int64), poses[whole]
+
+
+def _min_robot_gap(P: FloatArray, radii: FloatArray) -> float | None:
+    n = radii.size
+    if n < 2 or P.shape[0] == 0:
+        return None
+    ii, jj = np.triu_indices(n, k=1)
+    d = np.hypot(P[:, ii, 0] - P[:, jj, 0], P[:, ii, 1] - P[:, jj, 1])
+    return float((d - radii[ii] - radii[jj]).min())
+
+
+def _min_obstacle_gap(P: FloatArray, radii: FloatArray, scenario: Scenario) -> float | None:
+    if P.shape[0] == 0 or not (scenario.circles or scenario.polygons):
+        return None
+    gaps = []
+    for c in scenario.circles:
+        d = np.hypot(P[..., 0] - c.center[0], P[..., 1] - c.center[1])
+        gaps.append(float((d - c.radius - radii[None, :]).min()))
+    flat = P[..., :2].reshape(-1, 2)
+    r = np.broadcast_to(radii[None, :], P.shape[:2]).reshape(-1)
+    for poly in scenario.polygons:
+        gaps.append(float((geometry.signed_distance(flat, poly.array()) - r).min()))
+    return min(gaps)
+
+
+def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
+    """The metrics of the run logged in ``path`` (a recorder's MCAP) of ``scenario``."""
+    contents = read_log(path, warn=False)
+    ids = [r.id for r in scenario.robots]
+    radii = np.array([r.radius for r in scenario.robots])
+    goals = np.array([r.goal for r in scenario.robots]).reshape(-1, 2)
+    stamps, poses = mocap_frames(contents, ids)
+    run = contents.run_info()
+    t0 = run.stamp_ns if run is not None else (int(stamps[0]) if stamps.size else 0)
+    after = stamps >= t0
+    stamps, poses = stamps[after], poses[after]
+    P = poses[..., :2]
+    at_goal = np.hypot(*(P - goals[None]).transpose(2, 0, 1)) <= GOAL_TOLERANCE_M
+    done = np.flatnonzero(at_goal.all(axis=1)) if at_goal.size else np.zeros(0, dtype=int)
+    end = int(done[0]) + 1 if done.size else P.shape[0]
+    completion = (int(stamps[done[0]]) - t0) / 1e9 if done.size else None
+    if end >= 2:
+        step = np.diff(P[:end], axis=0)
+        lengths = np.hypot(step[..., 0], step[..., 1]).sum(axis=0)
+    else:
+        lengths = np.zeros(len(ids))
+    states = contents.table(RobotState).rows
+    states = states[np.isin(states["robot_id"], ids)]
+    collisions = sum(1 for _, e in contents.events() if e.kind == EventKind.COLLISION)
+    cycles = math.ceil(states.size / max(len(ids), 1))
+    return RunMetrics(
+        scenario=scenario.name, seed=scenario.seed, shaping=scenario.shaping,
+        robots=len(ids), steps=cycles, dt=scenario.world.dt, success=completion is not None,
+        completion_time_s=completion,
+        robots_at_goal=int(at_goal[-1].sum()) if at_goal.size else 0,
+        path_length_m=float(lengths.mean()) if lengths.size else 0.0,
+        path_length_per_robot_m=tuple(float(x) for x in lengths),
+        cycle_time_us=Percentiles.of_seconds(states["cycle_time_us"] * 1e-6),
+        solve_time_us=Percentiles.of_seconds(states["solve_time_us"] * 1e-6),
+        min_robot_gap_m=_min_robot_gap(P, radii),
+        min_obstacle_gap_m=_min_obstacle_gap(P, radii, scenario),
+        collisions=collisions,
+        qp_failures=int(np.count_nonzero(states["qp_success"] == 0)),
+        risk_time_share=risk_time_share(states["risk"].astype(np.int8)),
+    )  # fmt: skip
+
+
+__all__ = ["fleet_metrics", "mocap_frames"]

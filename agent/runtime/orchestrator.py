@@ -1,0 +1,398 @@
+"""``unjam run [SCENARIO]``: a whole fleet as separate processes on this machine.
+
+Process layout (everything a client of one embedded router on loopback)::
+
+    orchestrator (this process: embedded Zenoh router + a monitoring session)
+      +-- unjam record       -> <out>/<scenario>-<time>.mcap
+      +-- unjam sim-backend  (wheels + motion capture)
+      +-- unjam agent --id 0 ... --id N-1   (one control loop each)
+
+Start-up goes in that order, each step waiting (with a generous deadline) until the
+previous one is listening, so the log holds the whole run. The run ends when every
+robot reports being at its goal, when the duration ends, or on SIGINT/SIGTERM. Children
+are then stopped in reverse order with SIGTERM (SIGKILL only for one that has not left
+after :data:`STOP_GRACE_S`), the monitoring session and the router close, and the
+metrics are computed from the recorder's log (:mod:`agent.runtime.fleet_metrics`).
+Children also stop by themselves if the orchestrator dies (``UNJAM_PARENT_PID``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from agent.errors import ConfigError
+from agent.wire import keys
+from agent.wire.messages import NO_ROBOT, Event, EventKind, RobotState, RunInfo
+from sim_backend.metrics import RunMetrics
+from sim_backend.scenario import Scenario, load_scenario, resolve
+
+from . import backend_process, recorder
+from .fleet_metrics import fleet_metrics
+from .process_support import PARENT_ENV, first_robots
+from .shutdown import ShutdownSignal
+from .transport import Handle, Transport
+from .zenoh_config import ZenohSettings, free_tcp_port, loopback_endpoint, open_router
+
+STOP_GRACE_S = 5.0
+"""How long a child gets to leave after SIGTERM before SIGKILL [s]."""
+READY_TIMEOUT_S = 60.0
+"""Deadline for each start-up step on a loaded machine [s]."""
+PROGRESS_PERIOD_S = 0.5
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RunOptions:
+    """What ``unjam run`` does (see the CLI help for each field)."""
+
+    scenario: str = "swap3"
+    robots: int | None = None
+    shaping: bool = True
+    duration_s: float | None = None
+    out_dir: Path = Path("runs")
+    rate_hz: float = 20.0
+    loss: float = 0.0
+    delay_s: float = 0.0
+    agent_logs: bool = False
+    progress: bool = True
+    fleet: str = keys.DEFAULT_FLEET
+    python: str = sys.executable
+    extra_agent_args: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.robots is not None and self.robots < 1:
+            raise ConfigError(field="--robots", problem=f"{self.robots} must be >= 1")
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ConfigError(field="--duration", problem="must be > 0")
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RunResult:
+    """How a run ended: ``metrics`` (``None`` if no log could be read), the ``mcap`` path,
+    ``reason`` (``completed``, ``duration``, ``interrupted``, ``failed: ...``), ``clean``
+    (every child left by itself after SIGTERM and the backend and recorder exited with
+    0), ``lost_agents`` ids of agents that died during the run, ``startup_s`` until
+    every agent was alive, ``elapsed_s`` of the run proper."""
+
+    metrics: RunMetrics | None
+    mcap: Path
+    reason: str
+    clean: bool
+    lost_agents: tuple[int, ...]
+    startup_s: float
+    elapsed_s: float
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = self.metrics.to_json() if self.metrics is not None else {
+            "success": False}
+        out.update(mcap=str(self.mcap), reason=self.reason, clean=self.clean,
+                   lost_agents=list(self.lost_agents), startup_s=self.startup_s,
+                   elapsed_s=self.elapsed_s)  # fmt: skip
+        return out
+
+
+class _Monitor:
+    """What the orchestrator follows: readiness events, latest states, liveliness."""
+
+    def __init__(self, transport: Transport, fleet: str) -> None:
+        self.lock = threading.Lock()
+        self.ready: set[str] = set()
+        self.states: dict[int, RobotState] = {}
+        self.alive: set[int] = set()
+        self.stopped: set[int] = set()
+        self.collisions = 0
+        self.received = 0
+        self.handles: list[Handle] = [
+            transport.subscribe(keys.all_events_expr(fleet), self._on_event),
+            transport.subscribe(keys.all_states_expr(fleet), self._on_state),
+            transport.subscribe_liveliness(keys.all_alive_expr(fleet), self._on_alive),
+        ]
+
+    def _on_event(self, key: str, payload: bytes) -> None:
+        try:
+            event = Event.decode(payload, topic=key)
+        except ValueError:
+            return
+        with self.lock:
+            if event.kind == EventKind.AGENT_STARTED and event.robot_id == NO_ROBOT:
+                self.ready.add(event.detail)
+            elif event.kind == EventKind.AGENT_STOPPED:
+                self.stopped.add(event.robot_id)
+            elif event.kind == EventKind.COLLISION:
+                self.collisions += 1
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        try:
+            state = RobotState.decode(payload, topic=key)
+        except ValueError:
+            return
+        with self.lock:
+            self.states[state.robot_id] = state
+            self.received += 1
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            rid = keys.parse_key(key).robot_id
+        except ValueError:
+            return
+        if rid is None:
+            return
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)(rid)
+
+    def close(self) -> None:
+        for handle in self.handles:
+            handle.undeclare()
+
+
+class _Child:
+    """One child process, its stderr going to a file in the run directory."""
+
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
+        self.name = name
+        self._stderr: IO[bytes] = open(log_dir / f"{name}.log", "wb")
+        env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
+        self.proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL,
+                                     stdout=subprocess.DEVNULL, stderr=self._stderr,
+                                     env=env, start_new_session=True)  # fmt: skip
+        self.killed = False
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def terminate(self) -> None:
+        if self.alive():
+            self.proc.terminate()
+
+    def wait_or_kill(self, deadline: float) -> int | None:
+        try:
+            return self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            self.killed = True
+            self.proc.kill()
+            return self.proc.wait()
+        finally:
+            self._stderr.close()
+
+
+def _until(condition: Any, deadline_s: float, stop: threading.Event, *,
+           also: Sequence[_Child] = ()) -> bool:  # fmt: skip
+    """Poll ``condition()`` until true (``True``), or until the deadline, a stop request
+    or the death of one of ``also`` (``False``)."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end and not stop.is_set():
+        if condition():
+            return True
+        if any(not c.alive() for c in also):
+            return False
+        stop.wait(0.05)
+    return bool(condition())
+
+
+def _scenario_for(options: RunOptions) -> tuple[Scenario, Path]:
+    path = resolve(options.scenario)
+    scenario = load_scenario(path).with_options(shaping=options.shaping)
+    return first_robots(scenario, options.robots), path
+
+
+def _progress(monitor: _Monitor, scenario: Scenario, elapsed: float, rate: float) -> str:
+    with monitor.lock:
+        states = list(monitor.states.values())
+        alive, collisions = len(monitor.alive), monitor.collisions
+    at_goal = sum(s.at_goal for s in states)
+    risk = [0, 0, 0, 0]
+    for s in states:
+        risk[int(s.risk)] += 1
+    return (f"t={elapsed:5.1f}s  at goal {at_goal}/{len(scenario.robots)}  alive {alive}  "
+            f"risk free/restricted/weak/strong {risk[0]}/{risk[1]}/{risk[2]}/{risk[3]}  "
+            f"states {rate:5.0f}/s  collisions {collisions}")  # fmt: skip
+
+
+def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunResult:
+    """Run ``options.scenario`` as a fleet of processes; see the module docstring.
+
+    ``stop`` ends the run early (SIGINT/SIGTERM set it when called from the main thread).
+    """
+    scenario, path = _scenario_for(options)
+    duration = options.duration_s or scenario.world.steps * scenario.world.dt
+    out_dir = options.out_dir
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_dir = out_dir / f"{scenario.name}-{stamp}-logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    mcap = out_dir / f"{scenario.name}-{stamp}.mcap"
+    signals = ShutdownSignal(event=stop)
+    if threading.current_thread() is threading.main_thread():
+        signals.install()
+    try:
+        return _run(options, scenario, path, duration, mcap, log_dir, signals.event)
+    finally:
+        signals.restore()
+
+
+def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
+         log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
+    port = free_tcp_port()
+    endpoint = loopback_endpoint(port)
+    client = ZenohSettings.client_of(endpoint)
+    base = [options.python, "-m", "agent.runtime.cli"]
+    common = ["--fleet", options.fleet, *client.to_args()]
+    robots = ["--robots", str(len(scenario.robots))]
+    children: list[_Child] = []
+    agents: dict[int, _Child] = {}
+    reason = "interrupted"
+    startup_s = elapsed = 0.0
+    codes: dict[str, int | None] = {}
+    router = open_router(port)
+    try:
+        from .zenoh_config import open_session
+        from .zenoh_transport import ZenohTransport
+
+        transport = ZenohTransport(open_session(client.to_config(), timeout_s=10.0))
+        monitor = _Monitor(transport, options.fleet)
+        try:
+            t_start = time.monotonic()
+            children.append(_Child("recorder", [*base, "record", "--out", str(mcap),
+                                                "--scenario", str(path), *robots, *common],
+                                   log_dir))  # fmt: skip
+            if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
+                          stop, also=children):  # fmt: skip
+                raise _Abort("the recorder did not start")
+            children.append(_Child("sim-backend", [*base, "sim-backend", "--scenario", str(path),
+                                                   *robots, *common], log_dir))  # fmt: skip
+            if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
+                          READY_TIMEOUT_S, stop, also=children):  # fmt: skip
+                raise _Abort("the sim backend did not start")
+            shaping = "on" if options.shaping else "off"
+            for r in scenario.robots:
+                argv = [*base, "agent", "--id", str(r.id), "--scenario", str(path),
+                        "--rate", f"{options.rate_hz:g}", "--shaping", shaping,
+                        "--loss", f"{options.loss:g}", "--delay-ms", f"{options.delay_s * 1e3:g}",
+                        "--seed", str(r.id), *options.extra_agent_args, *common]  # fmt: skip
+                if options.agent_logs:
+                    argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
+                agents[r.id] = _Child(f"agent-{r.id}", argv, log_dir)
+            children += agents.values()
+            ids = set(agents)
+            if not _until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,
+                          also=children[:2]):  # fmt: skip
+                raise _Abort("not every agent came up")
+            startup_s = time.monotonic() - t_start
+            info = RunInfo(stamp_ns=time.time_ns(), run_id=mcap.stem, scenario=scenario.name,
+                           n_robots=len(scenario.robots), shaping=options.shaping,
+                           seed=scenario.seed, params_json="{}")  # fmt: skip
+            transport.publish(keys.run_key(options.fleet), info.encode())
+            reason = _follow(monitor, scenario, duration, stop, children[:2], options.progress)
+            elapsed = (time.time_ns() - info.stamp_ns) / 1e9
+            transport.publish(keys.event_key(options.fleet, None), Event(
+                robot_id=NO_ROBOT, stamp_ns=time.time_ns(), kind=EventKind.RUN_ENDED,
+                detail=reason).encode())  # fmt: skip
+        except _Abort as exc:
+            reason = f"failed: {exc}"
+        finally:
+            codes = _stop_all(children, agents, monitor)
+            monitor.close()
+            transport.close()
+    finally:
+        for child in children:  # never leave one behind, whatever happened above
+            if child.alive():
+                child.proc.kill()
+                child.proc.wait()
+        router.close()  # type: ignore[no-untyped-call]
+    lost = tuple(sorted(rid for rid, c in agents.items() if codes.get(c.name) not in (0, None)
+                        and not c.killed))  # fmt: skip
+    core_ok = all(codes.get(n) == 0 for n in ("recorder", "sim-backend"))
+    clean = core_ok and not any(c.killed for c in children)
+    metrics = fleet_metrics(mcap, scenario) if mcap.exists() else None
+    return RunResult(metrics=metrics, mcap=mcap, reason=reason, clean=clean, lost_agents=lost,
+                     startup_s=startup_s, elapsed_s=elapsed, exit_codes=codes)  # fmt: skip
+
+
+class _Abort(Exception):
+    """A start-up step failed; the run stops cleanly and says which."""
+
+
+def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: threading.Event,
+            core: Sequence[_Child], progress: bool) -> str:  # fmt: skip
+    """Wait for completion, the duration, a stop request or a core process's death."""
+    ids = {r.id for r in scenario.robots}
+    t0 = time.monotonic()
+    last_print, last_count = t0, monitor.received
+    show = progress and sys.stderr.isatty()
+    try:
+        while True:
+            now = time.monotonic()
+            with monitor.lock:
+                done = all(monitor.states.get(i) is not None and monitor.states[i].at_goal
+                           for i in ids)  # fmt: skip
+            if done:
+                return "completed"
+            if now - t0 >= duration:
+                return "duration"
+            if stop.is_set():
+                return "interrupted"
+            dead = [c.name for c in core if not c.alive()]
+            if dead:
+                return f"failed: {', '.join(dead)} exited"
+            if progress and now - last_print >= PROGRESS_PERIOD_S:
+                rate = (monitor.received - last_count) / (now - last_print)
+                line = _progress(monitor, scenario, now - t0, rate)
+                print(("\r" + line) if show else line, end="" if show else "\n",
+                      file=sys.stderr, flush=True)  # fmt: skip
+                last_print, last_count = now, monitor.received
+            stop.wait(0.05)
+    finally:
+        if show:
+            print(file=sys.stderr)
+
+
+def _stop_all(children: list[_Child], agents: dict[int, _Child],
+              monitor: _Monitor) -> dict[str, int | None]:  # fmt: skip
+    """Agents first, then (once their last words are in) the backend, the recorder last."""
+    codes: dict[str, int | None] = {}
+    order = [c for c in children if c.name.startswith("agent-")]
+    for child in order:
+        child.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for child in order:
+        codes[child.name] = child.wait_or_kill(deadline)
+    running = {rid for rid, c in agents.items() if codes.get(c.name) == 0}
+    never = threading.Event()
+    _until(lambda: running <= monitor.stopped, 1.0, never)
+    for name in ("sim-backend", "recorder"):
+        for child in children:
+            if child.name == name:
+                child.terminate()
+                codes[name] = child.wait_or_kill(time.monotonic() + STOP_GRACE_S)
+    return codes
+
+
+def format_summary(result: RunResult) -> str:
+    """A few human-readable lines about a run."""
+    lines = [f"run {result.reason} in {result.elapsed_s:.1f} s (start-up "
+             f"{result.startup_s:.1f} s); log {result.mcap}"]  # fmt: skip
+    m = result.metrics
+    if m is not None:
+        done = "-" if m.completion_time_s is None else f"{m.completion_time_s:.2f} s"
+        gap = "-" if m.min_robot_gap_m is None else f"{m.min_robot_gap_m:.3f} m"
+        lines.append(f"{m.scenario}: success {m.success}, completion {done}, robots at goal "
+                     f"{m.robots_at_goal}/{m.robots}, mean path {m.path_length_m:.2f} m, "
+                     f"min robot gap {gap}, collisions {m.collisions}, cycle p50/p99 "
+                     f"{m.cycle_time_us.p50:.0f}/{m.cycle_time_us.p99:.0f} us")  # fmt: skip
+        share = ", ".join(f"{k} {v:.1%}" for k, v in m.risk_time_share.items())
+        lines.append(f"risk time share: {share}")
+    if result.lost_agents:
+        lines.append(f"agents lost during the run: {list(result.lost_agents)}")
+    if not result.clean:
+        lines.append(f"not clean: exit codes {result.exit_codes}")
+    return "\n".join(lines)
+
+
+__all__ = ["RunOptions", "RunResult", "format_summary", "run_fleet"]
