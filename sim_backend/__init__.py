@@ -56,6 +56,7 @@ from .scenario import (
     load_scenario,
     parse_scenario,
 )
+from .sensing import neighbour_mask, sensed_obstacles
 
 __all__ = [
     "COLLISION_TOL_M",
@@ -90,8 +91,10 @@ __all__ = [
     "list_scenarios",
     "load_scenario",
     "navigation_benchmark",
+    "neighbour_mask",
     "parse_scenario",
     "run",
     "run_trial",
+    "sensed_obstacles",
     "simulate",
 ]

@@ -6,7 +6,7 @@ command, then every robot's model advances by ``dt``. No robot sees another's co
 of the same cycle, and nothing depends on wall-clock time, so the same scenario and
 seed give the same trajectories, bit for bit.
 
-Sensing (what goes into each robot's :class:`Observation`):
+Sensing (what goes into each robot's :class:`Observation`, :mod:`sim_backend.sensing`):
 
 - neighbours: every other robot whose centre lies within
   ``sensing_radius + own radius + its radius`` of the robot's centre, i.e. whose
@@ -35,13 +35,12 @@ from agent.control.types import (
     ControlOutput,
     Neighbours,
     Observation,
-    Obstacles,
     Polygon,
     RiskLevel,
 )
 from agent.tasks import Task, TaskStatus
 
-from . import geometry
+from . import sensing
 from .models import Model, ModelState
 from .scenario import Scenario
 
@@ -200,10 +199,7 @@ class Simulation:
             tuple(None if f is None else Polygon(f) for f in fps)
             if any(f is not None for f in fps) else None
         )
-        obstacles = scenario.obstacles()
-        self._circles = obstacles.circles
-        self._polygons = obstacles.polygons
-        self._bounds = obstacles.bounds
+        self._obstacles = scenario.obstacles()
         self.step_index = 0
         self._risk = [RiskLevel.COMPLETELY_FREE] * len(robots)
         self._was_done = [False] * len(robots)
@@ -225,43 +221,23 @@ class Simulation:
         return out
 
     def observations(self, statuses: Sequence[TaskStatus]) -> list[Observation]:
-        """What each robot senses now (see the module docstring)."""
+        """What each robot senses now (rules in :mod:`sim_backend.sensing`)."""
         poses = self.poses
         P = poses[:, :2]
         headings = poses[:, 2] if self.n >= 3 else np.zeros(len(P))
-        r, Rs = self._radii, self._sensing
-        diff = P[:, None, :] - P[None, :, :]
-        dist = np.hypot(diff[..., 0], diff[..., 1])
-        near = dist <= Rs[:, None] + r[:, None] + r[None, :]
-        np.fill_diagonal(near, False)
-        C = self._circles
-        if C.shape[0]:
-            dc = np.hypot(P[:, None, 0] - C[None, :, 0], P[:, None, 1] - C[None, :, 1])
-            sees_circle = dc - C[None, :, 2] - r[:, None] <= Rs[:, None]
-        else:
-            sees_circle = np.zeros((len(P), 0), dtype=bool)
-        if self._polygons:
-            sd = np.stack([geometry.signed_distance(P, p.vertices) for p in self._polygons],
-                          axis=1)
-            sees_polygon = sd - r[:, None] <= Rs[:, None]
-        else:
-            sees_polygon = np.zeros((len(P), 0), dtype=bool)
+        r = self._radii
+        near = sensing.neighbour_mask(P, r, self._sensing)
+        seen = sensing.sensed_obstacles(P, r, self._sensing, self._obstacles)
+        fps = self._footprints
         out = []
         for i, status in enumerate(statuses):
             idx = np.flatnonzero(near[i])
-            fps = self._footprints
             neighbours = Neighbours(
                 ids=self.ids[idx], positions=P[idx], radii=r[idx], headings=headings[idx],
                 footprints=None if fps is None else tuple(fps[j] for j in idx),
             )
-            obstacles = Obstacles(
-                circles=C[sees_circle[i]],
-                polygons=tuple(p for p, s in zip(self._polygons, sees_polygon[i], strict=True)
-                               if s),
-                bounds=self._bounds,
-            )
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
-                                   obstacles=obstacles, u_bar=status.u_bar))
+                                   obstacles=seen[i], u_bar=status.u_bar))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],

@@ -261,16 +261,18 @@ def list_scenarios() -> tuple[str, ...]:
 def resolve(name_or_path: str | Path) -> Path:
     """A shipped scenario's name, or a path to a TOML file, as a path."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or len(p.parts) > 1:
+    bare = p.suffix != ".toml" and len(p.parts) == 1
+    if bare:
+        shipped = resources.files(__package__).joinpath(SCENARIO_DIR, f"{p.name}.toml")
+        if shipped.is_file():
+            return Path(str(shipped))
         if not p.is_file():
-            raise ConfigError(field="scenario", problem="no such file", path=str(p))
-        return p
-    shipped = resources.files(__package__).joinpath(SCENARIO_DIR, f"{p.name}.toml")
-    if not shipped.is_file():
-        known = ", ".join(list_scenarios())
-        raise ConfigError(field="scenario",
-                          problem=f"no shipped scenario {str(name_or_path)!r} (known: {known})")
-    return Path(str(shipped))
+            known = ", ".join(list_scenarios())
+            raise ConfigError(field="scenario", problem=f"no shipped scenario "
+                              f"{str(name_or_path)!r} (known: {known}) and no such file")
+    if not p.is_file():
+        raise ConfigError(field="scenario", problem="no such file", path=str(p))
+    return p
 
 
 def load_scenario(name_or_path: str | Path, seed: int | None = None) -> Scenario:
