@@ -196,6 +196,7 @@ class AgentNode:
         self._next_metrics_s = 0.0
         self.stats = LoopStats()
         self.last_output: ControlOutput | None = None
+        self.last_observation: Observation | None = None
         self._log = LogWriter(log_path, source="agent", robot_id=self.id,
                               scene=scene_of(scenario)) if log_path else None  # fmt: skip
         self._fleet = options.fleet
@@ -256,6 +257,15 @@ class AgentNode:
                 if known is not None:
                     known.lost = True
         self._emit(EventKind.NEIGHBOUR_JOINED if alive else EventKind.NEIGHBOUR_LOST, other=rid)
+
+    def neighbour_ids(self) -> list[int]:
+        """Robots heard from (within radio range at the time), fresh, stale or lost."""
+        with self._lock:
+            return sorted(self._neighbours)
+
+    @property
+    def subscribed_cells(self) -> list[keys.Cell]:
+        return sorted(self._cells)
 
     def _emit(self, kind: EventKind, *, value: float = 0.0, other: int | None = None,
               detail: str = "") -> None:  # fmt: skip
@@ -352,7 +362,7 @@ class AgentNode:
         self._update_cells(pose.x, pose.y)
         obs, events = self._observation(x, now)
         out = self.controller.step(obs, dt=dt)
-        self.last_output = out
+        self.last_observation, self.last_output = obs, out
         self._seq += 1
         u = out.u
         if self.n == 3:  # body-frame input -> world-frame command (the backend turns it back)

@@ -1,0 +1,232 @@
+"""Agent, backend and recorder nodes over the in-memory transport (no processes, no Zenoh)."""
+
+from __future__ import annotations
+
+import io
+import time
+from typing import TypeVar
+
+import numpy as np
+import pytest
+
+from agent.control.types import RiskLevel
+from agent.runtime.agent_process import AgentNode, AgentOptions
+from agent.runtime.backend_process import BackendNode, BackendOptions, FleetPhysics
+from agent.runtime.recorder import Recorder
+from agent.runtime.transport import MemoryBus, MemoryTransport
+from agent.wire import keys
+from agent.wire.mcap_log import LogWriter, read_log
+from agent.wire.messages import (
+    Event,
+    EventKind,
+    MocapPose,
+    RobotState,
+    VelocityCommand,
+    decode,
+)
+from sim_backend.models import ModelState
+from sim_backend.scenario import load_scenario
+
+FLEET = keys.DEFAULT_FLEET
+M = TypeVar("M")
+SECOND = 1_000_000_000
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.ns = 1_000 * SECOND
+
+    def __call__(self) -> int:
+        return self.ns
+
+    def advance(self, seconds: float) -> None:
+        self.ns += int(seconds * SECOND)
+
+
+class Tap:
+    """Everything published under ``expr`` on a bus, decoded."""
+
+    def __init__(self, bus: MemoryBus, expr: str) -> None:
+        self.transport = MemoryTransport(bus)
+        self.messages: list[object] = []
+        self.transport.subscribe(expr, lambda k, p: self.messages.append(decode(p, topic=k)))
+
+    def of(self, cls: type[M]) -> list[M]:
+        return [m for m in self.messages if isinstance(m, cls)]
+
+    def events(self, kind: EventKind) -> list[Event]:
+        return [e for e in self.of(Event) if e.kind == kind]
+
+
+def _state(robot_id: int, x: float, y: float, stamp_ns: int) -> RobotState:
+    return RobotState(
+        robot_id=robot_id, stamp_ns=stamp_ns, seq=1, x=x, y=y, heading=0.0, vx=0.0, vy=0.0,
+        omega=0.0, goal_error=1.0, risk=RiskLevel.COMPLETELY_FREE, D=float("inf"), theta=0.0,
+        s=(1.0, 1.0), solve_time_us=1, cycle_time_us=1, n_constraints=0, qp_success=True,
+        tasks_done=0, at_goal=False, radius=0.2,
+    )  # fmt: skip
+
+
+Setup = tuple[AgentNode, MemoryTransport, Tap, FakeClock]
+
+
+@pytest.fixture
+def setup() -> Setup:
+    bus = MemoryBus()
+    clock = FakeClock()
+    scenario = load_scenario("swap3")
+    node = AgentNode(scenario, AgentOptions(robot_id=0), MemoryTransport(bus), clock=clock)
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    node.start()
+    return node, MemoryTransport(bus), tap, clock
+
+
+def _pose(net: MemoryTransport, clock: FakeClock, x: float, y: float, seq: int = 1) -> None:
+    pose = MocapPose(robot_id=0, stamp_ns=clock(), seq=seq, x=x, y=y)
+    net.publish(keys.mocap_key(FLEET, 0), pose.encode())
+
+
+def _publish_state(net: MemoryTransport, state: RobotState) -> None:
+    cell = keys.cell_of(state.x, state.y, 3.0)
+    net.publish(keys.state_key(FLEET, state.robot_id, cell), state.encode())
+
+
+def test_agent_stops_until_it_has_a_pose_then_publishes_command_and_state(setup: Setup) -> None:
+    node, net, tap, clock = setup
+    assert node.cycle() is None
+    stop = tap.of(VelocityCommand)[-1]
+    assert (stop.vx, stop.vy) == (0.0, 0.0)
+    _pose(net, clock, 0.0, 2.0)
+    out = node.cycle()
+    assert out is not None and out.success
+    cmd = tap.of(VelocityCommand)[-1]
+    assert cmd.vy < 0  # swap3 robot 0 starts at (0, 2) and heads for (0, -2)
+    state = tap.of(RobotState)[-1]
+    assert (state.robot_id, state.x, state.y, state.at_goal) == (0, 0.0, 2.0, False)
+    assert state.goal_error == pytest.approx(4.0)
+    assert tap.events(EventKind.AGENT_STARTED)
+
+
+def test_neighbour_within_range_is_a_robot_and_a_stale_one_an_obstacle(setup: Setup) -> None:
+    node, net, tap, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()  # subscribes the cells around the pose
+    _publish_state(net, _state(1, 0.0, 1.4, clock()))
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None and obs.neighbours.ids.tolist() == [1]
+    clock.advance(1.0)  # past stale_after_s with no news from robot 1
+    _pose(net, clock, 0.0, 2.0, seq=2)
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None and obs.neighbours.count == 0
+    assert obs.obstacles.circles.tolist() == [[0.0, 1.4, 0.2]]
+    assert [e.other for e in tap.events(EventKind.STALE_NEIGHBOUR)] == [1]
+    _publish_state(net, _state(1, 0.0, 1.3, clock()))  # it speaks again: a robot again
+    node.cycle()
+    assert node.last_observation is not None
+    assert node.last_observation.neighbours.ids.tolist() == [1]
+
+
+def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    cells = node.subscribed_cells
+    assert (0, 0) in cells and len(cells) <= 9
+    _publish_state(net, _state(2, 2.9, 2.0, clock()))  # subscribed cell, 2.9 m: heard
+    _publish_state(net, _state(1, 2.5, -0.5, clock()))  # subscribed cell, 3.54 m: dropped
+    _publish_state(net, _state(3, 30.0, 30.0, clock()))  # cell not subscribed
+    assert node.neighbour_ids() == [2]
+
+
+def test_lost_liveliness_makes_a_neighbour_an_obstacle(setup: Setup) -> None:
+    node, net, tap, clock = setup
+    other = MemoryTransport(net.bus)
+    token = other.declare_liveliness(keys.alive_key(FLEET, 1))
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    _publish_state(net, _state(1, 0.0, 1.4, clock()))
+    token.undeclare()
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None and obs.neighbours.count == 0
+    assert obs.obstacles.circles.tolist() == [[0.0, 1.4, 0.2]]
+    assert [e.other for e in tap.events(EventKind.NEIGHBOUR_JOINED)] == [1]
+    assert [e.other for e in tap.events(EventKind.NEIGHBOUR_LOST)] == [1]
+
+
+def test_malformed_bytes_are_counted_never_raised(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    net.publish(keys.mocap_key(FLEET, 0), b"not an unjam message")
+    net.publish(keys.state_key(FLEET, 1, (0, 0)), b"UJ\x01\x01truncated")
+    net.publish(keys.state_key(FLEET, 1, (0, 0)), MocapPose(robot_id=1, stamp_ns=0, x=0,
+                                                            y=0).encode())  # fmt: skip
+    assert node.malformed.count == 3
+    assert net.callback_errors == 0 and node.transport.callback_errors == 0
+    assert node.cycle() is not None
+
+
+def test_agent_stop_undeclares_and_reports(setup: Setup) -> None:
+    node, net, tap, _ = setup
+    node.stop()
+    assert tap.events(EventKind.AGENT_STOPPED)
+    assert node.subscribed_cells == []
+    net.publish(keys.mocap_key(FLEET, 0), b"garbage")
+    assert node.malformed.count == 0  # nothing is listening any more
+
+
+def test_backend_integrates_commands_and_stops_a_robot_whose_commands_stop() -> None:
+    bus = MemoryBus()
+    scenario = load_scenario("swap3")
+    backend = BackendNode(scenario, BackendOptions(watchdog_s=0.05), MemoryTransport(bus))
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    backend.start()
+    start = backend.physics.poses()[0].copy()
+    cmd = VelocityCommand(robot_id=0, stamp_ns=time.time_ns(), seq=1, vx=0.0, vy=-0.5)
+    MemoryTransport(bus).publish(keys.cmd_key(FLEET, 0), cmd.encode())
+    backend.apply_commands()
+    for _ in range(10):
+        backend.physics.step(0.01)
+    backend.publish_mocap()
+    moved = backend.physics.poses()[0]
+    assert moved[1] == pytest.approx(start[1] - 0.05)
+    assert [p.y for p in tap.of(MocapPose) if p.robot_id == 0][-1] == pytest.approx(moved[1])
+    deadline = time.monotonic() + 10.0
+    while not tap.events(EventKind.WATCHDOG_STOP) and time.monotonic() < deadline:
+        backend.apply_commands()
+    assert [e.robot_id for e in tap.events(EventKind.WATCHDOG_STOP)] == [0]
+    assert backend.physics.commands[0].tolist() == [0.0, 0.0, 0.0]
+    backend.stop()
+
+
+def test_backend_reports_a_collision_once_when_it_begins() -> None:
+    physics = FleetPhysics(load_scenario("swap3"))
+    assert physics.new_collisions() == []
+    x0 = physics.states[0].x
+    physics.states[1] = ModelState(x=x0 + np.array([0.3, 0.0]), v=np.zeros(2))
+    started = physics.new_collisions()
+    assert [(i, j) for i, j, _ in started] == [(0, 1)]
+    assert started[0][2] == pytest.approx(-0.1)
+    assert physics.new_collisions() == []  # still overlapping: not a new collision
+
+
+def test_recorder_writes_what_it_hears_and_counts_foreign_bytes() -> None:
+    bus = MemoryBus()
+    buffer = io.BytesIO()
+    writer = LogWriter(buffer, source="recorder", scene_hz=0)
+    recorder = Recorder(MemoryTransport(bus), writer)
+    recorder.start()
+    net = MemoryTransport(bus)
+    net.publish(keys.mocap_key(FLEET, 4), MocapPose(robot_id=4, stamp_ns=5, x=1, y=2).encode())
+    net.publish(keys.cmd_key(FLEET, 4), b"\x00\x01foreign")
+    recorder.stop()
+    net.publish(keys.mocap_key(FLEET, 4), MocapPose(robot_id=4, stamp_ns=6, x=1, y=2).encode())
+    writer.close()
+    buffer.seek(0)
+    contents = read_log(buffer)
+    assert recorder.malformed.count == 1
+    assert len(contents.table(MocapPose).rows) == 1
+    assert [e.detail for _, e in contents.events()] == ["recorder"]
