@@ -1,0 +1,169 @@
+"""Fleet processes for real: separate interpreters, real Zenoh sessions on loopback.
+
+A router runs inside the test process on a free ``tcp/127.0.0.1`` port (scouting off);
+each child is a client of it. Conditions are polled with generous deadlines, and every
+child is killed in a ``finally``.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from agent.runtime.transport import Transport
+from agent.runtime.zenoh_config import (
+    ZenohSettings,
+    free_tcp_port,
+    loopback_endpoint,
+    open_router,
+    open_session,
+)
+from agent.runtime.zenoh_transport import ZenohTransport
+from agent.wire import keys
+from agent.wire.mcap_log import read_log
+from agent.wire.messages import NO_ROBOT, Event, EventKind, MocapPose
+
+DEADLINE_S = 60.0
+"""Generous: start-up of a Python process with numpy and zenoh on a loaded 2-core box."""
+
+
+class Fleet:
+    """A router in this process, a monitoring client session and the children started."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.port = free_tcp_port()
+        self.router = open_router(self.port)
+        self.client = ZenohSettings.client_of(loopback_endpoint(self.port))
+        self.transport: Transport = ZenohTransport(
+            open_session(self.client.to_config(), timeout_s=10.0))
+        self.children: list[subprocess.Popen[bytes]] = []
+        self.lock = threading.Lock()
+        self.ready: set[str] = set()
+        self.alive: set[int] = set()
+        self.mocap = 0
+        self.transport.subscribe(keys.all_events_expr(), self._on_event)
+        self.transport.subscribe(keys.all_mocap_expr(), self._on_mocap)
+        self.transport.subscribe_liveliness(keys.all_alive_expr(), self._on_alive)
+
+    def _on_event(self, key: str, payload: bytes) -> None:
+        event = Event.decode(payload, topic=key)
+        if event.kind == EventKind.AGENT_STARTED and event.robot_id == NO_ROBOT:
+            with self.lock:
+                self.ready.add(event.detail)
+
+    def _on_mocap(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.mocap += 1
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        rid = keys.parse_key(key).robot_id
+        assert rid is not None
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)(rid)
+
+    def spawn(self, *args: str, zenoh: bool = True) -> subprocess.Popen[bytes]:
+        argv = [sys.executable, "-m", "agent.runtime.cli", *args]
+        if zenoh:
+            argv += self.client.to_args()
+        log = open(self.tmp / f"child-{len(self.children)}.log", "wb")  # noqa: SIM115
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log)
+        log.close()
+        self.children.append(proc)
+        return proc
+
+    def close(self) -> None:
+        for proc in self.children:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+        self.transport.close()
+        self.router.close()
+
+
+@pytest.fixture
+def fleet(tmp_path: Path) -> Iterator[Fleet]:
+    f = Fleet(tmp_path)
+    try:
+        yield f
+    finally:
+        f.close()
+
+
+def poll(condition: Callable[[], bool], what: str, deadline_s: float = DEADLINE_S,
+         proc: subprocess.Popen[bytes] | None = None) -> None:  # fmt: skip
+    end = time.monotonic() + deadline_s
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"process exited with {proc.returncode} while waiting for {what}")
+        if time.monotonic() > end:
+            pytest.fail(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _start(fleet: Fleet, which: str, tmp: Path) -> subprocess.Popen[bytes]:
+    """Start one kind of process and wait until it is doing its job."""
+    if which == "agent":
+        proc = fleet.spawn("agent", "--id", "1", "--scenario", "swap3")
+        poll(lambda: 1 in fleet.alive, "the agent's liveliness token", proc=proc)
+    elif which == "sim-backend":
+        proc = fleet.spawn("sim-backend", "--scenario", "swap3")
+        poll(lambda: fleet.mocap > 0, "mocap poses", proc=proc)
+    elif which == "record":
+        proc = fleet.spawn("record", "--out", str(tmp / "r.mcap"))
+        poll(lambda: "recorder" in fleet.ready, "the recorder", proc=proc)
+    else:
+        port = free_tcp_port()
+        proc = fleet.spawn("router", "--port", str(port), zenoh=False)
+        poll(lambda: _port_open(port), "the router's port", proc=proc)
+    return proc
+
+
+@pytest.mark.parametrize("which", ["agent", "sim-backend", "record", "router"])
+def test_a_process_exits_within_two_seconds_of_sigterm(fleet: Fleet, tmp_path: Path,
+                                                       which: str) -> None:  # fmt: skip
+    proc = _start(fleet, which, tmp_path)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=2.0) == 0  # the issue's requirement: out within 2 s
+
+
+def test_an_agent_goes_away_from_liveliness_when_killed(fleet: Fleet, tmp_path: Path) -> None:
+    proc = _start(fleet, "agent", tmp_path)
+    proc.kill()
+    proc.wait()
+    poll(lambda: 1 not in fleet.alive, "liveliness to notice the killed agent")
+
+
+def test_a_recorder_killed_with_sigkill_leaves_a_readable_log(fleet: Fleet,
+                                                              tmp_path: Path) -> None:  # fmt: skip
+    out = tmp_path / "killed.mcap"
+    recorder = fleet.spawn("record", "--out", str(out), "--scenario", "swap3")
+    poll(lambda: "recorder" in fleet.ready, "the recorder", proc=recorder)
+    _start(fleet, "sim-backend", tmp_path)
+
+    def poses_on_disk() -> bool:
+        if not out.exists():
+            return False
+        return len(read_log(out, warn=False).table(MocapPose).rows) >= 30
+
+    poll(poses_on_disk, "a complete chunk of poses in the log", proc=recorder)
+    recorder.kill()
+    recorder.wait()
+    contents = read_log(out, warn=False)
+    assert not contents.complete
+    assert len(contents.table(MocapPose).rows) >= 30
+    assert contents.scene is not None and len(contents.scene.robots) == 3
