@@ -74,7 +74,7 @@ class Fleet:
         argv = [sys.executable, "-m", "agent.runtime.cli", *args]
         if zenoh:
             argv += self.client.to_args()
-        log = open(self.tmp / f"child-{len(self.children)}.log", "wb")  # noqa: SIM115
+        log = open(self.tmp / f"child-{len(self.children)}.log", "wb")
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=log)
         log.close()
         self.children.append(proc)
