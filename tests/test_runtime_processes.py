@@ -86,7 +86,7 @@ class Fleet:
                 proc.kill()
             proc.wait()
         self.transport.close()
-        self.router.close()
+        self.router.close()  # type: ignore[no-untyped-call]
 
 
 @pytest.fixture

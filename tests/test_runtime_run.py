@@ -1,0 +1,151 @@
+"""``unjam run``: whole fleets as separate processes over Zenoh on loopback.
+
+Each run starts an embedded router on a free loopback port, the recorder, the sim
+backend and one agent process per robot. Deadlines are generous (a loaded 2-core
+machine); conditions are polled, and no child may outlive its run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from agent.runtime.orchestrator import RunOptions, RunResult, run_fleet
+from agent.runtime.process_support import PARENT_ENV
+from agent.wire.mcap_log import read_log
+from agent.wire.messages import EventKind, MocapPose, RobotState
+
+RUN_TIMEOUT_S = 150.0
+
+
+def _processes_started_by(pid: int) -> list[int]:
+    """Live processes whose environment names ``pid`` as their fleet parent."""
+    tag = f"{PARENT_ENV}={pid}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if tag in (entry / "environ").read_bytes().split(b"\0"):
+                state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+                if state != "Z":
+                    found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+def _unjam_run(tmp: Path, *args: str) -> tuple[dict[str, object], int]:
+    argv = [sys.executable, "-m", "agent.cli", "run", *args, "--json", "--quiet",
+            "--out", str(tmp)]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err.decode()[-3000:]
+    assert _processes_started_by(proc.pid) == []
+    return json.loads(out), proc.pid
+
+
+def test_swap3_with_shaping_completes_and_writes_a_readable_log(tmp_path: Path) -> None:
+    result, _ = _unjam_run(tmp_path, "swap3", "--shaping", "on")
+    assert result["reason"] == "completed" and result["success"] is True
+    assert result["clean"] is True and result["collisions"] == 0
+    assert result["robots_at_goal"] == 3
+    completion = result["completion_time_s"]
+    assert isinstance(completion, float) and completion > 0
+    gap = result["min_robot_gap_m"]
+    assert isinstance(gap, float) and gap > 0
+    for name in ("path_length_m", "cycle_time_us", "min_obstacle_gap_m", "risk_time_share"):
+        assert name in result
+    contents = read_log(str(result["mcap"]))
+    assert contents.complete and not contents.problems
+    states = contents.table(RobotState).rows
+    assert sorted(set(states["robot_id"].tolist())) == [0, 1, 2]
+    assert states["at_goal"].any()
+    assert len(contents.table(MocapPose).rows) > 0
+    info = contents.run_info()
+    assert info is not None and info.shaping and info.n_robots == 3
+    assert contents.scene is not None
+
+
+def test_swap3_without_shaping_does_not_complete(tmp_path: Path) -> None:
+    result, _ = _unjam_run(tmp_path, "swap3", "--shaping", "off", "--duration", "12")
+    assert result["reason"] == "duration" and result["success"] is False
+    assert result["clean"] is True and result["robots_at_goal"] == 0
+    share = result["risk_time_share"]
+    assert isinstance(share, dict) and share["weak_deadlock"] > 0.5
+
+
+def _wait(condition: Callable[[], bool], what: str, thread: threading.Thread,
+          deadline_s: float = 90.0) -> None:  # fmt: skip
+    end = time.monotonic() + deadline_s
+    while not condition():
+        if not thread.is_alive():
+            pytest.fail(f"the run ended while waiting for {what}")
+        if time.monotonic() > end:
+            pytest.fail(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _agent_pid(robot_id: int) -> int | None:
+    for pid in _processes_started_by(os.getpid()):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"agent" in argv and argv[argv.index(b"--id") + 1] == str(robot_id).encode():
+            return pid
+    return None
+
+
+def test_killing_one_agent_leaves_the_others_safe_and_the_run_ends_cleanly(
+    tmp_path: Path,
+) -> None:
+    stop = threading.Event()
+    results: list[RunResult] = []
+    options = RunOptions(scenario="swap3", shaping=True, duration_s=15.0, out_dir=tmp_path,
+                         progress=False)  # fmt: skip
+    thread = threading.Thread(target=lambda: results.append(run_fleet(options, stop)))
+    thread.start()
+    try:
+        def robot_1_moving() -> bool:
+            logs = list(tmp_path.glob("*.mcap"))
+            if not logs:
+                return False
+            rows = read_log(logs[0], warn=False).table(RobotState).rows
+            moving = rows[(rows["robot_id"] == 1) & (rows["goal_error"] < 3.7)]
+            return len(moving) > 0
+
+        _wait(robot_1_moving, "robot 1 to be on its way", thread)
+        pid = _agent_pid(1)
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        thread.join(timeout=120.0)
+        assert not thread.is_alive()
+    finally:
+        stop.set()
+        thread.join(timeout=60.0)
+    assert _processes_started_by(os.getpid()) == []
+    (result,) = results
+    assert result.lost_agents == (1,)
+    assert result.clean and result.reason in ("completed", "duration")
+    metrics = result.metrics
+    assert metrics is not None and metrics.collisions == 0
+    assert metrics.min_robot_gap_m is not None and metrics.min_robot_gap_m > -1e-3
+    contents = read_log(result.mcap)
+    kinds = {(e.robot_id, e.kind, e.other) for _, e in contents.events()}
+    assert (1, EventKind.WATCHDOG_STOP, None) in kinds  # the backend stopped its wheels
+    assert (0, EventKind.NEIGHBOUR_LOST, 1) in kinds or (2, EventKind.NEIGHBOUR_LOST, 1) in kinds
