@@ -459,6 +459,8 @@ class AgentNode:
         ages = list(self._ages_ms)
         values = (
             ("cycles", float(self.stats.cycles)),
+            ("on_time", float(self.stats.on_time)),
+            ("skipped", float(self.stats.skipped)),
             ("rate_hz", self.stats.cycles / elapsed),
             ("on_time_share", self.stats.on_time_share),
             ("state_age_p50_ms", percentile(ages, 50)),

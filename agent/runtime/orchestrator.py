@@ -30,7 +30,7 @@ from typing import IO, Any
 
 from agent.errors import ConfigError
 from agent.wire import keys
-from agent.wire.messages import NO_ROBOT, Event, EventKind, RobotState, RunInfo
+from agent.wire.messages import NO_ROBOT, Event, EventKind, Metrics, RobotState, RunInfo
 from sim_backend.metrics import RunMetrics
 from sim_backend.scenario import Scenario, load_scenario, resolve
 
@@ -63,6 +63,8 @@ class RunOptions:
     agent_logs: bool = False
     progress: bool = True
     fleet: str = keys.DEFAULT_FLEET
+    stop_when_done: bool = True
+    record: bool = True
     python: str = sys.executable
     extra_agent_args: tuple[str, ...] = ()
 
@@ -79,7 +81,8 @@ class RunResult:
     ``reason`` (``completed``, ``duration``, ``interrupted``, ``failed: ...``), ``clean``
     (every child left by itself after SIGTERM and the backend and recorder exited with
     0), ``lost_agents`` ids of agents that died during the run, ``startup_s`` until
-    every agent was alive, ``elapsed_s`` of the run proper."""
+    every agent was alive, ``elapsed_s`` of the run proper; ``agent_metrics`` each
+    agent's last published statistics (see :meth:`AgentNode.metrics`)."""
 
     metrics: RunMetrics | None
     mcap: Path
@@ -89,6 +92,7 @@ class RunResult:
     startup_s: float
     elapsed_s: float
     exit_codes: dict[str, int | None] = field(default_factory=dict)
+    agent_metrics: dict[int, dict[str, float]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = self.metrics.to_json() if self.metrics is not None else {
@@ -102,7 +106,7 @@ class RunResult:
 class _Monitor:
     """What the orchestrator follows: readiness events, latest states, liveliness."""
 
-    def __init__(self, transport: Transport, fleet: str) -> None:
+    def __init__(self, transport: Transport, fleet: str, robot_ids: Sequence[int]) -> None:
         self.lock = threading.Lock()
         self.ready: set[str] = set()
         self.states: dict[int, RobotState] = {}
@@ -110,11 +114,22 @@ class _Monitor:
         self.stopped: set[int] = set()
         self.collisions = 0
         self.received = 0
+        self.metrics: dict[int, dict[str, float]] = {}
         self.handles: list[Handle] = [
             transport.subscribe(keys.all_events_expr(fleet), self._on_event),
             transport.subscribe(keys.all_states_expr(fleet), self._on_state),
             transport.subscribe_liveliness(keys.all_alive_expr(fleet), self._on_alive),
         ]
+        self.handles += [transport.subscribe(keys.metrics_key(fleet, rid), self._on_metrics)
+                         for rid in robot_ids]  # fmt: skip
+
+    def _on_metrics(self, key: str, payload: bytes) -> None:
+        try:
+            metrics = Metrics.decode(payload, topic=key)
+        except ValueError:
+            return
+        with self.lock:
+            self.metrics[metrics.robot_id] = metrics.as_dict()
 
     def _on_event(self, key: str, payload: bytes) -> None:
         try:
@@ -256,20 +271,22 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         from .zenoh_transport import ZenohTransport
 
         transport = ZenohTransport(open_session(client.to_config(), timeout_s=10.0))
-        monitor = _Monitor(transport, options.fleet)
+        monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots])
         try:
             t_start = time.monotonic()
-            children.append(_Child("recorder", [*base, "record", "--out", str(mcap),
-                                                "--scenario", str(path), *robots, *common],
-                                   log_dir))  # fmt: skip
-            if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
-                          stop, also=children):  # fmt: skip
-                raise _Abort("the recorder did not start")
+            if options.record:
+                children.append(_Child("recorder", [*base, "record", "--out", str(mcap),
+                                                    "--scenario", str(path), *robots, *common],
+                                       log_dir))  # fmt: skip
+                if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
+                              stop, also=children):  # fmt: skip
+                    raise _Abort("the recorder did not start")
             children.append(_Child("sim-backend", [*base, "sim-backend", "--scenario", str(path),
                                                    *robots, *common], log_dir))  # fmt: skip
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
                           READY_TIMEOUT_S, stop, also=children):  # fmt: skip
                 raise _Abort("the sim backend did not start")
+            core = list(children)
             shaping = "on" if options.shaping else "off"
             for r in scenario.robots:
                 argv = [*base, "agent", "--id", str(r.id), "--scenario", str(path),
@@ -282,14 +299,14 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             children += agents.values()
             ids = set(agents)
             if not _until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,
-                          also=children[:2]):  # fmt: skip
+                          also=core):  # fmt: skip
                 raise _Abort("not every agent came up")
             startup_s = time.monotonic() - t_start
             info = RunInfo(stamp_ns=time.time_ns(), run_id=mcap.stem, scenario=scenario.name,
                            n_robots=len(scenario.robots), shaping=options.shaping,
                            seed=scenario.seed, params_json="{}")  # fmt: skip
             transport.publish(keys.run_key(options.fleet), info.encode())
-            reason = _follow(monitor, scenario, duration, stop, children[:2], options.progress)
+            reason = _follow(monitor, scenario, duration, stop, core, options)
             elapsed = (time.time_ns() - info.stamp_ns) / 1e9
             transport.publish(keys.event_key(options.fleet, None), Event(
                 robot_id=NO_ROBOT, stamp_ns=time.time_ns(), kind=EventKind.RUN_ENDED,
@@ -308,11 +325,14 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         router.close()  # type: ignore[no-untyped-call]
     lost = tuple(sorted(rid for rid, c in agents.items() if codes.get(c.name) not in (0, None)
                         and not c.killed))  # fmt: skip
-    core_ok = all(codes.get(n) == 0 for n in ("recorder", "sim-backend"))
+    core_ok = all(codes.get(c.name) == 0 for c in children if not c.name.startswith("agent-"))
     clean = core_ok and not any(c.killed for c in children)
-    metrics = fleet_metrics(mcap, scenario) if mcap.exists() else None
+    metrics = fleet_metrics(mcap, scenario) if options.record and mcap.exists() else None
+    with monitor.lock:
+        agent_metrics = dict(monitor.metrics)
     return RunResult(metrics=metrics, mcap=mcap, reason=reason, clean=clean, lost_agents=lost,
-                     startup_s=startup_s, elapsed_s=elapsed, exit_codes=codes)  # fmt: skip
+                     startup_s=startup_s, elapsed_s=elapsed, exit_codes=codes,
+                     agent_metrics=agent_metrics)  # fmt: skip
 
 
 class _Abort(Exception):
@@ -320,11 +340,12 @@ class _Abort(Exception):
 
 
 def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: threading.Event,
-            core: Sequence[_Child], progress: bool) -> str:  # fmt: skip
+            core: Sequence[_Child], options: RunOptions) -> str:  # fmt: skip
     """Wait for completion, the duration, a stop request or a core process's death."""
     ids = {r.id for r in scenario.robots}
     t0 = time.monotonic()
     last_print, last_count = t0, monitor.received
+    progress = options.progress
     show = progress and sys.stderr.isatty()
     try:
         while True:
@@ -332,7 +353,7 @@ def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: thread
             with monitor.lock:
                 done = all(monitor.states.get(i) is not None and monitor.states[i].at_goal
                            for i in ids)  # fmt: skip
-            if done:
+            if done and options.stop_when_done:
                 return "completed"
             if now - t0 >= duration:
                 return "duration"

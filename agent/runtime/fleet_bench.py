@@ -1,0 +1,143 @@
+"""``unjam bench fleet --agents N``: how many agent processes this machine sustains.
+
+One run per fleet size: ``N`` robots placed at random (seeded) at a constant density of
+one robot per :data:`AREA_PER_ROBOT_M2` square metres, each driving to a random goal,
+all as separate agent processes on the embedded loopback router with the sim backend
+(no recorder: the benchmark measures the fleet, not the logger). Robots that arrive
+keep running their control loop, so the load stays on for the whole ``duration_s``.
+
+Reported (``--json``): ``agents``; ``rate_hz`` achieved control rate, mean per agent;
+``on_time_share`` share of scheduled cycles that started within half a period of their
+slot and ended before the next (skipped slots count as late), over all agents;
+``state_age_ms`` ``p50`` the median of the agents' median ages of the neighbour states
+they used (stamp to use) and ``p99`` the largest of their 99th percentiles;
+``rss_mb_per_agent`` mean resident memory of an agent process; ``cpu_cores`` CPU time of
+every process of the run (orchestrator with its router, backend, agents) divided by
+the run's wall time, start-up included; ``startup_s`` from the first spawn until every
+agent's liveliness token was seen.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .orchestrator import RunOptions, run_fleet
+
+AREA_PER_ROBOT_M2 = 4.0
+"""Workspace area per robot [m^2]: local density stays the same as the fleet grows."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FleetBenchResult:
+    """One fleet size's numbers (see the module docstring)."""
+
+    agents: int
+    rate_hz: float
+    on_time_share: float
+    state_age_p50_ms: float
+    state_age_p99_ms: float
+    rss_mb_per_agent: float
+    cpu_cores: float
+    startup_s: float
+    agents_reporting: int
+    duration_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        def num(x: float) -> float | None:
+            return None if math.isnan(x) else round(x, 4)
+
+        return {
+            "agents": self.agents,
+            "rate_hz": num(self.rate_hz),
+            "on_time_share": num(self.on_time_share),
+            "state_age_ms": {"p50": num(self.state_age_p50_ms), "p99": num(self.state_age_p99_ms)},
+            "rss_mb_per_agent": num(self.rss_mb_per_agent),
+            "cpu_cores": num(self.cpu_cores),
+            "startup_s": num(self.startup_s),
+            "agents_reporting": self.agents_reporting,
+            "duration_s": self.duration_s,
+        }
+
+
+def bench_scenario(agents: int) -> str:
+    """Scenario TOML text: ``agents`` robots at random starts and goals, constant density."""
+    half = max(2.0, math.sqrt(agents * AREA_PER_ROBOT_M2) / 2)
+    return f"""name = "fleet-bench-{agents}"
+description = "unjam bench fleet: {agents} robots, random starts and goals"
+
+[world]
+dt = 0.05
+steps = 1000000
+seed = 7
+
+[controller]
+rho = 0.5
+sensing_radius = 1.0
+
+[generate.robots]
+layout = "random"
+count = {agents}
+region = [[{-half}, {-half}], [{half}, {half}]]
+min_gap = 0.4
+radius = 0.2
+"""
+
+
+def _cpu_s(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _mean(values: list[float]) -> float:
+    clean = [v for v in values if not math.isnan(v)]
+    return sum(clean) / len(clean) if clean else math.nan
+
+
+def _median(values: list[float]) -> float:
+    clean = sorted(v for v in values if not math.isnan(v))
+    if not clean:
+        return math.nan
+    mid = len(clean) // 2
+    return clean[mid] if len(clean) % 2 else 0.5 * (clean[mid - 1] + clean[mid])
+
+
+def bench_fleet(agents: int, *, duration_s: float = 20.0,
+                rate_hz: float = 20.0) -> FleetBenchResult:  # fmt: skip
+    """Run ``agents`` agent processes for ``duration_s`` and measure them."""
+    with tempfile.TemporaryDirectory(prefix="unjam-bench-") as tmp:
+        path = Path(tmp) / f"fleet-bench-{agents}.toml"
+        path.write_text(bench_scenario(agents), encoding="utf-8")
+        options = RunOptions(scenario=str(path), duration_s=duration_s, out_dir=Path(tmp),
+                             rate_hz=rate_hz, progress=False, stop_when_done=False,
+                             record=False)  # fmt: skip
+        cpu0 = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN)
+        t0 = time.monotonic()
+        result = run_fleet(options)
+        wall = time.monotonic() - t0
+        cpu = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN) - cpu0
+    reports = list(result.agent_metrics.values())
+    scheduled = sum(r.get("cycles", 0.0) + r.get("skipped", 0.0) for r in reports)
+    on_time = sum(r.get("on_time", 0.0) for r in reports)
+    return FleetBenchResult(
+        agents=agents,
+        rate_hz=_mean([r.get("rate_hz", math.nan) for r in reports]),
+        on_time_share=on_time / scheduled if scheduled else math.nan,
+        state_age_p50_ms=_median([r.get("state_age_p50_ms", math.nan) for r in reports]),
+        state_age_p99_ms=max((r.get("state_age_p99_ms", math.nan) for r in reports
+                              if not math.isnan(r.get("state_age_p99_ms", math.nan))),
+                             default=math.nan),
+        rss_mb_per_agent=_mean([r.get("rss_mb", math.nan) for r in reports]),
+        cpu_cores=cpu / wall if wall > 0 else math.nan,
+        startup_s=result.startup_s,
+        agents_reporting=len(reports),
+        duration_s=duration_s,
+    )  # fmt: skip
+
+
+__all__ = ["AREA_PER_ROBOT_M2", "FleetBenchResult", "bench_fleet", "bench_scenario"]
