@@ -8,7 +8,7 @@ it takes a minute), then times
 * ``bare_read_s``: a loop over ``mcap.reader.make_reader(f).iter_messages()`` that
   decodes nothing, the floor for the format in Python;
 * ``analytics_s``: ``load_logs`` plus ``analyse`` (every metric of the report), run in
-  a fresh child process whose peak resident memory (``ru_maxrss``) is ``peak_rss_mb``.
+  a fresh child process whose peak resident memory (``VmHWM``) is ``peak_rss_mb``.
 
 ``ratio = analytics_s / bare_read_s``; the target is at most 2, with peak RSS < 2 GB.
 """
@@ -101,6 +101,22 @@ def bare_read(path: str | Path) -> tuple[int, float]:
     return count, time.perf_counter() - start
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory [MB].
+
+    Linux's ``VmHWM`` belongs to the process image, while ``ru_maxrss`` survives
+    ``execve`` and so can report the memory of the parent that spawned this process.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def timed_analytics(path: str | Path) -> dict[str, float]:
     """Seconds to load ``path`` and to compute every metric, and this process's peak RSS."""
     from analytics.analysis import analyse
@@ -111,12 +127,11 @@ def timed_analytics(path: str | Path) -> dict[str, float]:
     loaded = time.perf_counter()
     analysis = analyse(runs)
     done = time.perf_counter()
-    rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "load_s": loaded - start,
         "metrics_s": done - loaded,
         "analytics_s": done - start,
-        "peak_rss_mb": rss_kb / 1024.0,
+        "peak_rss_mb": peak_rss_mb(),
         "state_messages": float(len(runs.states)),
         "robots": float(analysis.summary["robots"]),
     }

@@ -329,8 +329,8 @@ class Runs:
 
     ``maps`` maps a trial label to its workspace (trials without one are absent);
     ``info`` a trial label to what its logs say about it (``scenario``, ``shaping``
-    ``"on"``/``"off"``, ``seed``, ``sources``); ``warnings`` the loader's notes, in words,
-    on what could not be read.
+    ``"on"``/``"off"``, ``seed``, ``sources``, ``duplicates_dropped``); ``warnings``
+    the loader's notes, in words, on what could not be read.
     """
 
     states: pd.DataFrame

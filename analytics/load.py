@@ -7,10 +7,11 @@ simulator logs, of one or several runs, and returns one ``Runs``:
   in a truncated or corrupt file; what was lost is given as one ``LogDamagedWarning``
   per file and kept in ``Runs.warnings``. A file that is not MCAP raises ``LogError``.
 * a file belongs to the trial named by its ``/run`` message (``RunInfo.run_id``), else
-  by the ``run_id`` of its ``unjam.log`` metadata, else by its file name. Files of one
-  trial (a recorder log and the robots' local logs) are merged, and messages present
-  in several of them are kept once: ``RobotState`` by (robot, ``stamp_ns``, ``seq``),
-  events by (robot, ``stamp_ns``, kind, value).
+  by the ``run_id`` of its ``unjam.log`` metadata; a file naming neither (a robot's
+  local log) joins the trial it shares state stamps or time with (``group_by_trial``).
+  Files of one trial (a recorder log and the robots' local logs) are merged, and
+  messages present in several of them are kept once: ``RobotState`` by (robot,
+  ``stamp_ns``, ``seq``), events by (robot, ``stamp_ns``, kind, value).
 * ``RobotState`` payloads are decoded together (``LogContents.table``, one
   ``np.frombuffer`` per file), never one Python object per message.
 * time ``t_s`` is the message's ``stamp_ns`` (fleet clock) in seconds from the run's
@@ -28,6 +29,7 @@ import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -36,7 +38,7 @@ from numpy.typing import NDArray
 from agent.control.types import Obstacles, Polygon
 from agent.errors import LogError
 from agent.wire.mcap_log import LogContents, LogDamagedWarning, read_log
-from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand, robot_state_columns
+from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand
 from agent.wire.scene import LogScene
 from analytics.frames import (
     AT_GOAL,
@@ -89,7 +91,7 @@ _WIRE_TO_STATES = {
     "s0": SHAPE_S1, "s1": SHAPE_S2, "solve_time_us": SOLVE_TIME_US,
     "cycle_time_us": CYCLE_TIME_US, "tasks_done": TASKS_DONE, "at_goal": AT_GOAL,
     "radius": RADIUS, "omega": OMEGA, "qp_success": "qp_success",
-    "n_constraints": "n_constraints", "seq": SEQ, "stamp_ns": STAMP_NS,
+    "n_constraints": "n_constraints", "seq": SEQ,
 }  # fmt: skip
 """``robot_state_columns`` key -> states column (extra columns after ``STATE_COLUMNS``)."""
 
@@ -97,16 +99,19 @@ _WIRE_TO_STATES = {
 class LogFile:
     """What one file holds, before trials are merged.
 
-    ``trial`` its run label; ``source`` the writer (``recorder``, ``agent``, ``batch``
-    or ``unknown``); ``states`` wire columns of its ``RobotState`` messages (plus
-    ``stamp_ns``); ``run_start_ns`` the ``RunInfo`` stamp, if any; ``problems`` what
-    the reader lost.
+    ``trial`` its run label (``labelled``: named by the file, else its file name);
+    ``source`` the writer (``recorder``, ``agent``, ``batch``
+    or ``unknown``); ``rows`` its ``RobotState`` messages as ``RobotState.DTYPE`` rows
+    and ``stamps`` their publish times [ns]; ``run_start_ns`` the ``RunInfo`` stamp, if
+    any; ``problems`` what the reader lost; ``rejected`` payloads that did not decode.
     """
 
     path: str
     trial: str
+    labelled: bool
     source: str
-    states: dict[str, NDArray[np.generic]]
+    rows: NDArray[np.void]
+    stamps: NDArray[np.int64]
     commands: dict[str, NDArray[np.generic]]
     events: pd.DataFrame
     scene: LogScene | None
@@ -118,18 +123,17 @@ class LogFile:
 
     @property
     def state_count(self) -> int:
-        return int(self.states[STAMP_NS].size)
+        return int(self.stamps.size)
 
 
-def _trial_of(contents: LogContents, path: str) -> tuple[str, int | None, dict[str, str]]:
-    """Trial label, ``RunInfo`` stamp [ns] and description of the run a file belongs to."""
+def _trial_of(contents: LogContents) -> tuple[str | None, int | None, dict[str, str]]:
+    """Trial label (None if the file names none), ``RunInfo`` stamp [ns], description."""
     run = contents.run_info()
     if run is not None:
         info = {"scenario": run.scenario, "shaping": "on" if run.shaping else "off",
                 "seed": str(run.seed), "robots": str(run.n_robots)}  # fmt: skip
         return run.run_id, run.stamp_ns, info
-    label = contents.source.get("run_id")
-    return (label or Path(path).stem), None, {}
+    return contents.source.get("run_id") or None, None, {}
 
 
 def _events_of(contents: LogContents, trial: str) -> pd.DataFrame:
@@ -155,11 +159,9 @@ def read_file(path: str | Path) -> LogFile:
     """One log file's contents as columns; ``LogError`` if it is not an MCAP log."""
     name = str(path)
     contents = read_log(name, warn=False)
-    trial, run_start, info = _trial_of(contents, name)
+    label, run_start, info = _trial_of(contents)
+    trial = label or Path(name).stem
     table = contents.table(RobotState)
-    columns = robot_state_columns(table.rows)
-    states: dict[str, NDArray[np.generic]] = {"stamp_ns": table.publish_time_ns}
-    states |= {key: value for key, value in columns.items() if key != "stamp_ns"}
     cmd = contents.table(VelocityCommand)
     commands: dict[str, NDArray[np.generic]] = {
         ROBOT: cmd.rows["robot_id"].astype(np.int64), STAMP_NS: cmd.publish_time_ns,
@@ -168,8 +170,10 @@ def read_file(path: str | Path) -> LogFile:
     return LogFile(
         path=name,
         trial=trial,
+        labelled=label is not None,
         source=contents.source.get("source", "unknown"),
-        states=states,
+        rows=table.rows,
+        stamps=table.publish_time_ns,
         commands=commands,
         events=_events_of(contents, trial),
         scene=contents.scene,
@@ -239,27 +243,48 @@ def _trial_start(files: Sequence[LogFile], stamps: NDArray[np.int64]) -> int:
     return first
 
 
+def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64]) -> dict[str, NDArray[Any]]:
+    """States columns of ``rows[index]``, one copy per column (no intermediate table).
+
+    As ``agent.wire.messages.robot_state_columns``: flags become bool and shape scales
+    beyond the message's ``s_count`` are NaN.
+    """
+    count = rows["s_count"][index]
+    out: dict[str, NDArray[Any]] = {}
+    for wire, column in _WIRE_TO_STATES.items():
+        values = rows[wire][index]
+        if wire in ("qp_success", "at_goal"):
+            values = values.astype(np.bool_)
+        elif wire in ("s0", "s1"):
+            values = np.where(count > int(wire[1]), values, np.nan)
+        elif wire == "robot_id":
+            values = values.astype(np.int64)
+        out[column] = values
+    return out
+
+
 def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd.DataFrame,
                                                                  pd.DataFrame, int]:  # fmt: skip
     """States, commands and events of one trial's files, merged, deduplicated, sorted."""
-    states = _concat([f.states for f in files])
+    rows = np.concatenate([f.rows for f in files]) if len(files) > 1 else files[0].rows
+    stamps = np.concatenate([f.stamps for f in files]) if len(files) > 1 else files[0].stamps
     commands = _concat([f.commands for f in files])
     dropped = 0
+    robot = rows["robot_id"]
     if len(files) > 1:
-        keep = _unique_rows(states["robot_id"], states[STAMP_NS], states["seq"])
-        dropped = states[STAMP_NS].size - keep.size
-        states = {k: v[keep] for k, v in states.items()}
-        keep = _unique_rows(commands[ROBOT], commands[STAMP_NS])
-        commands = {k: v[keep] for k, v in commands.items()}
-    stamps = np.asarray(states[STAMP_NS], dtype=np.int64)
+        keep = _unique_rows(robot, stamps, rows["seq"])
+        dropped = stamps.size - keep.size
+        keep_cmd = _unique_rows(commands[ROBOT], commands[STAMP_NS])
+        commands = {k: v[keep_cmd] for k, v in commands.items()}
+    else:
+        keep = np.arange(stamps.size)
     t0 = _trial_start(files, stamps)
-    order = np.lexsort((stamps, states["robot_id"]))
-    data: dict[str, object] = {TRIAL: pd.Categorical.from_codes(np.zeros(order.size, np.int32),
-                                                                pd.Index([trial]))}  # fmt: skip
-    data[T_S] = (stamps[order] - t0) * 1e-9
-    for wire, column in _WIRE_TO_STATES.items():
-        data[column] = states[wire][order]
-    frame = pd.DataFrame(data)
+    index = keep[np.lexsort((stamps[keep], robot[keep]))]
+    frame = pd.DataFrame(_state_columns(rows, index))
+    frame.insert(0, TRIAL, pd.Series(pd.Categorical.from_codes(
+        np.zeros(index.size, np.int32), pd.Index([trial]))))  # fmt: skip
+    frame.insert(1, T_S, (stamps[index] - t0) * 1e-9)
+    frame[STAMP_NS] = stamps[index]
     frame = frame[[*STATE_COLUMNS, *[c for c in frame.columns if c not in STATE_COLUMNS]]]
 
     cmd_order = np.lexsort((commands[STAMP_NS], commands[ROBOT]))
@@ -301,6 +326,52 @@ def _describe(file: LogFile, frame: pd.DataFrame | None) -> str:
     return f"{file.path}: {lost.strip('; ')}; {kept}"
 
 
+def _span(file: LogFile) -> tuple[int, int] | None:
+    return (int(file.stamps.min()), int(file.stamps.max())) if file.state_count else None
+
+
+def _overlap(a: tuple[int, int] | None, b: tuple[int, int] | None) -> int:
+    return -1 if a is None or b is None else min(a[1], b[1]) - max(a[0], b[0])
+
+
+def group_by_trial(files: Sequence[LogFile]) -> dict[str, list[LogFile]]:
+    """Files by trial. A file that names its run joins that trial. One that does not (a
+    robot's local log) joins the named trial sharing most of its state stamps, else the
+    one whose time span overlaps its own most; unnamed files left over that overlap in
+    time form one trial, named after their folder."""
+    groups: dict[str, list[LogFile]] = {}
+    for f in files:
+        if f.labelled:
+            groups.setdefault(f.trial, []).append(f)
+    named = {t: np.concatenate([f.stamps for f in g]) for t, g in groups.items()}
+    spans = {t: (int(v.min()), int(v.max())) if v.size else None for t, v in named.items()}
+    leftover: list[LogFile] = []
+    for f in files:
+        if f.labelled:
+            continue
+        shared = {t: int(np.isin(f.stamps, v).sum()) for t, v in named.items()}
+        overlap = {t: _overlap(_span(f), span) for t, span in spans.items()}
+        best = max(groups, key=lambda t: (shared[t], overlap[t]), default=None)
+        if best is not None and (shared[best] > 0 or overlap[best] >= 0):
+            groups[best].append(f)
+        else:
+            leftover.append(f)
+    clusters: list[list[LogFile]] = []
+    for f in sorted(leftover, key=lambda f: _span(f) or (0, 0)):
+        last = clusters[-1] if clusters else None
+        if last and f.state_count and _overlap(_span(f), _span(last[-1])) >= 0:
+            last.append(f)
+        else:
+            clusters.append([f])
+    for cluster in clusters:
+        folders = {Path(f.path).parent.name for f in cluster}
+        label = folders.pop() if len(cluster) > 1 and len(folders) == 1 else cluster[0].trial
+        while label in groups:
+            label += "+"
+        groups[label] = cluster
+    return groups
+
+
 def load_logs(paths: Iterable[str | Path], *, warn: bool = True) -> Runs:
     """Every trial in ``paths`` as one ``Runs`` (see the module docstring).
 
@@ -311,9 +382,7 @@ def load_logs(paths: Iterable[str | Path], *, warn: bool = True) -> Runs:
     files = [read_file(p) for p in paths]
     if not files:
         raise LogError(path="", problem="no log files given")
-    by_trial: dict[str, list[LogFile]] = {}
-    for f in files:
-        by_trial.setdefault(f.trial, []).append(f)
+    by_trial = group_by_trial(files)
     state_frames, command_frames, event_frames = [], [], []
     maps: dict[str, MapInfo] = {}
     info: dict[str, dict[str, str]] = {}
@@ -324,7 +393,8 @@ def load_logs(paths: Iterable[str | Path], *, warn: bool = True) -> Runs:
         info[trial]["sources"] = ", ".join(sorted({f.source for f in group}))
         frame = None
         if with_states:
-            frame, commands, events, _ = _merge_trial(trial, with_states)
+            frame, commands, events, dropped = _merge_trial(trial, with_states)
+            info[trial]["duplicates_dropped"] = str(dropped)
             state_frames.append(frame)
             command_frames.append(commands)
             event_frames.append(events)
