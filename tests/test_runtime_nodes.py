@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agent.control.types import RiskLevel
-from agent.runtime.agent_process import AgentNode, AgentOptions
+from agent.runtime.agent_process import DEFAULT_CELL_SIZE, AgentNode, AgentOptions
 from agent.runtime.backend_process import BackendNode, BackendOptions, FleetPhysics
 from agent.runtime.recorder import Recorder
 from agent.runtime.transport import MemoryBus, MemoryTransport
@@ -87,7 +87,7 @@ def _pose(net: MemoryTransport, clock: FakeClock, x: float, y: float, seq: int =
 
 
 def _publish_state(net: MemoryTransport, state: RobotState) -> None:
-    cell = keys.cell_of(state.x, state.y, 3.0)
+    cell = keys.cell_of(state.x, state.y, DEFAULT_CELL_SIZE)
     net.publish(keys.state_key(FLEET, state.robot_id, cell), state.encode())
 
 
@@ -133,9 +133,9 @@ def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     _pose(net, clock, 0.0, 2.0)
     node.cycle()
     cells = node.subscribed_cells
-    assert (0, 0) in cells and len(cells) <= 9
-    _publish_state(net, _state(2, 2.9, 2.0, clock()))  # subscribed cell, 2.9 m: heard
-    _publish_state(net, _state(1, 2.5, -0.5, clock()))  # subscribed cell, 3.54 m: dropped
+    assert (0, 0) in cells and (1, 0) in cells and len(cells) <= 25
+    _publish_state(net, _state(2, 1.9, 2.0, clock()))  # subscribed cell, 1.9 m: heard
+    _publish_state(net, _state(1, 1.5, 0.5, clock()))  # subscribed cell, 2.12 m: dropped
     _publish_state(net, _state(3, 30.0, 30.0, clock()))  # cell not subscribed
     assert node.neighbour_ids() == [2]
 

@@ -75,6 +75,10 @@ Clock = Callable[[], int]
 """Fleet clock [ns] (``time.time_ns`` in distributed runs: stamps are compared across
 processes on one host or on hosts kept in sync by NTP/PTP)."""
 
+DEFAULT_COMM_RADIUS = 2.0
+"""[m] Radio range: the sensing reach (1.0 m + two 0.2 m radii) plus a margin."""
+DEFAULT_CELL_SIZE = 1.0
+"""[m] Side of the spatial cells in state keys (a fleet-wide constant)."""
 AGE_SAMPLES = 20_000
 """Most recent neighbour-state ages kept for the p50/p99 statistics."""
 
@@ -84,8 +88,11 @@ class AgentOptions:
     """How one agent runs (validated when built).
 
     ``robot_id`` which scenario robot; ``fleet`` key chunk; ``rate_hz`` control rate;
-    ``comm_radius`` [m] range of the emulated radio (states from farther are dropped);
-    ``cell_size`` [m] of the spatial state cells (default: ``comm_radius``);
+    ``comm_radius`` [m] range of the emulated radio (states from farther are dropped;
+    it must exceed the controller's sensing reach ``sensing_radius + 2 radius``);
+    ``cell_size`` [m] of the spatial state cells, the same for the whole fleet (smaller
+    cells follow the disc more closely, so fewer states arrive only to be dropped, at
+    the price of more subscriptions);
     ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle;
     ``pose_timeout_s`` age of the own pose after which the robot is stopped;
     ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
@@ -95,8 +102,8 @@ class AgentOptions:
     robot_id: int
     fleet: str = keys.DEFAULT_FLEET
     rate_hz: float = 20.0
-    comm_radius: float = 3.0
-    cell_size: float | None = None
+    comm_radius: float = DEFAULT_COMM_RADIUS
+    cell_size: float = DEFAULT_CELL_SIZE
     stale_after_s: float = 0.5
     pose_timeout_s: float = 0.5
     shaping: bool | None = None
@@ -108,7 +115,7 @@ class AgentOptions:
             ("rate_hz", self.rate_hz), ("comm_radius", self.comm_radius),
             ("stale_after_s", self.stale_after_s), ("pose_timeout_s", self.pose_timeout_s),
             ("metrics_period_s", self.metrics_period_s),
-            ("cell_size", self.cell_size if self.cell_size is not None else 1.0),
+            ("cell_size", self.cell_size),
         )  # fmt: skip
         for name, value in checks:
             if not (math.isfinite(value) and value > 0):
@@ -117,10 +124,6 @@ class AgentOptions:
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
-
-    @property
-    def cells(self) -> float:
-        return self.comm_radius if self.cell_size is None else self.cell_size
 
 
 class _Neighbour:
@@ -194,6 +197,7 @@ class AgentNode:
         self._last_logged_pose = -1
         self._ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES)
         self._next_metrics_s = 0.0
+        self._cpu_at_start = 0.0
         self.stats = LoopStats()
         self.last_output: ControlOutput | None = None
         self.last_observation: Observation | None = None
@@ -216,6 +220,7 @@ class AgentNode:
         self._update_cells(x, y)
         self._emit(EventKind.AGENT_STARTED, detail=f"rate {self.options.rate_hz:g} Hz")
         self.stats.started_s = time.monotonic()
+        self._cpu_at_start = cpu_seconds()
 
     def _on_mocap(self, key: str, payload: bytes) -> None:
         pose = decode_counted(MocapPose, key, payload, self.malformed)
@@ -275,7 +280,7 @@ class AgentNode:
 
     def _update_cells(self, x: float, y: float) -> None:
         """Follow the cells that intersect the communication disc around ``(x, y)``."""
-        wanted = set(keys.cells_within(x, y, self.options.comm_radius, self.options.cells))
+        wanted = set(keys.cells_within(x, y, self.options.comm_radius, self.options.cell_size))
         if wanted == self._cells.keys():
             return
         for cell in [c for c in self._cells if c not in wanted]:
@@ -374,7 +379,7 @@ class AgentNode:
                               omega=omega)  # fmt: skip
         self._publish(self._cmd_key, cmd, now)
         state = self._state(pose, out, vx, vy, omega)
-        cell = keys.cell_of(pose.x, pose.y, self.options.cells)
+        cell = keys.cell_of(pose.x, pose.y, self.options.cell_size)
         key = self._state_key_cache.get(cell)
         if key is None:
             key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, self.id, cell))
@@ -469,6 +474,7 @@ class AgentNode:
             ("malformed", float(self.malformed.count)),
             ("rss_mb", rss_mb()),
             ("cpu_s", cpu_seconds()),
+            ("cpu_cores", (cpu_seconds() - self._cpu_at_start) / elapsed),
             ("elapsed_s", elapsed),
         )
         return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)

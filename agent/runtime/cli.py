@@ -75,8 +75,10 @@ def register(commands: Any, bench: Any) -> None:
     agent.add_argument("--rate", type=_positive, default=20.0, help="control rate [Hz]")
     agent.add_argument("--shaping", type=_on_off, default=None, metavar="on|off",
                        help="CLF shaping module (default: the scenario's)")
-    agent.add_argument("--comm-radius", type=_positive, default=3.0,
-                       help="range of the emulated radio [m]")
+    agent.add_argument("--comm-radius", type=_positive, default=2.0,
+                       help="range of the emulated radio [m] (default 2.0)")
+    agent.add_argument("--cell-size", type=_positive, default=1.0,
+                       help="side of the spatial cells of state keys [m], fleet-wide")
     agent.add_argument("--stale-after", type=_positive, default=0.5,
                        help="age [s] after which a neighbour counts as a stationary obstacle")
     agent.add_argument("--loss", type=_fraction, default=0.0,
@@ -159,7 +161,8 @@ def _agent(args: argparse.Namespace) -> int:
     _setup_logging(args)
     scenario = load_scenario(args.scenario)
     options = AgentOptions(robot_id=args.robot_id, fleet=args.fleet, rate_hz=args.rate,
-                           comm_radius=args.comm_radius, stale_after_s=args.stale_after,
+                           comm_radius=args.comm_radius, cell_size=args.cell_size,
+                           stale_after_s=args.stale_after,
                            shaping=args.shaping)  # fmt: skip
     link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
                      seed=args.seed)  # fmt: skip
