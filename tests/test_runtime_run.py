@@ -149,3 +149,59 @@ def test_killing_one_agent_leaves_the_others_safe_and_the_run_ends_cleanly(
     kinds = {(e.robot_id, e.kind, e.other) for _, e in contents.events()}
     assert (1, EventKind.WATCHDOG_STOP, None) in kinds  # the backend stopped its wheels
     assert (0, EventKind.NEIGHBOUR_LOST, 1) in kinds or (2, EventKind.NEIGHBOUR_LOST, 1) in kinds
+
+
+def _start_unjam_run(tmp: Path) -> subprocess.Popen[bytes]:
+    argv = [sys.executable, "-m", "agent.cli", "run", "swap3", "--shaping", "off",
+            "--duration", "120", "--json", "--quiet", "--out", str(tmp)]  # fmt: skip
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait_for_states(tmp: Path, proc: subprocess.Popen[bytes], deadline_s: float = 90.0) -> None:
+    end = time.monotonic() + deadline_s
+    while True:
+        logs = list(tmp.glob("*.mcap"))
+        if logs and len(read_log(logs[0], warn=False).table(RobotState).rows) >= 3:
+            return
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        assert time.monotonic() < end, "timed out waiting for states in the log"
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_unjam_run_stops_cleanly_on_a_signal(tmp_path: Path, sig: signal.Signals) -> None:
+    proc = _start_unjam_run(tmp_path)
+    try:
+        _wait_for_states(tmp_path, proc)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err.decode()[-3000:]
+    result = json.loads(out)
+    assert result["reason"] == "interrupted" and result["clean"] is True
+    assert read_log(str(result["mcap"])).complete
+    assert _processes_started_by(proc.pid) == []
+
+
+def test_children_of_a_killed_orchestrator_stop_by_themselves(tmp_path: Path) -> None:
+    proc = _start_unjam_run(tmp_path)
+    try:
+        _wait_for_states(tmp_path, proc)
+        assert len(_processes_started_by(proc.pid)) == 5  # recorder, backend, 3 agents
+        proc.kill()
+        proc.communicate()
+        end = time.monotonic() + 60.0
+        while _processes_started_by(proc.pid) and time.monotonic() < end:
+            time.sleep(0.1)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for pid in _processes_started_by(proc.pid):  # never leave one behind
+            os.kill(pid, signal.SIGKILL)
+    assert _processes_started_by(proc.pid) == []
+    (log,) = tmp_path.glob("*.mcap")
+    assert len(read_log(log, warn=False).table(RobotState).rows) >= 3
