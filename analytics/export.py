@@ -68,11 +68,13 @@ def write_states_log(
     robot_id: int | None = None,
     start_ns: int = 0,
     scene_hz: float = 5.0,
+    name_run: bool = True,
 ) -> int:
     """Write one trial's ``states`` (and ``events``) to ``path``; returns messages written.
 
     ``run_id`` (default: the trial label) goes into a ``/run`` message, so that loading
-    the file gives the same trial; ``robot_id`` marks a per-agent local log. The cycle
+    the file gives the same trial (``name_run=False`` leaves it out, as a robot's local
+    log does); ``robot_id`` marks a per-agent local log. The cycle
     counter ``seq`` is the ``seq`` column if there is one, else the row's rank among its
     robot's rows. Unknown
     (NaN) ``D`` is written as ``inf`` and unknown compute times as 0; ``goal_error`` must
@@ -120,7 +122,8 @@ def write_states_log(
                           detail=str(detail))  # fmt: skip
             queue.append((stamp, 1, event))
     queue.sort(key=lambda item: (item[0], item[1]))
-    with LogWriter(path, source=source, robot_id=robot_id, scene=scene, run=run,
+    with LogWriter(path, source=source, robot_id=robot_id, scene=scene,
+                   run=run if name_run else None,
                    flush_interval_s=None, scene_hz=scene_hz) as log:  # fmt: skip
         for stamp, _, message in queue:
             log.write(message, log_time_ns=stamp)

@@ -69,6 +69,15 @@ def _decimate(part: pd.DataFrame, limit: int = MAX_POINTS_PER_ROBOT) -> pd.DataF
     return part.iloc[::stride] if stride > 1 else part
 
 
+def _robot_legend(ax: Axes, robots: int) -> None:
+    """A legend of robots: inside for a few, outside on the right for many."""
+    if robots <= 6:
+        ax.legend(fontsize=7, loc="upper left")
+    else:
+        ax.legend(fontsize=7, ncol=int(np.ceil(robots / 12)), loc="upper left",
+                  bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+
+
 def draw_map(ax: Axes, map_info: MapInfo) -> None:
     """Bounds, obstacles (grey) and stations with stand-off circles (magenta) on ``ax``."""
     x0, x1, y0, y1 = map_info.bounds
@@ -120,7 +129,8 @@ def congestion_bars(groups: Mapping[str, pd.DataFrame], *, title: str = "") -> F
     ax.set_ylabel("congestion level [%]")
     ax.set_ylim(0, 105)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(title="mean, error bar: min–max over trials", fontsize=8, title_fontsize=8)
+    ax.legend(title="mean, error bar: min–max over trials", fontsize=8, title_fontsize=8,
+              loc="best")
     ax.set_title(title or "Congestion level per interval (Fig. 18)")
     return fig
 
@@ -171,7 +181,7 @@ def task_counts(curves: pd.DataFrame, *, trial: str | None = None, title: str = 
     ax.set_ylabel("completed tasks")
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=max(1, int(np.ceil(part[ROBOT].nunique() / 10))), loc="upper left")
+    _robot_legend(ax, part[ROBOT].nunique())
     ax.set_title(title or f"Tasks completed per robot, trial {chosen} (Fig. 16)")
     return fig
 
@@ -259,8 +269,7 @@ def shape_parameters(
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
-    count = part[ROBOT].nunique()
-    axes[0].legend(fontsize=7, ncol=max(1, int(np.ceil(count / 6))), loc="upper right")
+    _robot_legend(axes[0], part[ROBOT].nunique())
     fig.suptitle(title or f"CLF shape parameters per robot, trial {chosen} (Fig. 21)")
     return fig
 

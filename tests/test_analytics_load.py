@@ -81,6 +81,34 @@ def test_recorder_and_agent_logs_of_one_run_merge_without_duplicates(
     assert loaded.info["r1"]["sources"] == "agent, recorder"
 
 
+def test_local_logs_that_name_no_run_join_the_run_they_overlap(
+    tmp_path: Path, run: pd.DataFrame
+) -> None:
+    other, _ = synthetic_run(robots=3, duration_s=30.0, rate_hz=10.0, seed=5, trial="r2")
+    write_states_log(tmp_path / "r1.mcap", run, source="recorder", start_ns=10**12)
+    write_states_log(tmp_path / "r2.mcap", other, source="recorder", start_ns=2 * 10**12)
+    for name, table, start in (("r1", run, 10**12), ("r2", other, 2 * 10**12)):
+        for robot in (0, 2):
+            mine = table.loc[table["robot"] == robot]
+            write_states_log(tmp_path / f"{name}-agent{robot}.mcap", mine, source="agent",
+                             robot_id=robot, start_ns=start, name_run=False)
+    loaded = load_logs(sorted(tmp_path.glob("*.mcap")))
+    assert loaded.trials == ("r1", "r2")
+    assert loaded.info["r1"]["sources"] == "agent, recorder"
+    assert loaded.info["r1"]["duplicates_dropped"] == str(2 * 300)
+    assert len(loaded.states) == len(run) + len(other)
+    # Without the recorder, a run's local logs still form one trial, named after
+    # their folder.
+    alone = tmp_path / "run-logs"
+    alone.mkdir()
+    for robot in (0, 1):
+        write_states_log(alone / f"agent-{robot}.mcap", run.loc[run["robot"] == robot],
+                         source="agent", robot_id=robot, start_ns=10**12, name_run=False)
+    merged = load_logs(sorted(alone.glob("*.mcap")))
+    assert merged.trials == ("run-logs",)
+    assert len(merged.states) == 2 * 300
+
+
 def test_several_trials_load_side_by_side(tmp_path: Path) -> None:
     for k in range(3):
         states, world = synthetic_run(robots=2, duration_s=20.0, rate_hz=5.0, seed=k,

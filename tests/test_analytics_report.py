@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import io
+import json
 import re
 from pathlib import Path
 
@@ -156,3 +157,17 @@ def test_unjam_report_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     notes.write_text("hello")
     assert main(["report", str(notes), "-o", str(out)]) == 2
     assert "not an MCAP" in capsys.readouterr().err
+
+
+def test_bench_analytics_emits_the_promised_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["bench", "analytics", "--json", "--robots", "2", "--minutes", "0.2", "--rate", "10",
+            "--cache-dir", str(tmp_path)]  # fmt: skip
+    assert main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    for key in ("messages", "analytics_s", "bare_read_s", "ratio", "peak_rss_mb"):
+        assert result[key] > 0, key
+    assert result["state_messages"] == 2 * 120
+    assert result["messages"] > result["state_messages"]  # run info, scene, task events
+    assert len(list(tmp_path.glob("*.mcap"))) == 1  # cached for the next run
