@@ -29,7 +29,7 @@ from agent.runtime.zenoh_config import (
 from agent.runtime.zenoh_transport import ZenohTransport
 from agent.wire import keys
 from agent.wire.mcap_log import read_log
-from agent.wire.messages import NO_ROBOT, Event, EventKind, MocapPose
+from agent.wire.messages import NO_ROBOT, Event, EventKind, MocapPose, RobotState
 
 DEADLINE_S = 60.0
 """Generous: start-up of a Python process with numpy and zenoh on a loaded 2-core box."""
@@ -50,6 +50,8 @@ class Fleet:
         self.ready: set[str] = set()
         self.alive: set[int] = set()
         self.mocap = 0
+        self.states: dict[int, RobotState] = {}
+        self.transport.subscribe(keys.all_states_expr(), self._on_state)
         self.transport.subscribe(keys.all_events_expr(), self._on_event)
         self.transport.subscribe(keys.all_mocap_expr(), self._on_mocap)
         self.transport.subscribe_liveliness(keys.all_alive_expr(), self._on_alive)
@@ -63,6 +65,15 @@ class Fleet:
     def _on_mocap(self, key: str, payload: bytes) -> None:
         with self.lock:
             self.mocap += 1
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        state = RobotState.decode(payload, topic=key)
+        with self.lock:
+            self.states[state.robot_id] = state
+
+    def at_goal(self, *ids: int) -> bool:
+        with self.lock:
+            return all(i in self.states and self.states[i].at_goal for i in ids)
 
     def _on_alive(self, key: str, alive: bool) -> None:
         rid = keys.parse_key(key).robot_id
@@ -167,3 +178,28 @@ def test_a_recorder_killed_with_sigkill_leaves_a_readable_log(fleet: Fleet,
     assert not contents.complete
     assert len(contents.table(MocapPose).rows) >= 30
     assert contents.scene is not None and len(contents.scene.robots) == 3
+
+
+def test_a_killed_agent_restarted_rejoins_and_everyone_arrives(
+    fleet: Fleet, tmp_path: Path
+) -> None:
+    _start(fleet, "sim-backend", tmp_path)
+
+    def agent(robot_id: int) -> subprocess.Popen[bytes]:
+        return fleet.spawn("agent", "--id", str(robot_id), "--scenario", "swap3")
+
+    procs = {i: agent(i) for i in range(3)}
+    poll(lambda: {0, 1, 2} <= fleet.alive, "three agents")
+
+    def robot_1_moving() -> bool:
+        with fleet.lock:
+            state = fleet.states.get(1)
+        return state is not None and state.goal_error < 3.7
+
+    poll(robot_1_moving, "robot 1 on its way")
+    procs[1].kill()
+    procs[1].wait()
+    poll(lambda: 1 not in fleet.alive, "robot 1's token to go")
+    procs[1] = agent(1)
+    poll(lambda: 1 in fleet.alive, "robot 1 to rejoin", proc=procs[1])
+    poll(lambda: fleet.at_goal(0, 1, 2), "every robot at its goal", deadline_s=90.0)

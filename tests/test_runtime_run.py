@@ -205,3 +205,17 @@ def test_children_of_a_killed_orchestrator_stop_by_themselves(tmp_path: Path) ->
     assert _processes_started_by(proc.pid) == []
     (log,) = tmp_path.glob("*.mcap")
     assert len(read_log(log, warn=False).table(RobotState).rows) >= 3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lossy", [False, True], ids=["perfect-link", "loss20-delay50ms"])
+def test_circle20_with_shaping_is_safe_and_completes(tmp_path: Path, lossy: bool) -> None:
+    radio = ["--loss", "0.2", "--delay-ms", "50"] if lossy else []
+    result, _ = _unjam_run(tmp_path, "circle20", "--shaping", "on", "--duration", "120", *radio)
+    assert result["clean"] is True
+    assert result["collisions"] == 0
+    gap = result["min_robot_gap_m"]
+    assert isinstance(gap, float) and gap > -1e-3
+    obstacle_gap = result["min_obstacle_gap_m"]
+    assert isinstance(obstacle_gap, float) and obstacle_gap > -1e-3
+    assert result["success"] is True, f"{result['robots_at_goal']}/20 at goal"
