@@ -230,3 +230,24 @@ def test_recorder_writes_what_it_hears_and_counts_foreign_bytes() -> None:
     assert recorder.malformed.count == 1
     assert len(contents.table(MocapPose).rows) == 1
     assert [e.detail for _, e in contents.events()] == ["recorder"]
+
+
+def test_agent_senses_only_obstacles_within_sensing_range() -> None:
+    bus = MemoryBus()
+    clock = FakeClock()
+    scenario = load_scenario("circle20")
+    node = AgentNode(scenario, AgentOptions(robot_id=0), MemoryTransport(bus), clock=clock)
+    node.start()
+    net = MemoryTransport(bus)
+    obstacle = scenario.circles[0]
+    cx, cy = obstacle.center
+    for seq, (x, y) in enumerate([(cx + obstacle.radius + 0.5, cy), (cx + 30.0, cy + 30.0)]):
+        pose = MocapPose(robot_id=0, stamp_ns=clock(), seq=seq, x=x, y=y)
+        net.publish(keys.mocap_key(FLEET, 0), pose.encode())
+        node.cycle()
+        obs = node.last_observation
+        assert obs is not None
+        near = [tuple(c) for c in obs.obstacles.circles.tolist()]
+        assert ((cx, cy, obstacle.radius) in near) == (seq == 0)
+        assert all(np.hypot(c[0] - x, c[1] - y) - c[2] <= 1.2 + 1e-9 for c in near)
+    node.stop()

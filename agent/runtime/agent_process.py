@@ -40,6 +40,7 @@ from agent.control.types import (
     Neighbours,
     Observation,
     Obstacles,
+    Polygon,
     RiskLevel,
 )
 from agent.errors import ConfigError, WireError
@@ -55,6 +56,7 @@ from agent.wire.messages import (
     RobotState,
     VelocityCommand,
 )
+from sim_backend import geometry
 from sim_backend.scenario import Scenario
 
 from .process_support import (
@@ -333,17 +335,31 @@ class AgentNode:
             ids=np.array(ids, dtype=np.int64), positions=np.array(positions).reshape(-1, 2),
             radii=np.array(radii, dtype=float), headings=np.array(headings, dtype=float),
         )  # fmt: skip
-        circles = self._circles
+        circles, polygons = self._sensed_obstacles(px, py)
         if extra:
             circles = np.vstack([circles, np.array(extra)])
         status = self.task.evaluate(x, {})
         obs = Observation(x=x, e=status.e, neighbours=neighbours,
-                          obstacles=Obstacles(circles=circles, polygons=self._polygons,
+                          obstacles=Obstacles(circles=circles, polygons=polygons,
                                               bounds=self._bounds),
                           u_bar=status.u_bar)  # fmt: skip
         self._at_goal_now = status.done
         self._error_now = status.error_norm
         return obs, events
+
+    def _sensed_obstacles(self, px: float, py: float) -> tuple[np.ndarray, tuple[Polygon, ...]]:
+        """Obstacles whose surface is within ``sensing_radius`` of the robot's bounding disc
+        (the batch runner's sensing rule, so both runs see the same world)."""
+        reach = self.config.sensing_radius + self.spec.radius
+        C = self._circles
+        if C.shape[0]:
+            C = C[np.hypot(C[:, 0] - px, C[:, 1] - py) - C[:, 2] <= reach]
+        polygons = self._polygons
+        if polygons:
+            point = np.array([[px, py]])
+            polygons = tuple(p for p in polygons
+                             if float(geometry.signed_distance(point, p.vertices)[0]) <= reach)
+        return C, polygons
 
     def cycle(self) -> ControlOutput | None:
         """One control cycle; the output, or ``None`` when the robot had no fresh pose."""
