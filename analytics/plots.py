@@ -127,10 +127,11 @@ def congestion_bars(groups: Mapping[str, pd.DataFrame], *, title: str = "") -> F
                        rotation=45 if len(intervals) > 8 else 0, fontsize=8)
     ax.set_xlabel("time interval [s]")
     ax.set_ylabel("congestion level [%]")
-    ax.set_ylim(0, 105)
+    ax.set_ylim(0, 128)  # headroom above 100% for the legend
+    ax.set_yticks(np.arange(0, 101, 20))
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(title="mean, error bar: min–max over trials", fontsize=8, title_fontsize=8,
-              loc="best")
+    ax.legend(title="bars: mean; error bars: min–max over trials", fontsize=8,
+              title_fontsize=8, loc="upper center", ncol=max(len(groups), 1))
     ax.set_title(title or "Congestion level per interval (Fig. 18)")
     return fig
 

@@ -29,8 +29,8 @@ from matplotlib.figure import Figure
 from analytics import plots
 from analytics.analysis import Analysis, AnalysisOptions, analyse
 from analytics.compare import LABEL, compare
-from analytics.frames import RISK_NAMES, T_S, TRIAL, Runs
-from analytics.occupancy import DISPLAY_CAP
+from analytics.frames import RISK_NAMES, T_S, TRIAL, MapInfo, Runs
+from analytics.occupancy import DISPLAY_CAP, occupancy
 
 Format = Literal["html", "md", "png"]
 FORMATS: tuple[Format, ...] = ("html", "md", "png")
@@ -84,6 +84,23 @@ def heatmap_interval(runs: Runs, options: ReportOptions) -> float:
     return base * math.ceil(panels / options.max_heatmaps)
 
 
+def shared_map(runs: Runs) -> bool:
+    """Whether every trial of ``runs`` has the same map (or none has one)."""
+    worlds = [runs.maps.get(t) for t in runs.trials]
+    first = worlds[0]
+    return all(_same_map(w, first) for w in worlds[1:])
+
+
+def _same_map(a: MapInfo | None, b: MapInfo | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return (a.bounds == b.bounds and a.stations == b.stations
+            and np.array_equal(a.obstacles.circles, b.obstacles.circles)
+            and len(a.obstacles.polygons) == len(b.obstacles.polygons)
+            and all(np.array_equal(p.vertices, q.vertices)
+                    for p, q in zip(a.obstacles.polygons, b.obstacles.polygons, strict=True)))
+
+
 def _slug(text: str) -> str:
     return "".join(c if c.isalnum() else "-" for c in text.lower()).strip("-") or "group"
 
@@ -105,12 +122,17 @@ def _figures(groups: Mapping[str, Analysis], runs: Mapping[str, Runs],
         trial = group.trials[0]
         world = group.map_for(trial)
         slug = _slug(label)
+        grid, over = analysis.occupancy, "averaged over trials"
+        if not shared_map(group):
+            grid = occupancy(group.states.loc[group.states[TRIAL].astype(str) == trial],
+                             map_info=world, cell_m=grid.cell_m, interval_s=grid.interval_s,
+                             footprint=grid.footprint)  # fmt: skip
+            over = f"trial {trial} only (the trials' maps differ)"
         add(f"{slug}-heatmaps", f"{label}: share of time each cell is occupied by a robot, per "
-            f"interval, averaged over trials; colours capped at {100 * options.cap:g}% "
-            "(Fig. 17).",
-            plots.occupancy_heatmaps(analysis.occupancy, world, cap=options.cap,
+            f"interval, {over}; colours capped at {100 * options.cap:g}% (Fig. 17).",
+            plots.occupancy_heatmaps(grid, world, cap=options.cap,
                                      title=f"{label}: occupancy per "
-                                     f"{analysis.occupancy.interval_s:g} s interval"))
+                                     f"{grid.interval_s:g} s interval"))
         add(f"{slug}-tasks", f"{label}: completed tasks per robot over time, trial {trial} "
             "(Fig. 16).", plots.task_counts(analysis.tasks, trial=trial,
                                              title=f"{label}: tasks per robot, trial {trial}"))

@@ -152,6 +152,11 @@ def test_unjam_report_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert capsys.readouterr().out.strip() == str(out)
     text = out.read_text(encoding="utf-8")
     assert "shaping on" in text and "shaping off" in text
+    data = (tmp_path / "b.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    assert main(["report", str(tmp_path / "cut.mcap"), "-o", str(out)]) == 0
+    assert "warning:" in capsys.readouterr().err
+    assert "Damaged log:" in out.read_text(encoding="utf-8")
     assert main(["report", str(tmp_path / "missing.mcap"), "-o", str(out)]) == 2
     notes = tmp_path / "notes.mcap"
     notes.write_text("hello")
@@ -171,3 +176,13 @@ def test_bench_analytics_emits_the_promised_json(
     assert result["state_messages"] == 2 * 120
     assert result["messages"] > result["state_messages"]  # run info, scene, task events
     assert len(list(tmp_path.glob("*.mcap"))) == 1  # cached for the next run
+
+
+def test_heatmaps_of_trials_with_different_maps_show_one_trial(groups: dict[str, Runs]) -> None:
+    runs = groups["shaping on"]
+    assert "averaged over trials" in build_report({"a": runs}).figures[2].caption
+    first, second = runs.trials
+    moved = MapInfo(bounds=(0.0, 6.0, 0.0, 4.0))
+    mixed = Runs(states=runs.states, maps={first: runs.maps[first], second: moved})
+    caption = build_report({"a": mixed}).figures[2].caption
+    assert f"trial {first} only" in caption
