@@ -138,35 +138,66 @@ def fit_shape(
 ) -> tuple[FloatArray, FloatArray] | None:
     """Shape ``(Q, s)`` whose gradient ``Q S Q^T e`` points along ``w`` (eq. 33).
 
-    Closed form: ``P = w w^T / (w^T e) + I - e e^T / ||e||^2`` is symmetric, satisfies
-    ``P e = w`` exactly and is positive definite whenever ``w^T e > 0``; its eigen
-    decomposition gives ``Q`` and ``S``. ``w`` is first scaled so ``e^T P e = ||e||^2``
-    (``V`` is continuous across the jump) and turned towards ``e`` to at most
-    ``max_angle`` off it, which bounds the condition number of ``P``; eigenvalues are
-    clipped to ``[s_min, s_max]``. ``None`` when ``e`` or ``w`` vanishes or ``w = -e``.
+    Closed form. Preferably the smallest change of ``P`` (see below); when that needs
+    eigenvalues outside the bounds, the smallest condition number: if ``w`` is at angle
+    ``phi`` from ``e`` (in the plane they span), the eigenvalue ratio ``r = (sec phi - tan phi)^2``
+    and an eigenvector at ``psi = atan(1 / sqrt(r))`` from ``e`` towards ``w`` give
+    ``P e`` exactly along ``w``; the scale makes ``e^T P e = ||e||^2`` (``V`` is
+    continuous across the jump) unless that would leave ``[s_min, s_max]``, in which
+    case ``P`` is scaled into the bounds (the direction, which is what eq. 33 is about,
+    is kept). ``phi`` is capped at ``max_angle`` (:func:`max_shape_angle`). Directions
+    outside the plane keep eigenvalue 1. ``None`` when ``e`` or ``w`` vanishes or
+    ``w = -e``.
     """
     k = e.shape[0]
     ne, nw = float(np.linalg.norm(e)), float(np.linalg.norm(w))
     if k < 2 or ne <= _EPS or nw <= _EPS:
         return None
-    eh, wh = e / ne, w / nw
-    c = float(eh @ wh)
-    t = wh - c * eh
-    nt = float(np.linalg.norm(t))
-    if nt <= _EPS:
+    eh = e / ne
+    c = float(eh @ w) / nw
+    t_vec = w / nw - c * eh
+    nt = float(np.linalg.norm(t_vec))
+    if nt <= 1e-12:
         if c <= 0:
             return None
         return np.eye(k), np.ones(k)
-    t /= nt
+    th = t_vec / nt
     phi = min(math.atan2(nt, c), max_angle)
-    wh = math.cos(phi) * eh + math.sin(phi) * t
-    w_fit = wh * (ne / math.cos(phi))
-    P = np.outer(w_fit, w_fit) / float(w_fit @ e) + np.eye(k) - np.outer(eh, eh)
-    vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
-    vals = np.clip(vals, s_min, s_max)
-    if np.linalg.det(vecs) < 0:
-        vecs[:, 0] = -vecs[:, 0]
-    return vecs, vals
+    # First choice, the smallest change of P: ``P = w w^T / (w^T e) + I - e e^T/|e|^2``
+    # (identity off the plane, ``P e = w``, ``e^T P e = |e|^2``), if its eigenvalues
+    # (``L`` and ``1/L`` with ``L + 1/L = 2 + tan^2 phi``) fit the bounds.
+    tau2 = math.tan(phi) ** 2
+    L = 0.5 * (2.0 + tau2 + math.sqrt((2.0 + tau2) ** 2 - 4.0))
+    if L <= s_max and 1.0 / L >= s_min:
+        w_fit = (eh + math.tan(phi) * th) * ne
+        P = np.outer(w_fit, w_fit) / float(w_fit @ e) + np.eye(k) - np.outer(eh, eh)
+        vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
+        if np.linalg.det(vecs) < 0:
+            vecs[:, 0] = -vecs[:, 0]
+        return vecs, np.clip(vals, s_min, s_max)
+    # Otherwise the best-conditioned P that turns e by phi.
+    t = 1.0 / math.cos(phi) - math.tan(phi)
+    r = t * t
+    psi = math.atan2(1.0, t)
+    u1 = math.cos(psi) * eh + math.sin(psi) * th
+    u2 = math.sin(psi) * eh - math.cos(psi) * th
+    lam1 = 1.0 / (math.cos(psi) ** 2 + r * math.sin(psi) ** 2)
+    lam2 = r * lam1
+    if lam1 > s_max:
+        lam1, lam2 = s_max, r * s_max
+    if lam2 < s_min:
+        lam1, lam2 = s_min / r, s_min
+    cols = [u1, u2]
+    if k > 2:  # complete an orthonormal basis of the remaining directions
+        B = np.linalg.qr(np.column_stack([u1, u2, np.eye(k)]))[0]
+        cols += [B[:, i] for i in range(2, k)]
+    Q = np.column_stack(cols)
+    s_vals = np.ones(k)
+    s_vals[0], s_vals[1] = lam1, lam2
+    s_vals = np.clip(s_vals, s_min, s_max)
+    if np.linalg.det(Q) < 0:
+        Q[:, 1] = -Q[:, 1]
+    return Q, s_vals
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,14 +212,16 @@ class EscapeParams:
 
 
 def max_shape_angle(s_min: float, s_max: float) -> float:
-    """Largest angle between ``grad_V = P e`` and ``e`` that :func:`fit_shape` reaches.
+    """Largest angle between ``grad_V = P e`` and ``e`` for ``s`` in ``[s_min, s_max]``.
 
-    The fitted ``P`` has eigenvalues ``L`` and ``1/L`` in the plane of ``e`` and ``w``;
-    with ``L <= min(s_max, 1/s_min)`` the angle is at most ``arccos(2 / (L + 1/L))``.
-    This is the modulation limit of the shaping module (Appendix A).
+    With condition number ``kappa = s_max / s_min`` the angle between ``x`` and ``P x``
+    is at most ``arccos(2 sqrt(kappa) / (1 + kappa)) = atan((sqrt(kappa) -
+    1/sqrt(kappa)) / 2)``, reached by :func:`fit_shape`. This is the modulation limit of
+    the shaping module (Appendix A): a weak deadlock whose cone edge is farther from
+    ``e`` than this cannot be escaped.
     """
-    L = min(s_max, 1.0 / s_min)
-    return math.acos(2.0 / (L + 1.0 / L))
+    rk = math.sqrt(s_max / s_min)
+    return math.atan((rk - 1.0 / rk) / 2.0)
 
 
 def _within_reach(
