@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import time
+from dataclasses import replace
 from typing import TypeVar
 
 import numpy as np
@@ -251,3 +252,32 @@ def test_agent_senses_only_obstacles_within_sensing_range() -> None:
         assert ((cx, cy, obstacle.radius) in near) == (seq == 0)
         assert all(np.hypot(c[0] - x, c[1] - y) - c[2] <= 1.2 + 1e-9 for c in near)
     node.stop()
+
+
+def test_a_neighbour_silent_at_the_edge_of_the_range_left_it_and_is_forgotten(
+    setup: Setup,
+) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    _publish_state(net, _state(1, 1.9, 2.0, clock()))  # 1.9 m: near the 2 m edge
+    _publish_state(net, _state(2, 0.0, 1.2, clock()))  # 0.8 m: well inside
+    node.cycle()
+    clock.advance(1.0)
+    _pose(net, clock, 0.6, 2.0, seq=2)  # the robot moved towards where robot 1 was
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None and obs.obstacles.circles.tolist() == [[0.0, 1.2, 0.2]]
+    assert node.neighbour_ids() == [2]
+
+
+def test_fresh_neighbours_are_carried_forward_by_the_age_of_their_state(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    moving = replace(_state(1, 0.0, 1.2, clock() - SECOND // 10), vx=0.5)
+    _publish_state(net, moving)
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None
+    assert obs.neighbours.positions.tolist() == [[pytest.approx(0.05), pytest.approx(1.2)]]

@@ -18,7 +18,10 @@ agent subscribes to the state keys of the spatial cells that intersect its
 communication disc (re-subscribing as it moves), drops states from beyond the exact
 communication radius, and may pass everything through a seeded :class:`LossyLink`.
 A neighbour whose latest state is older than ``stale_after_s``, or whose liveliness
-token went away, is kept as a stationary obstacle at its last known position.
+token went away, is kept as a stationary obstacle at its last known position, unless
+it fell silent at the very edge of the radio range (it left the range, and would be
+heard again on its way back). Fresh neighbours are carried forward at their published
+velocity by the age of their state, which compensates the loop and network latency.
 Malformed bytes are counted and logged, never raised.
 """
 
@@ -81,6 +84,13 @@ DEFAULT_COMM_RADIUS = 2.0
 """[m] Radio range: the sensing reach (1.0 m + two 0.2 m radii) plus a margin."""
 DEFAULT_CELL_SIZE = 1.0
 """[m] Side of the spatial cells in state keys (a fleet-wide constant)."""
+RANGE_EDGE_M = 0.3
+"""[m] A neighbour that falls silent while it was within this distance of the edge of the
+radio range is taken to have left the range (it is forgotten: if it came back it would
+be heard); one that falls silent nearer is kept as a stationary obstacle."""
+PREDICTION_HORIZON_S = 0.2
+"""[s] A fresh neighbour's position is carried forward at its velocity by the age of its
+state, at most this long (compensates the network and loop latency)."""
 AGE_SAMPLES = 20_000
 """Most recent neighbour-state ages kept for the p50/p99 statistics."""
 
@@ -131,11 +141,13 @@ class AgentOptions:
 class _Neighbour:
     """What the agent knows of one other robot."""
 
-    __slots__ = ("lost", "received_ns", "stale_reported", "state")
+    __slots__ = ("distance", "lost", "received_ns", "stale_reported", "state")
 
-    def __init__(self, state: RobotState, received_ns: int) -> None:
+    def __init__(self, state: RobotState, received_ns: int, distance: float) -> None:
         self.state = state
         self.received_ns = received_ns
+        self.distance = distance
+        """How far it was [m] when its latest state arrived."""
         self.lost = False
         self.stale_reported = False
 
@@ -237,17 +249,19 @@ class AgentNode:
         if rid == self.id:
             return
         own = self._pose
+        distance = 0.0
         if own is not None:  # the radio's exact range (cells only bound it from above)
             pose = own[0]
-            if math.hypot(state.x - pose.x, state.y - pose.y) > self.options.comm_radius:
+            distance = math.hypot(state.x - pose.x, state.y - pose.y)
+            if distance > self.options.comm_radius:
                 return
         now = self.clock()
         with self._lock:
             known = self._neighbours.get(rid)
             if known is None:
-                self._neighbours[rid] = _Neighbour(state, now)
+                self._neighbours[rid] = _Neighbour(state, now, distance)
             elif state.stamp_ns >= known.state.stamp_ns:  # UDP-like: drop what is overtaken
-                known.state, known.received_ns = state, now
+                known.state, known.received_ns, known.distance = state, now, distance
                 known.lost = known.stale_reported = False
 
     def _on_alive(self, key: str, alive: bool) -> None:
@@ -307,18 +321,26 @@ class AgentNode:
         cfg = self.config
         px, py = float(x[0]), float(x[1])
         stale_ns = int(self.options.stale_after_s * 1e9)
+        horizon_ns = int(PREDICTION_HORIZON_S * 1e9)
         ids, positions, radii, headings = [], [], [], []
         extra: list[tuple[float, float, float]] = []
         events: list[Event] = []
         with self._lock:
             known = list(self._neighbours.items())
+        edge = self.options.comm_radius - RANGE_EDGE_M
         for rid, nb in known:
             st = nb.state
+            age = now - st.stamp_ns
+            silent = nb.lost or now - nb.received_ns > stale_ns
+            if silent and not nb.lost and nb.distance > edge:
+                with self._lock:  # last heard at the edge of the range: it left the range
+                    if self._neighbours.get(rid) is nb:
+                        del self._neighbours[rid]
+                continue
             reach = cfg.sensing_radius + self.spec.radius + st.radius
             if math.hypot(st.x - px, st.y - py) > reach:
                 continue
-            age = now - st.stamp_ns
-            if nb.lost or now - nb.received_ns > stale_ns:
+            if silent:
                 extra.append((st.x, st.y, st.radius))
                 if not nb.stale_reported:
                     nb.stale_reported = True
@@ -328,7 +350,8 @@ class AgentNode:
                 continue
             self._ages_ms.append(age / 1e6)
             ids.append(rid)
-            positions.append((st.x, st.y))
+            ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
+            positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
             radii.append(st.radius)
             headings.append(st.heading)
         neighbours = Neighbours(
