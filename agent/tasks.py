@@ -48,6 +48,8 @@ class TaskStatus:
     e: FloatArray
     u_bar: FloatArray | None
     done: bool
+    tasks_done: int = 0
+    """Tasks completed so far (a station tour counts its visits; others stay 0)."""
 
     @property
     def error_norm(self) -> float:
@@ -61,6 +63,12 @@ class Task(Protocol):
     @property
     def peers(self) -> tuple[int, ...]:
         """Ids of the robots whose positions the error depends on (graph neighbours)."""
+        ...
+
+    @property
+    def links(self) -> tuple[int, ...]:
+        """Ids of the robots that must stay within the communication radius ``R_c``
+        (connectivity CBFs, eq. 49b); their positions go into ``Observation.links``."""
         ...
 
     def evaluate(self, x: FloatArray, peer_positions: Mapping[int, FloatArray]) -> TaskStatus:
@@ -91,8 +99,191 @@ class NavigationTask:
     def peers(self) -> tuple[int, ...]:
         return ()
 
+    @property
+    def links(self) -> tuple[int, ...]:
+        return ()
+
     def evaluate(
         self, x: FloatArray, peer_positions: Mapping[int, FloatArray] | None = None
     ) -> TaskStatus:
         e = np.asarray(x[:2], dtype=np.float64) - np.asarray(self.goal, dtype=np.float64)
         return TaskStatus(e=e, u_bar=None, done=bool(np.hypot(e[0], e[1]) <= self.tolerance))
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FormationTask:
+    """One robot of a leader-follower formation (Sec. VI-C, eqs. 47-48).
+
+    ``offsets`` holds ``(j, f_ij)`` for every graph neighbour ``j``, with the formation
+    offset ``f_ij = p_d_i - p_d_j`` [m]. The leader also has its own ``goal`` ``p_d_i``;
+    a follower has ``goal = None``. The control error is
+
+    - leader (eq. 47): ``e = (p_i - p_d_i) + sum_j (p_i - p_j - f_ij)``;
+    - follower (eq. 48): ``e = sum_j (p_i - p_j - f_ij)``.
+
+    ``target`` [m] is the robot's own place in the target formation; it only decides
+    ``done`` (``||p_i - target|| <= tolerance``), the control uses neighbours' states
+    alone. Every graph neighbour is also a connectivity link (eq. 49b).
+    """
+
+    offsets: tuple[tuple[int, tuple[float, float]], ...]
+    target: tuple[float, float]
+    goal: tuple[float, float] | None = None
+    tolerance: float = GOAL_TOLERANCE_M
+
+    def __post_init__(self) -> None:
+        ids = [j for j, _ in self.offsets]
+        if len(set(ids)) != len(ids):
+            raise ConfigError(field="offsets", problem="a neighbour is listed twice")
+        for j, f in self.offsets:
+            if len(f) != 2 or not all(math.isfinite(v) for v in f):
+                raise ConfigError(field=f"offsets[{j}]", problem="must be two finite numbers")
+        for name, point in (("target", self.target), ("goal", self.goal)):
+            if point is not None and (len(point) != 2
+                                      or not all(math.isfinite(v) for v in point)):
+                raise ConfigError(field=name, problem="must be two finite numbers [x, y]")
+        if self.goal is None and not self.offsets:
+            raise ConfigError(field="offsets", problem="a follower needs graph neighbours")
+        if not (math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise ConfigError(field="tolerance", problem="must be > 0")
+
+    @property
+    def is_leader(self) -> bool:
+        return self.goal is not None
+
+    @property
+    def peers(self) -> tuple[int, ...]:
+        return tuple(j for j, _ in self.offsets)
+
+    @property
+    def links(self) -> tuple[int, ...]:
+        return self.peers
+
+    def evaluate(self, x: FloatArray, peer_positions: Mapping[int, FloatArray]) -> TaskStatus:
+        """Eqs. 47-48 from the neighbours' positions; a missing neighbour is left out.
+
+        Leaving out a neighbour that was not heard from keeps the error defined (the
+        connectivity CBF on the links that remain still holds the team together).
+        """
+        p = np.asarray(x[:2], dtype=np.float64)
+        e = np.zeros(2)
+        if self.goal is not None:
+            e += p - np.asarray(self.goal, dtype=np.float64)
+        for j, f in self.offsets:
+            pj = peer_positions.get(j)
+            if pj is None:
+                continue
+            e += p - np.asarray(pj[:2], dtype=np.float64) - np.asarray(f, dtype=np.float64)
+        at = math.hypot(p[0] - self.target[0], p[1] - self.target[1]) <= self.tolerance
+        return TaskStatus(e=e, u_bar=None, done=bool(at))
+
+
+def formation_error(p: FloatArray, p_j: FloatArray, f_ij: FloatArray,
+                    p_d: FloatArray | None = None) -> FloatArray:
+    """Eqs. 47-48 over arrays: ``p`` [2], neighbours ``p_j`` [K, 2], offsets [K, 2].
+
+    With ``p_d`` [2] the leader's error (eq. 47), without it a follower's (eq. 48).
+    """
+    e: FloatArray = (np.asarray(p, dtype=np.float64)[None, :] - np.asarray(p_j) -
+                     np.asarray(f_ij)).reshape(-1, 2).sum(axis=0)
+    if p_d is not None:
+        e = e + np.asarray(p, dtype=np.float64) - np.asarray(p_d, dtype=np.float64)
+    return e
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Station:
+    """Workstation ``k`` (Sec. VIII-A): stand-off circle of centre ``center`` ``p_k`` [m]
+    and radius ``radius`` ``R_k`` [m] around its workpiece."""
+
+    name: str
+    center: tuple[float, float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        if len(self.center) != 2 or not all(math.isfinite(c) for c in self.center):
+            raise ConfigError(field="center", problem="must be two finite numbers [x, y]")
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise ConfigError(field="radius", problem="must be > 0")
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` [rad] wrapped to ``[-pi, pi)``."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def standoff_error(p: FloatArray, station: Station) -> FloatArray:
+    """``e = (||p - p_k|| - R_k) * unit(p - p_k)`` [m] (Sec. VIII-A).
+
+    At the centre itself the direction is ``+x`` (deterministic, unit length).
+    """
+    d = np.asarray(p[:2], dtype=np.float64) - np.asarray(station.center, dtype=np.float64)
+    r = math.hypot(d[0], d[1])
+    unit = d / r if r > 0.0 else np.array([1.0, 0.0])
+    e: FloatArray = (r - station.radius) * unit
+    return e
+
+
+class StationTour:
+    """Visit ``stations`` in order, forever, starting at index ``first`` (Sec. VIII-A).
+
+    Each cycle: the stand-off error of the current station (:func:`standoff_error`), a
+    heading target ``theta_r`` facing the station centre and the nominal input
+    ``u_bar = [0, 0, -heading_gain * wrap(theta - theta_r)]`` (body-frame ``vx, vy``
+    zero). A visit completes when ``||e|| <= tolerance`` [m] and
+    ``|wrap(theta - theta_r)| <= heading_tolerance`` [rad]; the tour then counts it and
+    moves on to the next station (the returned status is already the next station's).
+    ``done`` is never true: a tour does not end. Stateful: evaluate once per cycle.
+    """
+
+    def __init__(self, stations: tuple[Station, ...], *, first: int = 0,
+                 tolerance: float = GOAL_TOLERANCE_M, heading_tolerance: float = 0.1,
+                 heading_gain: float = 0.8) -> None:
+        if not stations:
+            raise ConfigError(field="stations", problem="a tour needs at least one station")
+        if not 0 <= first < len(stations):
+            raise ConfigError(field="first", problem=f"must be in [0, {len(stations)})")
+        for name, v in (("tolerance", tolerance), ("heading_tolerance", heading_tolerance),
+                        ("heading_gain", heading_gain)):
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(field=name, problem="must be > 0")
+        self.stations = stations
+        self.index = first
+        self.completed = 0
+        self.tolerance = tolerance
+        self.heading_tolerance = heading_tolerance
+        self.heading_gain = heading_gain
+
+    @property
+    def station(self) -> Station:
+        """The station being visited now."""
+        return self.stations[self.index]
+
+    @property
+    def peers(self) -> tuple[int, ...]:
+        return ()
+
+    @property
+    def links(self) -> tuple[int, ...]:
+        return ()
+
+    def _status(self, x: FloatArray) -> tuple[FloatArray, float]:
+        st = self.station
+        e = standoff_error(x, st)
+        theta = float(x[2]) if x.shape[0] >= 3 else 0.0
+        theta_r = math.atan2(st.center[1] - float(x[1]), st.center[0] - float(x[0]))
+        return e, wrap_angle(theta - theta_r)
+
+    def evaluate(self, x: FloatArray,
+                 peer_positions: Mapping[int, FloatArray] | None = None) -> TaskStatus:
+        x = np.asarray(x, dtype=np.float64)
+        e, dtheta = self._status(x)
+        turned = x.shape[0] < 3 or abs(dtheta) <= self.heading_tolerance
+        if math.hypot(e[0], e[1]) <= self.tolerance and turned:
+            self.completed += 1
+            self.index = (self.index + 1) % len(self.stations)
+            e, dtheta = self._status(x)
+        u_bar = None
+        if x.shape[0] >= 3:
+            u_bar = np.array([0.0, 0.0, -self.heading_gain * dtheta])
+        return TaskStatus(e=e, u_bar=u_bar, done=False, tasks_done=self.completed)

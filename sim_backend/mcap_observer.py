@@ -98,7 +98,7 @@ class McapObserver:
             w.write(VelocityCommand(robot_id=rid, stamp_ns=t, seq=frame.step, vx=vx, vy=vy,
                                     omega=omega), log_time_ns=t)
         for ev in frame.events:
-            if ev.kind == "goal_reached":
+            if ev.kind in ("goal_reached", "task_completed"):
                 self._goal_count[ev.robot] = self._goal_count.get(ev.robot, 0) + 1
             w.write(Event(robot_id=ev.robot, stamp_ns=ev.time_ns, kind=EventKind[ev.kind.upper()],
                           value=ev.value, detail=ev.detail[:200]), log_time_ns=ev.time_ns)

@@ -8,7 +8,11 @@
   discs and polygons (see :func:`sim_backend.geometry.polygon_gap`);
 - collisions: how many times a pair (robot-robot or robot-obstacle) started
   overlapping by more than :data:`COLLISION_TOL_M`;
-- share of robot-cycles in each risk level (keys ``RISK_LABELS``).
+- share of robot-cycles in each risk level (keys ``RISK_LABELS``);
+- formations: the smallest connectivity CBF value ``0.5 (R_c^2 - ||p_i - p_j||^2)``
+  (eq. 49b, scaled as the controller's rows) over every recorded state and every edge
+  of the topology (``None`` without a formation);
+- station tours: tasks completed per robot by the end of the run.
 
 Everything is a pure function of the trace's arrays.
 """
@@ -87,6 +91,8 @@ class RunMetrics:
     collisions: int
     qp_failures: int
     risk_time_share: dict[str, float] = field(default_factory=dict)
+    min_connectivity_h: float | None = None
+    tasks_done_per_robot: tuple[int, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict; field names are a contract (see the CLI)."""
@@ -109,6 +115,8 @@ class RunMetrics:
             "collisions": self.collisions,
             "qp_failures": self.qp_failures,
             "risk_time_share": dict(self.risk_time_share),
+            "min_connectivity_h": self.min_connectivity_h,
+            "tasks_done_per_robot": list(self.tasks_done_per_robot),
         }
 
 
@@ -138,7 +146,35 @@ def compute_metrics(trace: Trace) -> RunMetrics:
         collisions=clear.robot_collisions + clear.obstacle_collisions,
         qp_failures=int(np.count_nonzero(~trace.qp_success)),
         risk_time_share=risk_time_share(trace.risk),
+        min_connectivity_h=min_connectivity_h(trace),
+        tasks_done_per_robot=tuple(int(v) for v in trace.tasks_done[-1])
+        if trace.tasks_done is not None and trace.tasks_done.shape[0] else (),
     )
+
+
+def connectivity_h(trace: Trace) -> FloatArray | None:
+    """[T+1, E] connectivity CBF values ``0.5 (R_c^2 - d_ij^2)`` of the scenario's edges.
+
+    ``R_c`` from each edge's first robot's controller config; ``None`` without edges.
+    """
+    sc = trace.scenario
+    edges = sc.link_edges()
+    if not edges:
+        return None
+    index = {int(r): k for k, r in enumerate(trace.ids)}
+    ii = np.array([index[a] for a, _ in edges])
+    jj = np.array([index[b] for _, b in edges])
+    R_c = np.array([sc.controller_config(a).R_c for a, _ in edges])
+    diff = trace.positions[:, ii] - trace.positions[:, jj]
+    d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2
+    h: FloatArray = 0.5 * (R_c[None, :] ** 2 - d2)
+    return h
+
+
+def min_connectivity_h(trace: Trace) -> float | None:
+    """Smallest connectivity CBF value over the run and the topology's edges [m^2]."""
+    h = connectivity_h(trace)
+    return None if h is None or h.size == 0 else float(h.min())
 
 
 def path_lengths(positions: FloatArray) -> FloatArray:

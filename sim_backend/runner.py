@@ -14,7 +14,9 @@ Sensing (what goes into each robot's :class:`Observation`, :mod:`sim_backend.sen
 - obstacles: every obstacle whose surface is within ``sensing_radius`` of the robot's
   bounding disc (circle: ``|p - c| - r_c - r <= R_s``; polygon: signed distance of the
   centre minus ``r``);
-- the workspace bounds (``world.bounds``), always.
+- the workspace bounds (``world.bounds``), always;
+- links: the current positions of the robots named by the task's ``links`` (a
+  formation's graph neighbours, connectivity CBFs of eq. 49b), whatever their distance.
 
 The run is recorded in memory as a :class:`Trace` (per-step arrays for the metrics).
 A :class:`RunObserver` sees every cycle as a :class:`StepFrame`, so a log writer
@@ -75,7 +77,8 @@ class SimEvent:
     ``value`` as that kind defines it: ``"entered_weak_deadlock"`` and
     ``"entered_strong_deadlock"`` (``value`` = ``D``), ``"left_deadlock"`` (``value`` =
     the episode's length [s]), ``"goal_reached"`` (``value`` = goal error [m]),
-    ``"qp_failed"`` (``detail`` = solver status).
+    ``"task_completed"`` (``value`` = the robot's completed-task count; a station
+    tour's visits, Sec. VIII-A), ``"qp_failed"`` (``detail`` = solver status).
     """
 
     time_ns: int
@@ -126,7 +129,8 @@ class Trace:
     ``risk`` [T, N] (``RiskLevel`` values); ``D`` [T, N]; ``shape_theta`` [T, N] [rad];
     ``shape_s`` [T, N, k]; ``delta`` [T, N] CLF slack; ``cycle_time_s``,
     ``solve_time_s`` [T, N] [s]; ``qp_success`` [T, N]; ``n_constraints`` [T, N];
-    ``completion_step`` the first cycle at whose start every task was done, if any.
+    ``completion_step`` the first cycle at whose start every task was done, if any;
+    ``tasks_done`` [T+1, N] tasks completed so far (station tours; zeros otherwise).
     """
 
     scenario: Scenario
@@ -148,6 +152,7 @@ class Trace:
     n_constraints: NDArray[np.int32]
     completion_step: int | None
     events: tuple[SimEvent, ...]
+    tasks_done: NDArray[np.int64] | None = None
 
     @property
     def steps(self) -> int:
@@ -205,6 +210,7 @@ class Simulation:
         self._was_done = [False] * len(robots)
         self._qp_ok = [True] * len(robots)
         self._deadlock_since = [0] * len(robots)
+        self._tasks_done = [0] * len(robots)
 
     @property
     def poses(self) -> FloatArray:
@@ -236,8 +242,11 @@ class Simulation:
                 ids=self.ids[idx], positions=P[idx], radii=r[idx], headings=headings[idx],
                 footprints=None if fps is None else tuple(fps[j] for j in idx),
             )
+            link_ids = self.tasks[i].links
+            links = (P[[self._index[j] for j in link_ids]] if link_ids
+                     else np.zeros((0, 2)))
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
-                                   obstacles=seen[i], u_bar=status.u_bar))
+                                   obstacles=seen[i], u_bar=status.u_bar, links=links))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],
@@ -262,6 +271,10 @@ class Simulation:
                 events.append(SimEvent(time_ns=t, robot=rid, kind="goal_reached",
                                        value=status.error_norm))
             self._was_done[i] = status.done
+            if status.tasks_done > self._tasks_done[i]:
+                events.append(SimEvent(time_ns=t, robot=rid, kind="task_completed",
+                                       value=float(status.tasks_done)))
+            self._tasks_done[i] = status.tasks_done
             old, new = self._risk[i], out.risk
             if new == RiskLevel.STRONG_DEADLOCK and old != new:
                 events.append(SimEvent(time_ns=t, robot=rid, kind="entered_strong_deadlock",
@@ -343,6 +356,7 @@ class _Recorder:
         self.T = T
         self.poses = np.zeros((T + 1, N, n))
         self.goal_error = np.zeros((T + 1, N))
+        self.tasks_done = np.zeros((T + 1, N), dtype=np.int64)
         self.done = np.zeros((T + 1, N), dtype=bool)
         self.velocities = np.zeros((T, N, 2))
         self.commands = np.zeros((T, N, m))
@@ -359,6 +373,7 @@ class _Recorder:
     def state(self, t: int, poses: FloatArray, statuses: Sequence[TaskStatus]) -> None:
         self.poses[t] = poses
         self.goal_error[t] = [s.error_norm for s in statuses]
+        self.tasks_done[t] = [s.tasks_done for s in statuses]
         self.done[t] = [s.done for s in statuses]
 
     def cycle(self, t: int, outputs: Sequence[ControlOutput], velocities: FloatArray) -> None:
@@ -379,7 +394,7 @@ class _Recorder:
     def truncate(self, t: int) -> None:
         """Keep cycles ``< t`` and states ``<= t``."""
         self.T = t
-        for name in ("poses", "goal_error", "done"):
+        for name in ("poses", "goal_error", "done", "tasks_done"):
             setattr(self, name, getattr(self, name)[: t + 1])
         for name in ("velocities", "commands", "risk", "D", "shape_theta", "shape_s", "delta",
                      "cycle_time_s", "solve_time_s", "qp_success", "n_constraints"):
@@ -394,4 +409,5 @@ class _Recorder:
             shape_s=self.shape_s, delta=self.delta, cycle_time_s=self.cycle_time_s,
             solve_time_s=self.solve_time_s, qp_success=self.qp_success,
             n_constraints=self.n_constraints, completion_step=completion, events=events,
+            tasks_done=self.tasks_done,
         )

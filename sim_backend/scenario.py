@@ -60,6 +60,28 @@ errors too. The format::
     min_gap = 0.3                        # surface gap between obstacles [m]
     robot_gap = 0.3                      # surface gap to every start and goal [m]
 
+Two task tables replace navigation for the whole fleet (at most one of them)::
+
+    [formation]                          # leader-follower formation (Sec. VI-C)
+    leader = 0                           # robot id of the leader
+    edges = [[0, 1], [1, 2], [2, 3]]     # communication topology (undirected, robot ids)
+    tolerance = 0.05                     # a robot is done within this of its goal [m]
+    # each robot's goal is its place in the target formation: f_ij = goal_i - goal_j;
+    # the leader steers to its own goal (eq. 47), followers keep the offsets (eq. 48);
+    # every edge is a connectivity CBF with controller.R_c (eq. 49b)
+
+    [workshop]                           # parallel operation (Sec. VIII-A)
+    order = ["A", "B", "C", "D"]         # visiting order (default: stations as listed)
+    tolerance = 0.05                     # on the stand-off circle within this [m]
+    heading_tolerance = 0.1              # and facing the workpiece within this [rad]
+    heading_gain = 0.8                   # u_bar = [0, 0, -gain * (theta - theta_r)]
+    [[workshop.stations]]
+    name = "A"
+    center = [0.5, 0.5]                  # p_k: the workpiece centre [m]
+    radius = 0.4                         # R_k: the stand-off circle [m]
+    # robots need no goal; each starts its tour at a station drawn from the seed (its
+    # own stream per robot id); workpieces are ordinary [[obstacles.polygon]] entries
+
 Generated layouts depend only on the seed (robots and obstacles draw from separate
 streams), so ``seed = trial index`` reproduces a Monte Carlo trial exactly.
 """
@@ -82,7 +104,7 @@ from numpy.typing import NDArray
 from agent.control.config import ControllerConfig, PerKind, RobotBody
 from agent.control.types import Obstacles, Polygon
 from agent.errors import ConfigError
-from agent.tasks import NavigationTask, Task
+from agent.tasks import FormationTask, NavigationTask, Station, StationTour, Task
 
 from . import geometry
 from .models import Actuation, HolonomicBase, Model, SingleIntegrator
@@ -98,6 +120,34 @@ _GEN_ATTEMPTS_PER_ITEM = 2_000
 
 
 # ---------------------------------------------------------------------------- values
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FormationSpec:
+    """A leader-follower team (Sec. VI-C): ``leader`` id, undirected ``edges`` of the
+    communication topology (robot id pairs, each once, smaller id first) and the
+    ``tolerance`` [m] within which a robot counts as at its place in the formation."""
+
+    leader: int
+    edges: tuple[tuple[int, int], ...]
+    tolerance: float
+
+    def neighbours(self, robot_id: int) -> tuple[int, ...]:
+        """Graph neighbours ``N_i`` of ``robot_id``, sorted."""
+        out = {b for a, b in self.edges if a == robot_id}
+        out |= {a for a, b in self.edges if b == robot_id}
+        return tuple(sorted(out))
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class WorkshopSpec:
+    """The parallel-operation task (Sec. VIII-A): ``stations`` in visiting order, the
+    stand-off ``tolerance`` [m], ``heading_tolerance`` [rad] and ``heading_gain``."""
+
+    stations: tuple[Station, ...]
+    tolerance: float
+    heading_tolerance: float
+    heading_gain: float
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class World:
     """``bounds`` ``((xmin, ymin), (xmax, ymax))`` [m] or ``None``; ``dt`` [s]; ``steps``."""
@@ -193,6 +243,8 @@ class Scenario:
     circles: tuple[CircleObstacle, ...]
     polygons: tuple[PolygonObstacle, ...]
     robots: tuple[RobotSpec, ...]
+    formation: FormationSpec | None = None
+    workshop: WorkshopSpec | None = None
 
     @property
     def shaping(self) -> bool:
@@ -211,8 +263,39 @@ class Scenario:
         return replace(self.controller, body=r.body, v_max=r.v_max, u_max=r.u_max)
 
     def task(self, robot_id: int) -> Task:
-        """What ``robot_id`` does: navigate to its goal (eq. 45)."""
-        return NavigationTask(goal=self.robot(robot_id).goal)
+        """What ``robot_id`` does: navigate to its goal (eq. 45), keep its place in the
+        formation (eqs. 47-48) or tour the workshop's stations (Sec. VIII-A).
+
+        A station tour is stateful: call this once per robot and keep the task.
+        """
+        r = self.robot(robot_id)
+        if self.formation is not None:
+            fm = self.formation
+            goals = {q.id: q.goal for q in self.robots}
+            offsets = tuple((j, (r.goal[0] - goals[j][0], r.goal[1] - goals[j][1]))
+                            for j in fm.neighbours(robot_id))
+            return FormationTask(offsets=offsets, target=r.goal, tolerance=fm.tolerance,
+                                 goal=r.goal if robot_id == fm.leader else None)
+        if self.workshop is not None:
+            ws = self.workshop
+            return StationTour(ws.stations, first=self.first_station(robot_id),
+                               tolerance=ws.tolerance,
+                               heading_tolerance=ws.heading_tolerance,
+                               heading_gain=ws.heading_gain)
+        return NavigationTask(goal=r.goal)
+
+    def first_station(self, robot_id: int) -> int:
+        """Index of the station ``robot_id`` visits first: drawn from the seed, its own
+        stream per robot (the workshop's random initial assignment)."""
+        if self.workshop is None:
+            raise ConfigError(field="workshop", problem="the scenario has no workshop",
+                              path=self.source)
+        rng = np.random.default_rng([self.seed, 3, self.robot(robot_id).id])
+        return int(rng.integers(len(self.workshop.stations)))
+
+    def link_edges(self) -> tuple[tuple[int, int], ...]:
+        """Robot id pairs that carry a connectivity CBF (the formation's topology)."""
+        return () if self.formation is None else self.formation.edges
 
     def initial_pose(self, robot_id: int) -> FloatArray:
         """Start state [n]: ``[px, py]`` or ``[px, py, theta]``."""
@@ -476,7 +559,13 @@ class _Parser:
             obstacles_t.done(" (obstacles has 'circle' and 'polygon' arrays)")
         default_shape = _Shape(radius=controller.body.radius, footprint=_footprint_tuple(
             controller.body))
-        robots = [self.robot(t, i, controller, model, default_shape)
+        workshop_t = top.table("workshop")
+        workshop = None if workshop_t is None else self.workshop(workshop_t)
+        formation_t = top.table("formation")
+        if workshop_t is not None and formation_t is not None:
+            top.fail("formation", "give [formation] or [workshop], not both")
+        robots = [self.robot(t, i, controller, model, default_shape,
+                             goal_required=workshop is None)
                   for i, t in top.tables("robots")]
         labels = [f"robots[{i}]" for i in range(len(robots))]
         generate_t = top.table("generate")
@@ -495,9 +584,11 @@ class _Parser:
         if not robots:
             top.fail("robots", "the scenario has no robots ([[robots]] or [generate.robots])")
         self.check_layout(robots, labels, circles, polygons, world)
+        formation = None if formation_t is None else self.formation(formation_t, robots)
         return Scenario(name=name, source=self.source, seed=seed, description=description,
                         world=world, controller=controller, model=model,
-                        circles=tuple(circles), polygons=tuple(polygons), robots=tuple(robots))
+                        circles=tuple(circles), polygons=tuple(polygons), robots=tuple(robots),
+                        formation=formation, workshop=workshop)
 
     # -- tables ----------------------------------------------------------------------
     def world(self, t: _Table) -> tuple[World, int]:
@@ -605,12 +696,14 @@ class _Parser:
         return v_max, u_max
 
     def robot(self, t: _Table, index: int, controller: ControllerConfig, model: ModelSpec,
-              default: _Shape) -> RobotSpec:
+              default: _Shape, *, goal_required: bool = True) -> RobotSpec:
         shape = self.shape(t, default)
         v_max, u_max = self.limits(t, controller, model)
+        start = t.point("start")
         spec = RobotSpec(
             id=t.integer("id", index, ge=0), radius=shape.radius, footprint=shape.footprint,
-            start=t.point("start"), heading=t.number("heading", 0.0), goal=t.point("goal"),
+            start=start, heading=t.number("heading", 0.0),
+            goal=t.point("goal", _MISSING if goal_required else start),
             v_max=v_max, u_max=u_max,
         )
         t.done()
@@ -623,6 +716,76 @@ class _Parser:
             replace(controller, body=spec.body, v_max=spec.v_max, u_max=spec.u_max)
         except ConfigError as exc:
             raise exc.in_file(self.source, where) from None
+
+    # -- task tables -----------------------------------------------------------------
+    def formation(self, t: _Table, robots: list[RobotSpec]) -> FormationSpec:
+        ids = {r.id for r in robots}
+        leader = t.integer("leader", ge=0)
+        if leader not in ids:
+            t.fail("leader", f"no robot with id {leader}")
+        raw = t.raw("edges")
+        if not isinstance(raw, list) or not raw:
+            t.fail("edges", "must be a non-empty list of [i, j] robot id pairs")
+        edges: list[tuple[int, int]] = []
+        for k, e in enumerate(raw):
+            key = f"edges[{k}]"
+            if (not isinstance(e, list) or len(e) != 2
+                    or not all(isinstance(v, int) and not isinstance(v, bool) for v in e)):
+                t.fail(key, f"must be an [i, j] pair of robot ids, got {_kind(e)}")
+            a, b = sorted(e)
+            if a == b:
+                t.fail(key, f"joins robot {a} to itself")
+            for v in (a, b):
+                if v not in ids:
+                    t.fail(key, f"no robot with id {v}")
+            if (a, b) in edges:
+                t.fail(key, f"edge [{a}, {b}] is listed twice")
+            edges.append((a, b))
+        tolerance = t.number("tolerance", 0.05, gt=0.0)
+        t.done(" (formation has leader, edges, tolerance)")
+        reached = {leader}
+        frontier = [leader]
+        while frontier:
+            i = frontier.pop()
+            for a, b in edges:
+                for u, v in ((a, b), (b, a)):
+                    if u == i and v not in reached:
+                        reached.add(v)
+                        frontier.append(v)
+        if reached != ids:
+            missing = sorted(ids - reached)
+            t.fail("edges", f"the topology must connect every robot to the leader "
+                   f"(not reached: {missing})")
+        return FormationSpec(leader=leader, edges=tuple(edges), tolerance=tolerance)
+
+    def workshop(self, t: _Table) -> WorkshopSpec:
+        stations: list[Station] = []
+        for _, sub in t.tables("stations"):
+            name = sub.string("name")
+            if any(s.name == name for s in stations):
+                sub.fail("name", f"station {name!r} is listed twice")
+            stations.append(Station(name=name, center=sub.point("center"),
+                                    radius=sub.number("radius", gt=0.0)))
+            sub.done(" (a station has name, center, radius)")
+        if not stations:
+            t.fail("stations", "the workshop needs at least one [[workshop.stations]]")
+        by_name = {s.name: s for s in stations}
+        if t.has("order"):
+            order = t.raw("order")
+            if not isinstance(order, list) or not order or not all(
+                    isinstance(o, str) for o in order):
+                t.fail("order", "must be a non-empty list of station names")
+            for o in order:
+                if o not in by_name:
+                    t.fail("order", f"no station named {o!r} (known: {', '.join(by_name)})")
+            stations = [by_name[o] for o in order]
+        spec = WorkshopSpec(
+            stations=tuple(stations), tolerance=t.number("tolerance", 0.05, gt=0.0),
+            heading_tolerance=t.number("heading_tolerance", 0.1, gt=0.0),
+            heading_gain=t.number("heading_gain", 0.8, gt=0.0),
+        )
+        t.done(" (workshop has stations, order, tolerance, heading_tolerance, heading_gain)")
+        return spec
 
     # -- generators ------------------------------------------------------------------
     def generate_robots(self, t: _Table, existing: list[RobotSpec],
