@@ -82,6 +82,8 @@ class Controller:
             s_max=config.s_max,
         )
         self._zero_k = np.zeros(k)
+        fp = config.body.footprint
+        self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
         self._empty_cone = cone.Cone(np.zeros((0, k)))
         self.reset()
@@ -131,17 +133,35 @@ class Controller:
                     else:
                         pose = np.array([*nb.positions[j], nb.headings[j]])
                         others.append(geometry.place(fp, pose))
-                parts.append(barriers.polygon_robot(x, body.footprint, others, BarrierKind.ROBOT))
+                parts.append(self._rotation_robust(
+                    barriers.polygon_robot(x, body.footprint, others, BarrierKind.ROBOT)))
             obstacles = [circle_polygon(float(c[0]), float(c[1]), float(c[2]))
                          for c in ob.circles] + list(ob.polygons)
             if obstacles:
-                parts.append(barriers.polygon_robot(x, body.footprint, obstacles,
-                                                    BarrierKind.OBSTACLE))
+                parts.append(self._rotation_robust(
+                    barriers.polygon_robot(x, body.footprint, obstacles, BarrierKind.OBSTACLE)))
         if obs.links.shape[0]:
             parts.append(barriers.connectivity(x, obs.links, cfg.R_c))
         if ob.bounds is not None:
             parts.append(barriers.workspace_bounds(x, ob.bounds, body.radius))
         return BarrierRows.stack(parts, n)
+
+    def _rotation_robust(self, rows: BarrierRows) -> BarrierRows:
+        """Polygon rows made safe for any turn rate (Sec. VIII-A footprints).
+
+        The signed distance between polygons has kinks in the heading, where a numerical
+        ``dh/dtheta`` flips sign from one cycle to the next and lets the robot buy
+        clearance by turning while it drives in. Turning by ``omega`` moves no point of
+        the footprint faster than ``R |omega|`` (``R`` its bounding radius), so
+        ``dh/dt >= grad_p h . v - R |omega|``; each row becomes the pair
+        ``grad_p h . v +- R omega >= -alpha(h)``, which together imply that bound.
+        """
+        if rows.count == 0 or self.n < 3:
+            return rows
+        g = np.repeat(rows.grad_h, 2, axis=0)
+        g[0::2, 2] = self._footprint_R
+        g[1::2, 2] = -self._footprint_R
+        return BarrierRows(h=np.repeat(rows.h, 2), grad_h=g, kind=np.repeat(rows.kind, 2))
 
     # -- one cycle ---------------------------------------------------------------------
     def _solve(self, obs: Observation, g: FloatArray, rows: BarrierRows, Lgh: FloatArray,
