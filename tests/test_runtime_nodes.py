@@ -121,7 +121,7 @@ def test_neighbour_within_range_is_a_robot_and_a_stale_one_an_obstacle(setup: Se
     node.cycle()
     obs = node.last_observation
     assert obs is not None and obs.neighbours.count == 0
-    assert obs.obstacles.circles.tolist() == [[0.0, 1.4, 0.2]]
+    assert obs.obstacles.circles.tolist() == [[0.0, 1.4, pytest.approx(0.21)]]
     assert [e.other for e in tap.events(EventKind.STALE_NEIGHBOUR)] == [1]
     _publish_state(net, _state(1, 0.0, 1.3, clock()))  # it speaks again: a robot again
     node.cycle()
@@ -152,7 +152,7 @@ def test_lost_liveliness_makes_a_neighbour_an_obstacle(setup: Setup) -> None:
     node.cycle()
     obs = node.last_observation
     assert obs is not None and obs.neighbours.count == 0
-    assert obs.obstacles.circles.tolist() == [[0.0, 1.4, 0.2]]
+    assert obs.obstacles.circles.tolist() == [[0.0, 1.4, pytest.approx(0.21)]]
     assert [e.other for e in tap.events(EventKind.NEIGHBOUR_JOINED)] == [1]
     assert [e.other for e in tap.events(EventKind.NEIGHBOUR_LOST)] == [1]
 
@@ -267,7 +267,7 @@ def test_a_neighbour_silent_at_the_edge_of_the_range_left_it_and_is_forgotten(
     _pose(net, clock, 0.6, 2.0, seq=2)  # the robot moved towards where robot 1 was
     node.cycle()
     obs = node.last_observation
-    assert obs is not None and obs.obstacles.circles.tolist() == [[0.0, 1.2, 0.2]]
+    assert obs is not None and obs.obstacles.circles.tolist() == [[0.0, 1.2, pytest.approx(0.21)]]
     assert node.neighbour_ids() == [2]
 
 

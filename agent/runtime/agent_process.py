@@ -108,6 +108,8 @@ class AgentOptions:
     ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle;
     ``pose_timeout_s`` age of the own pose after which the robot is stopped;
     ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
+    ``margin_m`` [m] added to every neighbour's radius, for what latency leaves
+    uncompensated (the batch runner has none, its sensing being instantaneous);
     ``metrics_period_s`` how often running statistics are published.
     """
 
@@ -120,6 +122,7 @@ class AgentOptions:
     pose_timeout_s: float = 0.5
     shaping: bool | None = None
     metrics_period_s: float = 2.0
+    margin_m: float = 0.01
 
     def __post_init__(self) -> None:
         keys.check_fleet(self.fleet)
@@ -132,6 +135,8 @@ class AgentOptions:
         for name, value in checks:
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(field=name, problem=f"{value!r} must be a number > 0")
+        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise ConfigError(field="margin_m", problem=f"{self.margin_m!r} must be >= 0 [m]")
 
     @property
     def period_s(self) -> float:
@@ -322,6 +327,7 @@ class AgentNode:
         px, py = float(x[0]), float(x[1])
         stale_ns = int(self.options.stale_after_s * 1e9)
         horizon_ns = int(PREDICTION_HORIZON_S * 1e9)
+        margin = self.options.margin_m
         ids, positions, radii, headings = [], [], [], []
         extra: list[tuple[float, float, float]] = []
         events: list[Event] = []
@@ -341,7 +347,7 @@ class AgentNode:
             if math.hypot(st.x - px, st.y - py) > reach:
                 continue
             if silent:
-                extra.append((st.x, st.y, st.radius))
+                extra.append((st.x, st.y, st.radius + margin))
                 if not nb.stale_reported:
                     nb.stale_reported = True
                     events.append(Event(robot_id=self.id, stamp_ns=now,
@@ -352,7 +358,7 @@ class AgentNode:
             ids.append(rid)
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
             positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
-            radii.append(st.radius)
+            radii.append(st.radius + margin)
             headings.append(st.heading)
         neighbours = Neighbours(
             ids=np.array(ids, dtype=np.int64), positions=np.array(positions).reshape(-1, 2),

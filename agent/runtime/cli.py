@@ -81,6 +81,8 @@ def register(commands: Any, bench: Any) -> None:
                        help="side of the spatial cells of state keys [m], fleet-wide")
     agent.add_argument("--stale-after", type=_positive, default=0.5,
                        help="age [s] after which a neighbour counts as a stationary obstacle")
+    agent.add_argument("--margin", type=float, default=0.01,
+                       help="added to each neighbour's radius for latency [m]")
     agent.add_argument("--loss", type=_fraction, default=0.0,
                        help="share of received messages dropped (seeded)")
     agent.add_argument("--delay-ms", type=float, default=0.0, help="extra receive latency [ms]")
@@ -162,7 +164,7 @@ def _agent(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     options = AgentOptions(robot_id=args.robot_id, fleet=args.fleet, rate_hz=args.rate,
                            comm_radius=args.comm_radius, cell_size=args.cell_size,
-                           stale_after_s=args.stale_after,
+                           stale_after_s=args.stale_after, margin_m=args.margin,
                            shaping=args.shaping)  # fmt: skip
     link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
                      seed=args.seed)  # fmt: skip
