@@ -138,6 +138,8 @@ def register(commands: Any, bench: Any) -> None:
     run.add_argument("--loss", type=_fraction, default=0.0,
                      help="emulated share of messages each agent loses")
     run.add_argument("--delay-ms", type=float, default=0.0, help="emulated latency [ms]")
+    run.add_argument("--mocap-hz", type=_positive, default=50.0,
+                     help="rate of the sim backend's poses [Hz]")
     run.add_argument("--agent-logs", action="store_true", help="agents write their own MCAP")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
     run.add_argument("--quiet", action="store_true", help="no live progress line")
@@ -150,6 +152,8 @@ def register(commands: Any, bench: Any) -> None:
                        help="fleet sizes to measure (each one a separate run)")
     fleet.add_argument("--duration", type=_positive, default=20.0, help="measured seconds")
     fleet.add_argument("--rate", type=_positive, default=20.0)
+    fleet.add_argument("--mocap-hz", type=_positive, default=25.0,
+                       help="rate of the sim backend's poses [Hz]")
     fleet.add_argument("--json", action="store_true")
     fleet.set_defaults(func=_bench_fleet)
 
@@ -213,7 +217,8 @@ def _run(args: argparse.Namespace) -> int:
     options = RunOptions(scenario=args.scenario, robots=args.robots, shaping=args.shaping,
                          duration_s=args.duration, out_dir=args.out, rate_hz=args.rate,
                          loss=args.loss, delay_s=args.delay_ms / 1e3,
-                         agent_logs=args.agent_logs, progress=not args.quiet)  # fmt: skip
+                         agent_logs=args.agent_logs, progress=not args.quiet,
+                         mocap_hz=args.mocap_hz)  # fmt: skip
     result = run_fleet(options)
     if args.json:
         print(json.dumps(result.to_json(), indent=2))
@@ -226,8 +231,8 @@ def _bench_fleet(args: argparse.Namespace) -> int:
     from .fleet_bench import bench_fleet
 
     _setup_logging(argparse.Namespace(log_level="WARNING"))
-    results = [bench_fleet(n, duration_s=args.duration, rate_hz=args.rate).to_json()
-               for n in args.agents]  # fmt: skip
+    results = [bench_fleet(n, duration_s=args.duration, rate_hz=args.rate,
+                           mocap_hz=args.mocap_hz).to_json() for n in args.agents]  # fmt: skip
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
     else:

@@ -3,7 +3,8 @@
 One run per fleet size: ``N`` robots placed at random (seeded) at a constant density of
 one robot per :data:`AREA_PER_ROBOT_M2` square metres, each driving to a random goal,
 all as separate agent processes on the embedded loopback router with the sim backend
-(no recorder: the benchmark measures the fleet, not the logger). Robots that arrive
+(no recorder: the benchmark measures the fleet, not the logger; poses at 25 Hz by
+default, enough for a 20 Hz control loop). Robots that arrive
 keep running their control loop, so the load stays on for the whole ``duration_s``.
 
 Reported (``--json``): ``agents``; ``rate_hz`` achieved control rate, mean per agent;
@@ -107,15 +108,15 @@ def _median(values: list[float]) -> float:
     return clean[mid] if len(clean) % 2 else 0.5 * (clean[mid - 1] + clean[mid])
 
 
-def bench_fleet(agents: int, *, duration_s: float = 20.0,
-                rate_hz: float = 20.0) -> FleetBenchResult:  # fmt: skip
+def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
+                mocap_hz: float = 25.0) -> FleetBenchResult:  # fmt: skip
     """Run ``agents`` agent processes for ``duration_s`` and measure them."""
     with tempfile.TemporaryDirectory(prefix="unjam-bench-") as tmp:
         path = Path(tmp) / f"fleet-bench-{agents}.toml"
         path.write_text(bench_scenario(agents), encoding="utf-8")
         options = RunOptions(scenario=str(path), duration_s=duration_s, out_dir=Path(tmp),
                              rate_hz=rate_hz, progress=False, stop_when_done=False,
-                             record=False)  # fmt: skip
+                             record=False, mocap_hz=mocap_hz)  # fmt: skip
         cpu0 = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN)
         t0 = time.monotonic()
         result = run_fleet(options)

@@ -65,6 +65,7 @@ class RunOptions:
     fleet: str = keys.DEFAULT_FLEET
     stop_when_done: bool = True
     record: bool = True
+    mocap_hz: float = 50.0
     python: str = sys.executable
     extra_agent_args: tuple[str, ...] = ()
 
@@ -106,7 +107,8 @@ class RunResult:
 class _Monitor:
     """What the orchestrator follows: readiness events, latest states, liveliness."""
 
-    def __init__(self, transport: Transport, fleet: str, robot_ids: Sequence[int]) -> None:
+    def __init__(self, transport: Transport, fleet: str, robot_ids: Sequence[int], *,
+                 follow_states: bool = True) -> None:  # fmt: skip
         self.lock = threading.Lock()
         self.ready: set[str] = set()
         self.states: dict[int, RobotState] = {}
@@ -117,9 +119,10 @@ class _Monitor:
         self.metrics: dict[int, dict[str, float]] = {}
         self.handles: list[Handle] = [
             transport.subscribe(keys.all_events_expr(fleet), self._on_event),
-            transport.subscribe(keys.all_states_expr(fleet), self._on_state),
             transport.subscribe_liveliness(keys.all_alive_expr(fleet), self._on_alive),
         ]
+        if follow_states:  # every state of the fleet: only when progress or completion needs it
+            self.handles.append(transport.subscribe(keys.all_states_expr(fleet), self._on_state))
         self.handles += [transport.subscribe(keys.metrics_key(fleet, rid), self._on_metrics)
                          for rid in robot_ids]  # fmt: skip
 
@@ -271,7 +274,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         from .zenoh_transport import ZenohTransport
 
         transport = ZenohTransport(open_session(client.to_config(), timeout_s=10.0))
-        monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots])
+        monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots],
+                           follow_states=options.progress or options.stop_when_done)
         try:
             t_start = time.monotonic()
             if options.record:
@@ -282,6 +286,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                               stop, also=children):  # fmt: skip
                     raise _Abort("the recorder did not start")
             children.append(_Child("sim-backend", [*base, "sim-backend", "--scenario", str(path),
+                                                   "--mocap-hz", f"{options.mocap_hz:g}",
                                                    *robots, *common], log_dir))  # fmt: skip
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
                           READY_TIMEOUT_S, stop, also=children):  # fmt: skip
