@@ -33,7 +33,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -42,8 +42,6 @@ from agent.control.types import (
     ControlOutput,
     Neighbours,
     Observation,
-    Obstacles,
-    Polygon,
     RiskLevel,
 )
 from agent.errors import ConfigError, WireError
@@ -59,8 +57,8 @@ from agent.wire.messages import (
     RobotState,
     VelocityCommand,
 )
-from sim_backend import geometry
 from sim_backend.scenario import Scenario
+from sim_backend.sensing import sensed_obstacles
 
 from .process_support import (
     MalformedCounter,
@@ -195,10 +193,7 @@ class AgentNode:
         self.task: Task = scenario.task(self.id)
         self.transport = transport
         self.clock = clock
-        obstacles = scenario.obstacles()
-        self._circles = obstacles.circles
-        self._polygons = obstacles.polygons
-        self._bounds = obstacles.bounds
+        self._obstacles = scenario.obstacles()
         self.malformed = MalformedCounter(f"agent {self.id}")
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
@@ -364,31 +359,16 @@ class AgentNode:
             ids=np.array(ids, dtype=np.int64), positions=np.array(positions).reshape(-1, 2),
             radii=np.array(radii, dtype=float), headings=np.array(headings, dtype=float),
         )  # fmt: skip
-        circles, polygons = self._sensed_obstacles(px, py)
+        sensed = sensed_obstacles(np.array([[px, py]]), np.array([self.spec.radius]),
+                                  np.array([cfg.sensing_radius]), self._obstacles)[0]
         if extra:
-            circles = np.vstack([circles, np.array(extra)])
+            sensed = replace(sensed, circles=np.vstack([sensed.circles, np.array(extra)]))
         status = self.task.evaluate(x, {})
-        obs = Observation(x=x, e=status.e, neighbours=neighbours,
-                          obstacles=Obstacles(circles=circles, polygons=polygons,
-                                              bounds=self._bounds),
-                          u_bar=status.u_bar)  # fmt: skip
+        obs = Observation(x=x, e=status.e, neighbours=neighbours, obstacles=sensed,
+                          u_bar=status.u_bar)
         self._at_goal_now = status.done
         self._error_now = status.error_norm
         return obs, events
-
-    def _sensed_obstacles(self, px: float, py: float) -> tuple[np.ndarray, tuple[Polygon, ...]]:
-        """Obstacles whose surface is within ``sensing_radius`` of the robot's bounding disc
-        (the batch runner's sensing rule, so both runs see the same world)."""
-        reach = self.config.sensing_radius + self.spec.radius
-        C = self._circles
-        if C.shape[0]:
-            C = C[np.hypot(C[:, 0] - px, C[:, 1] - py) - C[:, 2] <= reach]
-        polygons = self._polygons
-        if polygons:
-            point = np.array([[px, py]])
-            polygons = tuple(p for p in polygons
-                             if float(geometry.signed_distance(point, p.vertices)[0]) <= reach)
-        return C, polygons
 
     def cycle(self) -> ControlOutput | None:
         """One control cycle; the output, or ``None`` when the robot had no fresh pose."""
