@@ -123,7 +123,8 @@ def register(commands: Any, bench: Any) -> None:
         "run", help="run a scenario as a fleet of processes over Zenoh on this machine",
         description="Start an embedded Zenoh router on loopback, the sim backend, the "
         "recorder and one agent process per robot; stop when every robot is at its goal "
-        "or the duration ends; print the run's metrics.",
+        "or the duration ends; print the run's metrics. Exit status 0 when every process "
+        "shut down cleanly (whether or not the task succeeded: see 'success').",
     )
     run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                      help=f"shipped name or TOML path (default: {DEFAULT_SCENARIO})")

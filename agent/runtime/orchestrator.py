@@ -317,7 +317,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 robot_id=NO_ROBOT, stamp_ns=time.time_ns(), kind=EventKind.RUN_ENDED,
                 detail=reason).encode())  # fmt: skip
         except _Abort as exc:
-            reason = f"failed: {exc}"
+            reason = "interrupted" if stop.is_set() else f"failed: {exc}"
         finally:
             codes = _stop_all(children, agents, monitor)
             monitor.close()
