@@ -527,6 +527,7 @@ class AgentNode:
 def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings, *,
               link: LinkModel | None = None, log_path: str | None = None) -> int:
     """The ``unjam agent`` process: join the fleet, loop until SIGINT/SIGTERM, leave cleanly."""
+    scenario.robot(options.robot_id)  # a robot the scenario does not have fails before joining
 
     def radio(session: Transport) -> Transport:
         return session if link is None else LossyLink(session, link)

@@ -40,7 +40,8 @@ def open_transport(settings: ZenohSettings, stop: threading.Event | None = None,
                    timeout_s: float = CONNECT_TIMEOUT_S) -> Transport | None:  # fmt: skip
     """A :class:`ZenohTransport` on ``settings``; ``None`` if ``stop`` was set while waiting.
 
-    Raises :class:`zenoh.ZError` when no session could be opened within ``timeout_s``.
+    Raises :class:`ConfigError` (naming the connection flags) when no session could be
+    opened within ``timeout_s``.
     """
     import zenoh
 
@@ -50,9 +51,10 @@ def open_transport(settings: ZenohSettings, stop: threading.Event | None = None,
     while stop is None or not stop.is_set():
         try:
             return ZenohTransport(zenoh.open(settings.to_config()))
-        except zenoh.ZError:
+        except zenoh.ZError as exc:
             if time.monotonic() > deadline:
-                raise
+                problem = f"no Zenoh session after {timeout_s:g} s: {exc}"
+                raise ConfigError(field="--connect/--listen/--mode", problem=problem) from None
             if stop is not None:
                 stop.wait(0.2)
             else:
