@@ -1,4 +1,5 @@
-"""``unjam sim`` and ``unjam bench navigation``: thin parsers over :mod:`sim_backend.batch`.
+"""``unjam sim``, ``unjam bench navigation`` and ``unjam bench workshop``: thin parsers
+over :mod:`sim_backend.batch` and :mod:`sim_backend.workshop_bench`.
 
 JSON field names printed here are a contract (see ``issues show 2``).
 """
@@ -17,7 +18,7 @@ from .scenario import list_scenarios
 
 
 def register(commands: Any, bench: Any) -> None:
-    """Add ``sim`` to ``commands`` and ``navigation`` to ``bench``."""
+    """Add ``sim`` to ``commands`` and ``navigation`` and ``workshop`` to ``bench``."""
     sim = commands.add_parser(
         "sim", help="run one scenario in the batch simulator and print its metrics",
         description="Run one scenario (a shipped name or a TOML path) in the deterministic "
@@ -45,11 +46,31 @@ def register(commands: Any, bench: Any) -> None:
     nav.add_argument("--json", action="store_true", help="print one JSON object")
     nav.set_defaults(func=_bench_navigation)
 
+    ws = bench.add_parser(
+        "workshop", help="Sec. VIII-A: the workshop over seeded trials, shaping on/off",
+        description="The parallel-operation protocol (Sec. VIII-A, Fig. 18): the workshop "
+                    "scenario with seed = trial index (initial stations), for shaping on "
+                    "and off; congestion per minute, tasks per robot, system deadlocks.",
+    )
+    ws.add_argument("--trials", type=_positive, default=10, help="trials per setting")
+    ws.add_argument("--minutes", type=_positive_float, default=5.0, help="length of a trial")
+    ws.add_argument("--workers", type=_positive, default=2, help="worker processes")
+    ws.add_argument("--scenario", default="workshop", help=argparse.SUPPRESS)
+    ws.add_argument("--json", action="store_true", help="print one JSON object")
+    ws.set_defaults(func=_bench_workshop)
+
 
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{value} must be > 0")
     return value
 
 
@@ -129,6 +150,38 @@ def _row(name: str, s: SettingSummary) -> str:
     return (f"{name:<12} {s.success_rate:>5.0%}  {format_mean_std(s.completion_time_s):>14}  "
             f"{format_mean_std(s.path_length_m):>14}  {tc:>14}  {pp:>13}  "
             f"{s.robots_at_goal:>7.0%}  {gaps:>14}")
+
+
+def _bench_workshop(args: argparse.Namespace) -> int:
+    from .workshop_bench import workshop_benchmark
+
+    bar = ProgressBar(sys.stderr, label=f"{args.scenario} trials")
+    result = workshop_benchmark(args.trials, minutes=args.minutes, workers=args.workers,
+                                scenario=args.scenario, progress=bar)
+    bar.close()
+    data = result.to_json()
+    if args.json:
+        print(json.dumps(data))
+    else:
+        print(format_workshop(data))
+    return 0
+
+
+def format_workshop(data: dict[str, Any]) -> str:
+    """Fig. 18-style text: congestion per minute and task counts of both settings."""
+    rows = [f"{data['scenario']}: {data['shaping_on']['trials']} trials of "
+            f"{data['minutes']:g} min per setting (Sec. VIII-A protocol)"]
+    for name in ("shaping_on", "shaping_off"):
+        s = data[name]
+        bars = "  ".join(f"{c['mean']:.0%} [{c['min']:.0%}-{c['max']:.0%}]"
+                         for c in s["congestion_by_minute"])
+        tasks = s["tasks_per_robot"]
+        rows.append(f"{name.replace('_', ' '):<12} congestion by minute: {bars}")
+        rows.append(f"{'':<12} tasks per robot: mean {tasks['mean']:.1f}, min {tasks['min']}; "
+                    f"system deadlocks: {s['system_deadlock_trials']}/{s['trials']}; "
+                    f"gap r/o [m]: {_short(s['min_robot_gap_m'])}/"
+                    f"{_short(s['min_obstacle_gap_m'])}; collisions: {s['collisions']}")
+    return "\n".join(rows)
 
 
 class ProgressBar:
