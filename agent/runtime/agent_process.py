@@ -5,9 +5,12 @@ process. Each cycle (Fig. 6 of the paper, one robot):
 
 1. take the latest own pose (``MocapPose`` from motion capture or the sim backend) and
    the latest state of every neighbour heard from;
-2. evaluate the task (``e = p - p_goal``, eq. 45) and build the observation: live
-   neighbours within sensing range as robots, stale or lost ones as stationary disc
-   obstacles at their last known position, the scenario's obstacles and bounds;
+2. evaluate the task (``e = p - p_goal``, eq. 45; a formation's eqs. 47-48 from the
+   graph neighbours' latest received states; a station tour's stand-off error and
+   heading input, Sec. VIII-A) and build the observation: live neighbours within
+   sensing range as robots, stale or lost ones as stationary disc obstacles at their
+   last known position, the graph neighbours' positions as connectivity links
+   (eq. 49b), the scenario's obstacles and bounds;
 3. run the deadlock-aware controller (CLF-MCBF-QP, eq. 6, with Algorithm 1);
 4. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
    ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics), plus events.
@@ -205,6 +208,8 @@ class AgentNode:
         self._risk = RiskLevel.COMPLETELY_FREE
         self._at_goal = False
         self._at_goal_now = False
+        self._tasks_done = 0
+        self._tasks_done_now = 0
         self._error_now = 0.0
         self._qp_ok = True
         self._last_cycle_ns: int | None = None
@@ -363,11 +368,17 @@ class AgentNode:
                                   np.array([cfg.sensing_radius]), self._obstacles)[0]
         if extra:
             sensed = replace(sensed, circles=np.vstack([sensed.circles, np.array(extra)]))
-        status = self.task.evaluate(x, {})
+        heard = {rid: nb.state for rid, nb in known}  # graph neighbours: latest state heard
+        peers = {rid: np.array([heard[rid].x, heard[rid].y])
+                 for rid in self.task.peers if rid in heard}  # fmt: skip
+        status = self.task.evaluate(x, peers)
+        links = np.array([[heard[rid].x, heard[rid].y]
+                          for rid in self.task.links if rid in heard]).reshape(-1, 2)
         obs = Observation(x=x, e=status.e, neighbours=neighbours, obstacles=sensed,
-                          u_bar=status.u_bar)
+                          u_bar=status.u_bar, links=links)
         self._at_goal_now = status.done
         self._error_now = status.error_norm
+        self._tasks_done_now = status.tasks_done
         return obs, events
 
     def cycle(self) -> ControlOutput | None:
@@ -425,7 +436,8 @@ class AgentNode:
             solve_time_us=min(int(out.solve_time_s * 1e6), 0xFFFF_FFFF),
             cycle_time_us=min(int(out.cycle_time_s * 1e6), 0xFFFF_FFFF),
             n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
-            tasks_done=int(self._at_goal_now), at_goal=self._at_goal_now,
+            tasks_done=max(self._tasks_done_now, int(self._at_goal_now)),
+            at_goal=self._at_goal_now,
             radius=self.spec.radius,
         )  # fmt: skip
 
@@ -450,6 +462,9 @@ class AgentNode:
         if self._at_goal_now and not self._at_goal:
             event(EventKind.GOAL_REACHED, self._error_now)
             event(EventKind.TASK_COMPLETED, 1.0)
+        if self._tasks_done_now > self._tasks_done:  # a station tour's visit (Sec. VIII-A)
+            event(EventKind.TASK_COMPLETED, float(self._tasks_done_now))
+        self._tasks_done = self._tasks_done_now
         self._at_goal = self._at_goal_now
         if not out.success and self._qp_ok:
             event(EventKind.QP_FAILED, detail=out.status)

@@ -111,7 +111,25 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
         collisions=collisions,
         qp_failures=int(np.count_nonzero(states["qp_success"] == 0)),
         risk_time_share=risk_time_share(states["risk"].astype(np.int8)),
+        min_connectivity_h=_min_connectivity_h(P, ids, scenario),
+        tasks_done_per_robot=tuple(
+            int(states["tasks_done"][states["robot_id"] == i].max(initial=0)) for i in ids),
     )  # fmt: skip
+
+
+def _min_connectivity_h(P: FloatArray, ids: list[int], scenario: Scenario) -> float | None:
+    """Smallest ``0.5 (R_c^2 - d_ij^2)`` over the frames and the formation's edges."""
+    edges = scenario.link_edges()
+    if not edges or P.shape[0] == 0:
+        return None
+    index = {rid: k for k, rid in enumerate(ids)}
+    pairs = [(index[a], index[b], scenario.controller_config(a).R_c) for a, b in edges
+             if a in index and b in index]  # fmt: skip
+    if not pairs:
+        return None
+    ii, jj, R_c = (np.array(v) for v in zip(*pairs, strict=True))
+    d = P[:, ii] - P[:, jj]
+    return float((0.5 * (R_c[None, :] ** 2 - d[..., 0] ** 2 - d[..., 1] ** 2)).min())
 
 
 __all__ = ["fleet_metrics", "mocap_frames"]
