@@ -79,8 +79,22 @@ class Task(Protocol):
         ...
 
 
+class _Alone:
+    """A task that depends on no other robot: no peers, no connectivity links."""
+
+    __slots__ = ()
+
+    @property
+    def peers(self) -> tuple[int, ...]:
+        return ()
+
+    @property
+    def links(self) -> tuple[int, ...]:
+        return ()
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
-class NavigationTask:
+class NavigationTask(_Alone):
     """Go to ``goal`` [m; world frame]: ``e = p - p_goal`` (eq. 45), no nominal input.
 
     Done when ``||p - p_goal|| <= tolerance`` [m].
@@ -94,14 +108,6 @@ class NavigationTask:
             raise ConfigError(field="goal", problem="must be two finite numbers [x, y]")
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise ConfigError(field="tolerance", problem="must be > 0")
-
-    @property
-    def peers(self) -> tuple[int, ...]:
-        return ()
-
-    @property
-    def links(self) -> tuple[int, ...]:
-        return ()
 
     def evaluate(
         self, x: FloatArray, peer_positions: Mapping[int, FloatArray] | None = None
@@ -224,7 +230,7 @@ def standoff_error(p: FloatArray, station: Station) -> FloatArray:
     return e
 
 
-class StationTour:
+class StationTour(_Alone):
     """Visit ``stations`` in order, forever, starting at index ``first`` (Sec. VIII-A).
 
     Each cycle: the stand-off error of the current station (:func:`standoff_error`), a
@@ -258,14 +264,6 @@ class StationTour:
     def station(self) -> Station:
         """The station being visited now."""
         return self.stations[self.index]
-
-    @property
-    def peers(self) -> tuple[int, ...]:
-        return ()
-
-    @property
-    def links(self) -> tuple[int, ...]:
-        return ()
 
     def _status(self, x: FloatArray) -> tuple[FloatArray, float]:
         st = self.station
