@@ -69,5 +69,7 @@ def test_distributed_swap3_report_merges_recorder_and_agent_logs(tmp_path: Path)
     merged = load_logs(on)
     assert len(merged.trials) == 1
     assert merged.info[merged.trials[0]]["sources"] == "agent, recorder"
-    assert not merged.states.duplicated(["robot", "stamp_ns"]).any()
+    # a state is identified by (robot, seq): two control cycles may use the same mocap
+    # pose and so share its stamp, but each state appears once after the merge
+    assert not merged.states.duplicated(["robot", "seq"]).any()
     _report(tmp_path, on, off, "distributed")
