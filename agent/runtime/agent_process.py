@@ -92,6 +92,8 @@ be heard); one that falls silent nearer is kept as a stationary obstacle."""
 PREDICTION_HORIZON_S = 0.2
 """[s] A fresh neighbour's position is carried forward at its velocity by the age of its
 state, at most this long (compensates the network and loop latency)."""
+CELL_SLACK_M = 0.1
+"""[m] Padding of the subscribed disc, so cells are recomputed only every 5 cm of travel."""
 AGE_SAMPLES = 20_000
 """Most recent neighbour-state ages kept for the p50/p99 statistics."""
 
@@ -203,6 +205,7 @@ class AgentNode:
         self._lock = threading.Lock()
         self._pending: deque[Event] = deque()
         self._cells: dict[keys.Cell, Handle] = {}
+        self._cells_at: tuple[float, float] | None = None
         self._handles: list[Handle] = []
         self._seq = 0
         self._risk = RiskLevel.COMPLETELY_FREE
@@ -300,8 +303,17 @@ class AgentNode:
                                    value=value, other=other, detail=detail[:200]))  # fmt: skip
 
     def _update_cells(self, x: float, y: float) -> None:
-        """Follow the cells that intersect the communication disc around ``(x, y)``."""
-        wanted = set(keys.cells_within(x, y, self.options.comm_radius, self.options.cell_size))
+        """Follow the cells that intersect the communication disc around ``(x, y)``.
+
+        The disc is padded by :data:`CELL_SLACK_M` and only recomputed after the robot
+        has moved half that far, so the subscription always covers the true disc.
+        """
+        last = self._cells_at
+        if last is not None and math.hypot(x - last[0], y - last[1]) < 0.5 * CELL_SLACK_M:
+            return
+        self._cells_at = (x, y)
+        radius = self.options.comm_radius + CELL_SLACK_M
+        wanted = set(keys.cells_within(x, y, radius, self.options.cell_size))
         if wanted == self._cells.keys():
             return
         for cell in [c for c in self._cells if c not in wanted]:

@@ -46,6 +46,13 @@ STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 60.0
 """Deadline for each start-up step on a loaded machine [s]."""
 PROGRESS_PERIOD_S = 0.5
+CHILD_ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
+    "acc: (handover: app), net: (handover: app))"
+)
+"""Zenoh's async runtime in each child (unless ``$ZENOH_RUNTIME`` says otherwise): one
+worker thread for everything. A fleet process handles a few hundred small messages a
+second, and fewer threads waking each other cut its CPU time by about a sixth."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -178,6 +185,7 @@ class _Child:
         self.name = name
         self._stderr: IO[bytes] = open(log_dir / f"{name}.log", "wb")
         env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
+        env.setdefault("ZENOH_RUNTIME", CHILD_ZENOH_RUNTIME)
         self.proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=self._stderr,
                                      env=env, start_new_session=True)  # fmt: skip
