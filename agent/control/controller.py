@@ -170,9 +170,13 @@ class Controller:
         Pe = P_of(self.Q, self.s) @ e
         V = 0.5 * float(e @ Pe)
         gamma_V = self.config.gamma(V)
-        grad_V = np.zeros(self.n)
-        grad_V[: self.k] = Pe
-        res = self._qp.solve(grad_V @ g, gamma_V, Lgh, rhs, obs.u_bar)
+        if self.n == self.k:
+            LgV = Pe if self.n == 2 else Pe @ g
+        else:
+            grad_V = np.zeros(self.n)
+            grad_V[: self.k] = Pe
+            LgV = grad_V @ g
+        res = self._qp.solve(LgV, gamma_V, Lgh, rhs, obs.u_bar)
         return res, Pe, gamma_V
 
     def step(self, obs: Observation, dt: float | None = None) -> ControlOutput:
@@ -198,11 +202,11 @@ class Controller:
         if x.shape != (self.n,) or e.shape != (k,):
             return self._stop(f"observation has x {x.shape}, e {e.shape}; want ({self.n},), "
                               f"({k},)", t0)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):
+        if not math.isfinite(float(x.sum()) + float(e.sum())):
             return self._stop("non-finite state or task error", t0)
         g = self._g(x)
         rows = self.rows(obs)
-        Lgh = rows.grad_h @ g
+        Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
         rhs = self._alpha[rows.kind] * rows.h
         res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
         solve_time = res.solve_time_s
