@@ -55,7 +55,7 @@ class ClfMcbfQp:
         u_max: tuple[float, ...] | None = None,
         polygon_sides: int = 16,
         active_tol: float = 1e-3,
-        capacity: int = 32,
+        capacity: int = 8,
     ) -> None:
         self.m = m
         self.p = p
@@ -134,8 +134,8 @@ class ClfMcbfQp:
                 G[f + M : f + self._rows_used, :] = 0.0
                 h[f + M : f + self._rows_used] = 1.0
             self._rows_used = M
-            # one reduction: a NaN or inf anywhere makes the sum non-finite
-            check = float(np.sum(G[: f + M])) + float(np.sum(h[: f + M]))
+            # one sum: a NaN or inf anywhere in the new data makes it non-finite
+            check = float(Lgh.sum()) + float(rhs.sum()) + float(LgV.sum()) + LfV_plus_gamma
             if u_bar is not None:
                 check += float(np.sum(u_bar))
             if not math.isfinite(check):
