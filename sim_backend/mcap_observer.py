@@ -18,7 +18,7 @@ from typing import Any
 
 from agent.wire.mcap_log import LogWriter
 from agent.wire.messages import Event, EventKind, Metrics, RobotState, RunInfo, VelocityCommand
-from agent.wire.scene import LogScene, SceneRobot
+from agent.wire.scene import LogScene, SceneRobot, Station
 
 from .metrics import compute_metrics
 from .runner import StepFrame, Trace
@@ -28,6 +28,14 @@ from .scenario import Scenario
 def run_id(scenario: Scenario) -> str:
     """``NAME-seedN-shaping-on|off``."""
     return f"{scenario.name}-seed{scenario.seed}-shaping-{'on' if scenario.shaping else 'off'}"
+
+
+def scene_stations(scenario: Scenario) -> tuple[Station, ...]:
+    """The workshop's stations with their stand-off circles (none without a workshop)."""
+    if scenario.workshop is None:
+        return ()
+    return tuple(Station(name=s.name, x=s.center[0], y=s.center[1], radius=s.radius)
+                 for s in scenario.workshop.stations)
 
 
 def log_scene(scenario: Scenario) -> LogScene:
@@ -42,6 +50,7 @@ def log_scene(scenario: Scenario) -> LogScene:
         circles=tuple((c.center[0], c.center[1], c.radius) for c in scenario.circles),
         polygons=tuple(p.vertices for p in scenario.polygons),
         robots=robots,
+        stations=scene_stations(scenario),
         extra={"dt_s": scenario.world.dt, "steps": scenario.world.steps,
                "model": scenario.model.kind, "description": scenario.description},
     )

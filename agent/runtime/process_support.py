@@ -23,6 +23,7 @@ from typing import Protocol, TypeVar
 from agent.errors import ConfigError, WireError
 from agent.wire.messages import WireMessage
 from agent.wire.scene import LogScene, SceneRobot
+from sim_backend.mcap_observer import scene_stations
 from sim_backend.scenario import Scenario
 
 from .shutdown import ShutdownSignal
@@ -170,6 +171,7 @@ def scene_of(scenario: Scenario) -> LogScene:
                        footprint=r.footprint)
             for r in scenario.robots
         ),
+        stations=scene_stations(scenario),
         extra={"source": scenario.source, "seed": scenario.seed,
                "shaping": scenario.shaping},
     )  # fmt: skip
