@@ -228,6 +228,7 @@ class AgentNode:
         self._fleet = options.fleet
         self._state_key_cache: dict[keys.Cell, str] = {}
         self._cmd_key = keys.cmd_key(self._fleet, self.id)
+        self._own_suffix = "/" + keys.state_key(self._fleet, self.id, (0, 0)).rsplit("/", 1)[1]
         self._event_key = keys.event_key(self._fleet, self.id)
 
     # -- network side (callbacks: store and return) -------------------------------------
@@ -250,6 +251,8 @@ class AgentNode:
             self._pose = (pose, self.clock())
 
     def _on_state(self, key: str, payload: bytes) -> None:
+        if key.endswith(self._own_suffix):
+            return  # its own state, looped back by the session
         state = decode_counted(RobotState, key, payload, self.malformed)
         if state is None:
             return

@@ -15,7 +15,8 @@ they used (stamp to use) and ``p99`` the largest of their 99th percentiles;
 ``rss_mb_per_agent`` mean resident memory of an agent process; ``cpu_cores`` CPU time of
 every process of the run (orchestrator with its router, backend, agents) divided by
 the run's wall time, start-up included; ``startup_s`` from the first spawn until every
-agent's liveliness token was seen.
+agent's liveliness token was seen; ``agent_cpu_cores`` the agents' own CPU share while
+their loops ran, summed (the rest of ``cpu_cores`` is start-up, backend and router).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ class FleetBenchResult:
     rss_mb_per_agent: float
     cpu_cores: float
     startup_s: float
+    agent_cpu_cores: float
     agents_reporting: int
     duration_s: float
 
@@ -61,6 +63,7 @@ class FleetBenchResult:
             "rss_mb_per_agent": num(self.rss_mb_per_agent),
             "cpu_cores": num(self.cpu_cores),
             "startup_s": num(self.startup_s),
+            "agent_cpu_cores": num(self.agent_cpu_cores),
             "agents_reporting": self.agents_reporting,
             "duration_s": self.duration_s,
         }
@@ -136,6 +139,7 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         rss_mb_per_agent=_mean([r.get("rss_mb", math.nan) for r in reports]),
         cpu_cores=cpu / wall if wall > 0 else math.nan,
         startup_s=result.startup_s,
+        agent_cpu_cores=sum(r.get("cpu_cores", 0.0) for r in reports),
         agents_reporting=len(reports),
         duration_s=duration_s,
     )  # fmt: skip
