@@ -349,3 +349,25 @@ def test_a_station_visit_in_the_agent_is_a_task_completed_event() -> None:
     theta_r = math.atan2(nxt.center[1] - st.center[1], nxt.center[0] - st.center[0] + st.radius)
     assert node.last_observation is not None and node.last_observation.u_bar is not None
     assert node.last_observation.u_bar[2] == pytest.approx(-0.8 * (0.0 - theta_r))
+
+
+def test_a_neighbour_that_left_the_range_and_then_died_is_an_obstacle_again(
+    setup: Setup,
+) -> None:
+    node, net, _, clock = setup
+    other = MemoryTransport(net.bus)
+    token = other.declare_liveliness(keys.alive_key(FLEET, 1))
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    _publish_state(net, replace(_state(1, 1.9, 2.0, clock()), vx=0.4))
+    clock.advance(1.0)
+    _pose(net, clock, 0.0, 2.0, seq=2)
+    node.cycle()
+    assert node.neighbour_ids() == []  # silent at the edge: taken to have left the range
+    token.undeclare()  # ... but it died there
+    _pose(net, clock, 1.0, 2.0, seq=3)
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None and obs.neighbours.count == 0
+    (x, y, r), = obs.obstacles.circles.tolist()  # where it may have drifted: 0.2 m on
+    assert (x, y, r) == (pytest.approx(2.0), pytest.approx(2.0), pytest.approx(0.31))

@@ -21,10 +21,12 @@ agent subscribes to the state keys of the spatial cells that intersect its
 communication disc (re-subscribing as it moves), drops states from beyond the exact
 communication radius, and may pass everything through a seeded :class:`LossyLink`.
 A neighbour whose latest state is older than ``stale_after_s``, or whose liveliness
-token went away, is kept as a stationary obstacle at its last known position, unless
-it fell silent at the very edge of the radio range (it left the range, and would be
-heard again on its way back). Fresh neighbours are carried forward at their published
-velocity by the age of their state, which compensates the loop and network latency.
+token went away, is kept as a stationary obstacle at its last known position (a disc
+covering the stretch it may have drifted on its last command), unless it fell silent
+at the very edge of the radio range (it left the range, and would be heard again on
+its way back; if its token then goes away it becomes such an obstacle after all).
+Fresh neighbours are carried forward at their published velocity by the age of their
+state, which compensates the loop and network latency.
 Malformed bytes are counted and logged, never raised.
 """
 
@@ -94,6 +96,9 @@ PREDICTION_HORIZON_S = 0.2
 state, at most this long (compensates the network and loop latency)."""
 CELL_SLACK_M = 0.1
 """[m] Padding of the subscribed disc, so cells are recomputed only every 5 cm of travel."""
+STALE_DRIFT_S = 0.5
+"""[s] How long a silent neighbour may have kept moving on its last command (until a
+base's watchdog stops it): its obstacle disc covers that stretch of its path."""
 AGE_SAMPLES = 20_000
 """Most recent neighbour-state ages kept for the p50/p99 statistics."""
 
@@ -202,6 +207,8 @@ class AgentNode:
         self.malformed = MalformedCounter(f"agent {self.id}")
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
+        self._departed: dict[int, _Neighbour] = {}
+        """Neighbours taken to have left the radio range, kept in case they turn out dead."""
         self._lock = threading.Lock()
         self._pending: deque[Event] = deque()
         self._cells: dict[keys.Cell, Handle] = {}
@@ -270,6 +277,7 @@ class AgentNode:
         with self._lock:
             known = self._neighbours.get(rid)
             if known is None:
+                self._departed.pop(rid, None)
                 self._neighbours[rid] = _Neighbour(state, now, distance)
             elif state.stamp_ns >= known.state.stamp_ns:  # UDP-like: drop what is overtaken
                 known.state, known.received_ns, known.distance = state, now, distance
@@ -285,6 +293,9 @@ class AgentNode:
             return
         if not alive:
             with self._lock:
+                departed = self._departed.pop(rid, None)
+                if departed is not None:  # it died after leaving the range: it may be near
+                    self._neighbours.setdefault(rid, departed)
                 known = self._neighbours.get(rid)
                 if known is not None:
                     known.lost = True
@@ -342,6 +353,7 @@ class AgentNode:
         px, py = float(x[0]), float(x[1])
         stale_ns = int(self.options.stale_after_s * 1e9)
         horizon_ns = int(PREDICTION_HORIZON_S * 1e9)
+        drift_ns = int(STALE_DRIFT_S * 1e9)
         margin = self.options.margin_m
         ids, positions, radii, headings = [], [], [], []
         extra: list[tuple[float, float, float]] = []
@@ -356,13 +368,15 @@ class AgentNode:
             if silent and not nb.lost and nb.distance > edge:
                 with self._lock:  # last heard at the edge of the range: it left the range
                     if self._neighbours.get(rid) is nb:
-                        del self._neighbours[rid]
+                        self._departed[rid] = self._neighbours.pop(rid)
                 continue
             reach = cfg.sensing_radius + self.spec.radius + st.radius
             if math.hypot(st.x - px, st.y - py) > reach:
                 continue
-            if silent:
-                extra.append((st.x, st.y, st.radius + margin))
+            if silent:  # a disc over where it may have drifted on its last command
+                drift = min(max(age, 0), drift_ns) / 1e9
+                dx, dy = 0.5 * st.vx * drift, 0.5 * st.vy * drift
+                extra.append((st.x + dx, st.y + dy, st.radius + margin + math.hypot(dx, dy)))
                 if not nb.stale_reported:
                     nb.stale_reported = True
                     events.append(Event(robot_id=self.id, stamp_ns=now,
