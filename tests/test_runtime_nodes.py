@@ -371,3 +371,26 @@ def test_a_neighbour_that_left_the_range_and_then_died_is_an_obstacle_again(
     assert obs is not None and obs.neighbours.count == 0
     (x, y, r), = obs.obstacles.circles.tolist()  # where it may have drifted: 0.2 m on
     assert (x, y, r) == (pytest.approx(2.0), pytest.approx(2.0), pytest.approx(0.31))
+
+
+def test_a_dead_robot_never_heard_is_an_obstacle_where_motion_capture_sees_it(
+    setup: Setup,
+) -> None:
+    node, net, tap, clock = setup
+    token = MemoryTransport(net.bus).declare_liveliness(keys.alive_key(FLEET, 2))
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    token.undeclare()  # robot 2 dies far away, never heard by robot 0
+    node.cycle()  # the loop starts following robot 2's mocap pose
+    dead = MocapPose(robot_id=2, stamp_ns=clock(), seq=1, x=0.0, y=1.0)
+    net.publish(keys.mocap_key(FLEET, 2), dead.encode())
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None
+    assert obs.obstacles.circles.tolist() == [[0.0, 1.0, pytest.approx(0.21)]]
+    MemoryTransport(net.bus).declare_liveliness(keys.alive_key(FLEET, 2))  # restarted
+    node.cycle()
+    node.cycle()
+    assert node.last_observation is not None
+    assert node.last_observation.obstacles.circles.shape[0] == 0
+    assert [e.other for e in tap.events(EventKind.NEIGHBOUR_JOINED)] == [2, 2]

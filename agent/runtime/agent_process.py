@@ -25,6 +25,8 @@ token went away, is kept as a stationary obstacle at its last known position (a 
 covering the stretch it may have drifted on its last command), unless it fell silent
 at the very edge of the radio range (it left the range, and would be heard again on
 its way back; if its token then goes away it becomes such an obstacle after all).
+A robot whose token went away is followed through motion capture while it is dead, so
+one that died out of range, never heard, is still an obstacle where it stands.
 Fresh neighbours are carried forward at their published velocity by the age of their
 state, which compensates the loop and network latency.
 Malformed bytes are counted and logged, never raised.
@@ -208,6 +210,10 @@ class AgentNode:
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
         self._departed: dict[int, _Neighbour] = {}
+        self._liveliness: deque[tuple[int, bool]] = deque()
+        self._dead: dict[int, Handle] = {}
+        self._dead_poses: dict[int, MocapPose] = {}
+        self._radii = {r.id: r.radius for r in scenario.robots}
         """Neighbours taken to have left the radio range, kept in case they turn out dead."""
         self._lock = threading.Lock()
         self._pending: deque[Event] = deque()
@@ -299,7 +305,30 @@ class AgentNode:
                 known = self._neighbours.get(rid)
                 if known is not None:
                     known.lost = True
+        self._liveliness.append((rid, alive))  # the loop follows dead robots' mocap poses
         self._emit(EventKind.NEIGHBOUR_JOINED if alive else EventKind.NEIGHBOUR_LOST, other=rid)
+
+    def _follow_dead(self) -> None:
+        """Follow the motion-capture pose of every robot whose liveliness token went away.
+
+        A dead robot stops where its wheels' watchdog left it, possibly out of radio
+        range of this one and never heard; its mocap pose (the infrastructure still sees
+        it) makes it an obstacle wherever it is. Declared from the loop, not the callback.
+        """
+        while self._liveliness:
+            rid, alive = self._liveliness.popleft()
+            handle = self._dead.pop(rid, None)
+            if handle is not None:
+                handle.undeclare()
+            self._dead_poses.pop(rid, None)
+            if not alive and rid in self._radii:
+                self._dead[rid] = self.transport.subscribe(keys.mocap_key(self._fleet, rid),
+                                                           self._on_dead_pose)  # fmt: skip
+
+    def _on_dead_pose(self, key: str, payload: bytes) -> None:
+        pose = decode_counted(MocapPose, key, payload, self.malformed)
+        if pose is not None and pose.robot_id in self._dead:
+            self._dead_poses[pose.robot_id] = pose
 
     def neighbour_ids(self) -> list[int]:
         """Robots heard from (within radio range at the time), fresh, stale or lost."""
@@ -360,8 +389,15 @@ class AgentNode:
         events: list[Event] = []
         with self._lock:
             known = list(self._neighbours.items())
+        dead = dict(self._dead_poses)
+        for rid, pose in dead.items():  # dead robots: where motion capture sees them
+            r = self._radii[rid]
+            if math.hypot(pose.x - px, pose.y - py) <= cfg.sensing_radius + self.spec.radius + r:
+                extra.append((pose.x, pose.y, r + margin))
         edge = self.options.comm_radius - RANGE_EDGE_M
         for rid, nb in known:
+            if rid in dead:
+                continue
             st = nb.state
             age = now - st.stamp_ns
             silent = nb.lost or now - nb.received_ns > stale_ns
@@ -414,6 +450,7 @@ class AgentNode:
         """One control cycle; the output, or ``None`` when the robot had no fresh pose."""
         now = self.clock()
         self._flush_events(now)
+        self._follow_dead()
         own = self._pose
         dt = self.options.period_s
         if self._last_cycle_ns is not None:
@@ -560,8 +597,10 @@ class AgentNode:
             self._flush_events(now)
             self.publish_metrics()
         finally:
-            for handle in [*self._cells.values(), *reversed(self._handles)]:
+            for handle in [*self._dead.values(), *self._cells.values(),
+                           *reversed(self._handles)]:  # fmt: skip
                 handle.undeclare()
+            self._dead.clear()
             self._cells.clear()
             self._handles.clear()
             if self._log is not None:
