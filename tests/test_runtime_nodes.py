@@ -394,3 +394,15 @@ def test_a_dead_robot_never_heard_is_an_obstacle_where_motion_capture_sees_it(
     assert node.last_observation is not None
     assert node.last_observation.obstacles.circles.shape[0] == 0
     assert [e.other for e in tap.events(EventKind.NEIGHBOUR_JOINED)] == [2, 2]
+
+
+def test_backend_reports_a_robot_entering_an_obstacle() -> None:
+    scenario = load_scenario("circle20")
+    physics = FleetPhysics(scenario)
+    assert physics.new_collisions() == []
+    k = 3
+    cx, cy = scenario.circles[k].center
+    physics.states[5] = ModelState(x=np.array([cx + scenario.circles[k].radius, cy]),
+                                   v=np.zeros(2))  # fmt: skip
+    ((i, j, gap),) = physics.new_collisions()
+    assert (i, j) == (5, -1 - k) and gap == pytest.approx(-0.2)

@@ -117,35 +117,38 @@ class FleetPhysics:
 
     def gaps(self) -> list[tuple[int, int, float]]:
         """``(i, j, gap)`` for body pairs whose bounding discs overlap (``j = -1 - k``
-        for obstacle ``k``: circles first, then polygons); gap [m], negative overlapping."""
+        for obstacle ``k``: circles first, then polygons); gap [m], negative overlapping.
+
+        Bounding discs screen every pair at once; only overlapping ones are refined.
+        """
         P = self.poses()
-        out = []
-        n = len(self.ids)
-        for i in range(n):
-            for j in range(i + 1, n):
-                d = math.hypot(P[i, 0] - P[j, 0], P[i, 1] - P[j, 1])
-                gap = d - self.radii[i] - self.radii[j]
-                if gap >= 0:
-                    continue
-                a, b = self._body(i, P[i]), self._body(j, P[j])
-                if a is not None and b is not None:
-                    gap = geometry.polygon_gap(a, b)
-                elif a is not None:
-                    gap = float(geometry.signed_distance(P[j : j + 1, :2], a)[0]) - self.radii[j]
-                elif b is not None:
-                    gap = float(geometry.signed_distance(P[i : i + 1, :2], b)[0]) - self.radii[i]
-                out.append((i, j, gap))
-            for k, (cx, cy, cr) in enumerate(self._circles):
-                gap = math.hypot(P[i, 0] - cx, P[i, 1] - cy) - cr - self.radii[i]
-                if gap < 0:
-                    out.append((i, -1 - k, gap))
-            for k, poly in enumerate(self._polygons):
-                gap = float(geometry.signed_distance(P[i : i + 1, :2], poly)[0]) - self.radii[i]
-                if gap < 0:
-                    body = self._body(i, P[i])
-                    if body is not None:
-                        gap = geometry.polygon_gap(body, poly)
-                    out.append((i, -1 - len(self._circles) - k, gap))
+        r = self.radii
+        out: list[tuple[int, int, float]] = []
+        ii, jj = np.triu_indices(len(self.ids), k=1)
+        disc = np.hypot(P[ii, 0] - P[jj, 0], P[ii, 1] - P[jj, 1]) - r[ii] - r[jj]
+        for p in np.flatnonzero(disc < 0).tolist():
+            i, j = int(ii[p]), int(jj[p])
+            a, b = self._body(i, P[i]), self._body(j, P[j])
+            gap = float(disc[p])
+            if a is not None and b is not None:
+                gap = geometry.polygon_gap(a, b)
+            elif a is not None:
+                gap = float(geometry.signed_distance(P[j : j + 1, :2], a)[0]) - r[j]
+            elif b is not None:
+                gap = float(geometry.signed_distance(P[i : i + 1, :2], b)[0]) - r[i]
+            out.append((i, j, gap))
+        C = self._circles
+        if C.shape[0]:
+            dc = np.hypot(P[:, None, 0] - C[None, :, 0], P[:, None, 1] - C[None, :, 1])
+            dc -= C[None, :, 2] + r[:, None]
+            out += [(int(i), -1 - int(k), float(dc[i, k]))
+                    for i, k in zip(*np.nonzero(dc < 0), strict=True)]
+        for k, poly in enumerate(self._polygons):
+            sd = geometry.signed_distance(P[:, :2], poly) - r
+            for i in np.flatnonzero(sd < 0).tolist():
+                body = self._body(i, P[i])
+                gap = float(sd[i]) if body is None else geometry.polygon_gap(body, poly)
+                out.append((i, -1 - C.shape[0] - k, gap))
         return out
 
     def new_collisions(self, tol: float = COLLISION_TOL_M) -> list[tuple[int, int, float]]:
