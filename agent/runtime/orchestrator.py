@@ -18,6 +18,7 @@ Children also stop by themselves if the orchestrator dies (``UNJAM_PARENT_PID``)
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -46,6 +47,8 @@ STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 60.0
 """Deadline for each start-up step on a loaded machine [s]."""
 PROGRESS_PERIOD_S = 0.5
+LOG_PERIOD_S = 5.0
+"""Progress period [s] when stderr is not a terminal (one line each, not a live line)."""
 CHILD_ZENOH_RUNTIME = (
     "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
     "acc: (handover: app), net: (handover: app))"
@@ -317,7 +320,10 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             startup_s = time.monotonic() - t_start
             info = RunInfo(stamp_ns=time.time_ns(), run_id=mcap.stem, scenario=scenario.name,
                            n_robots=len(scenario.robots), shaping=options.shaping,
-                           seed=scenario.seed, params_json="{}")  # fmt: skip
+                           seed=scenario.seed, params_json=json.dumps({
+                               "rate_hz": options.rate_hz, "loss": options.loss,
+                               "delay_s": options.delay_s, "mocap_hz": options.mocap_hz,
+                               "duration_s": duration, "source": str(path)}))  # fmt: skip
             transport.publish(keys.run_key(options.fleet), info.encode())
             reason = _follow(monitor, scenario, duration, stop, core, options)
             elapsed = (time.time_ns() - info.stamp_ns) / 1e9
@@ -375,7 +381,7 @@ def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: thread
             dead = [c.name for c in core if not c.alive()]
             if dead:
                 return f"failed: {', '.join(dead)} exited"
-            if progress and now - last_print >= PROGRESS_PERIOD_S:
+            if progress and now - last_print >= (PROGRESS_PERIOD_S if show else LOG_PERIOD_S):
                 rate = (monitor.received - last_count) / (now - last_print)
                 line = _progress(monitor, scenario, now - t0, rate)
                 print(("\r" + line) if show else line, end="" if show else "\n",
