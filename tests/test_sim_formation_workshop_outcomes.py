@@ -45,12 +45,14 @@ def test_formation_arrives_with_shaping(name: str) -> None:
 
 @pytest.mark.slow
 def test_workshop_deadlocks_without_shaping_and_keeps_working_with_it() -> None:
-    off = run_workshop_trial("workshop", 0, False, 5.0)
-    on = run_workshop_trial("workshop", 0, True, 5.0)
+    # seed 2 deadlocks early without shaping (48 s when measured; 7 of the seeds 0-9
+    # reach it within 5 minutes, see docs/tasks/workshop-bench.json)
+    off = run_workshop_trial("workshop", 2, False, 2.0)
+    on = run_workshop_trial("workshop", 2, True, 5.0)
     assert off.system_deadlock
     assert not on.system_deadlock
     per_minute = on.levels[: on.levels.size // 5 * 5].reshape(5, -1).mean(axis=1)
     assert float(per_minute.max()) < 0.2
-    assert min(on.tasks_per_robot) > max(off.tasks_per_robot) // 2
+    assert min(on.tasks_per_robot) > 2 * max(off.tasks_per_robot)
     assert min(on.tasks_per_robot) >= 20
     assert on.collisions == 0 and off.collisions == 0
