@@ -253,10 +253,15 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     scenario, path = _scenario_for(options)
     duration = options.duration_s or scenario.world.steps * scenario.world.dt
     out_dir = options.out_dir
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_dir = out_dir / f"{scenario.name}-{stamp}-logs"
-    log_dir.mkdir(parents=True, exist_ok=True)
-    mcap = out_dir / f"{scenario.name}-{stamp}.mcap"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    for k in range(2, 1000):  # two runs started in the same second get their own names
+        if not (out_dir / f"{name}.mcap").exists() and not (out_dir / f"{name}-logs").exists():
+            break
+        name = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+    log_dir = out_dir / f"{name}-logs"
+    log_dir.mkdir()
+    mcap = out_dir / f"{name}.mcap"
     signals = ShutdownSignal(event=stop)
     if threading.current_thread() is threading.main_thread():
         signals.install()
