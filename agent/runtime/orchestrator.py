@@ -330,6 +330,9 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                                "delay_s": options.delay_s, "mocap_hz": options.mocap_hz,
                                "duration_s": duration, "source": str(path)}))  # fmt: skip
             transport.publish(keys.run_key(options.fleet), info.encode())
+            transport.publish(keys.event_key(options.fleet, None), Event(
+                robot_id=NO_ROBOT, stamp_ns=info.stamp_ns, kind=EventKind.RUN_STARTED,
+                detail=info.run_id).encode())  # fmt: skip
             reason = _follow(monitor, scenario, duration, stop, core, options)
             elapsed = (time.time_ns() - info.stamp_ns) / 1e9
             transport.publish(keys.event_key(options.fleet, None), Event(
