@@ -21,6 +21,7 @@ import pytest
 
 from agent.runtime.orchestrator import RunOptions, RunResult, run_fleet
 from agent.runtime.process_support import PARENT_ENV
+from agent.runtime.zenoh_config import free_tcp_port, loopback_endpoint
 from agent.wire.mcap_log import read_log
 from agent.wire.messages import EventKind, MocapPose, RobotState
 
@@ -219,3 +220,19 @@ def test_circle20_with_shaping_is_safe_and_completes(tmp_path: Path, lossy: bool
     obstacle_gap = result["min_obstacle_gap_m"]
     assert isinstance(obstacle_gap, float) and obstacle_gap > -1e-3
     assert result["success"] is True, f"{result['robots_at_goal']}/20 at goal"
+
+
+def test_unjam_run_can_use_an_external_router_and_a_fleet_name(tmp_path: Path) -> None:
+    port = free_tcp_port()
+    router = subprocess.Popen([sys.executable, "-m", "agent.runtime.cli", "router", "--port",
+                               str(port)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        result, _ = _unjam_run(tmp_path, "swap3", "--connect", loopback_endpoint(port),
+                               "--fleet", "site-a")  # fmt: skip
+    finally:
+        router.terminate()
+        router.wait(timeout=30)
+    assert result["success"] is True and result["clean"] is True
+    contents = read_log(str(result["mcap"]))
+    assert len(contents.table(RobotState).rows) > 0

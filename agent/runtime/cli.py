@@ -142,6 +142,10 @@ def register(commands: Any, bench: Any) -> None:
     run.add_argument("--mocap-hz", type=_positive, default=50.0,
                      help="rate of the sim backend's poses [Hz]")
     run.add_argument("--agent-logs", action="store_true", help="agents write their own MCAP")
+    run.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                     help="use this Zenoh router instead of an embedded one (repeatable)")
+    run.add_argument("--fleet", default=keys.DEFAULT_FLEET,
+                     help="fleet name (distinct fleets can share one router)")
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
     run.add_argument("--quiet", action="store_true", help="no live progress line")
     run.add_argument("--log-level", default="WARNING",
@@ -219,7 +223,8 @@ def _run(args: argparse.Namespace) -> int:
                          duration_s=args.duration, out_dir=args.out, rate_hz=args.rate,
                          loss=args.loss, delay_s=args.delay_ms / 1e3,
                          agent_logs=args.agent_logs, progress=not args.quiet,
-                         mocap_hz=args.mocap_hz)  # fmt: skip
+                         mocap_hz=args.mocap_hz, connect=tuple(args.connect),
+                         fleet=args.fleet)  # fmt: skip
     result = run_fleet(options)
     if args.json:
         print(json.dumps(result.to_json(), indent=2))

@@ -76,6 +76,8 @@ class RunOptions:
     stop_when_done: bool = True
     record: bool = True
     mocap_hz: float = 50.0
+    connect: tuple[str, ...] = ()
+    """Routers to use instead of the embedded one (every process becomes their client)."""
     python: str = sys.executable
     extra_agent_args: tuple[str, ...] = ()
 
@@ -274,8 +276,7 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
          log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
     port = free_tcp_port()
-    endpoint = loopback_endpoint(port)
-    client = ZenohSettings.client_of(endpoint)
+    client = ZenohSettings.client_of(*(options.connect or (loopback_endpoint(port),)))
     base = [options.python, "-m", "agent.runtime.cli"]
     common = ["--fleet", options.fleet, *client.to_args()]
     robots = ["--robots", str(len(scenario.robots))]
@@ -284,7 +285,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     reason = "interrupted"
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
-    router = open_router(port)
+    router = None if options.connect else open_router(port)
     try:
         from .zenoh_config import open_session
         from .zenoh_transport import ZenohTransport
@@ -349,7 +350,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             if child.alive():
                 child.proc.kill()
                 child.proc.wait()
-        router.close()  # type: ignore[no-untyped-call]
+        if router is not None:
+            router.close()  # type: ignore[no-untyped-call]
     lost = tuple(sorted(rid for rid, c in agents.items() if codes.get(c.name) not in (0, None)
                         and not c.killed))  # fmt: skip
     core_ok = all(codes.get(c.name) == 0 for c in children if not c.name.startswith("agent-"))
