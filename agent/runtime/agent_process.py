@@ -96,8 +96,8 @@ be heard); one that falls silent nearer is kept as a stationary obstacle."""
 PREDICTION_HORIZON_S = 0.2
 """[s] A fresh neighbour's position is carried forward at its velocity by the age of its
 state, at most this long (compensates the network and loop latency)."""
-CELL_SLACK_M = 0.1
-"""[m] Padding of the subscribed disc, so cells are recomputed only every 5 cm of travel."""
+CELL_SLACK_M = 0.2
+"""[m] Padding of the subscribed disc, so cells are recomputed only every 10 cm of travel."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
@@ -349,17 +349,20 @@ class AgentNode:
         """Follow the cells that intersect the communication disc around ``(x, y)``.
 
         The disc is padded by :data:`CELL_SLACK_M` and only recomputed after the robot
-        has moved half that far, so the subscription always covers the true disc.
+        has moved half that far, so the subscription always covers the true disc; a cell
+        is let go only once it is a further slack away (hysteresis: a robot moving along
+        a cell boundary does not declare and undeclare the same subscriptions).
         """
         last = self._cells_at
         if last is not None and math.hypot(x - last[0], y - last[1]) < 0.5 * CELL_SLACK_M:
             return
         self._cells_at = (x, y)
-        radius = self.options.comm_radius + CELL_SLACK_M
-        wanted = set(keys.cells_within(x, y, radius, self.options.cell_size))
-        if wanted == self._cells.keys():
+        size = self.options.cell_size
+        wanted = set(keys.cells_within(x, y, self.options.comm_radius + CELL_SLACK_M, size))
+        if wanted <= self._cells.keys() and len(self._cells) <= len(wanted) + 8:
             return
-        for cell in [c for c in self._cells if c not in wanted]:
+        keep = set(keys.cells_within(x, y, self.options.comm_radius + 2 * CELL_SLACK_M, size))
+        for cell in [c for c in self._cells if c not in keep]:
             self._cells.pop(cell).undeclare()
         for cell in wanted - self._cells.keys():
             expr = keys.cell_states_expr(self._fleet, cell)
