@@ -207,6 +207,8 @@ class AgentNode:
         self.clock = clock
         self._obstacles = scenario.obstacles()
         self.malformed = MalformedCounter(f"agent {self.id}")
+        self.states_received = 0
+        self.states_out_of_range = 0
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
         self._departed: dict[int, _Neighbour] = {}
@@ -266,6 +268,7 @@ class AgentNode:
     def _on_state(self, key: str, payload: bytes) -> None:
         if key.endswith(self._own_suffix):
             return  # its own state, looped back by the session
+        self.states_received += 1
         state = decode_counted(RobotState, key, payload, self.malformed)
         if state is None:
             return
@@ -278,6 +281,7 @@ class AgentNode:
             pose = own[0]
             distance = math.hypot(state.x - pose.x, state.y - pose.y)
             if distance > self.options.comm_radius:
+                self.states_out_of_range += 1
                 return
         now = self.clock()
         with self._lock:
@@ -580,6 +584,8 @@ class AgentNode:
             ("state_age_p50_ms", percentile(ages, 50)),
             ("state_age_p99_ms", percentile(ages, 99)),
             ("state_samples", float(len(ages))),
+            ("states_received", float(self.states_received)),
+            ("states_out_of_range", float(self.states_out_of_range)),
             ("malformed", float(self.malformed.count)),
             ("rss_mb", rss_mb()),
             ("cpu_s", cpu_seconds()),
