@@ -139,6 +139,7 @@ def register(commands: Any, bench: Any) -> None:
     run.add_argument("--loss", type=_fraction, default=0.0,
                      help="emulated share of messages each agent loses")
     run.add_argument("--delay-ms", type=float, default=0.0, help="emulated latency [ms]")
+    run.add_argument("--jitter-ms", type=float, default=0.0, help="emulated latency spread [ms]")
     run.add_argument("--mocap-hz", type=_positive, default=50.0,
                      help="rate of the sim backend's poses [Hz]")
     run.add_argument("--agent-logs", action="store_true", help="agents write their own MCAP")
@@ -222,6 +223,7 @@ def _run(args: argparse.Namespace) -> int:
     options = RunOptions(scenario=args.scenario, robots=args.robots, shaping=args.shaping,
                          duration_s=args.duration, out_dir=args.out, rate_hz=args.rate,
                          loss=args.loss, delay_s=args.delay_ms / 1e3,
+                         jitter_s=args.jitter_ms / 1e3,
                          agent_logs=args.agent_logs, progress=not args.quiet,
                          mocap_hz=args.mocap_hz, connect=tuple(args.connect),
                          fleet=args.fleet)  # fmt: skip

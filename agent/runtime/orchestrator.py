@@ -70,6 +70,7 @@ class RunOptions:
     rate_hz: float = 20.0
     loss: float = 0.0
     delay_s: float = 0.0
+    jitter_s: float = 0.0
     agent_logs: bool = False
     progress: bool = True
     fleet: str = keys.DEFAULT_FLEET
@@ -314,6 +315,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 argv = [*base, "agent", "--id", str(r.id), "--scenario", str(path),
                         "--rate", f"{options.rate_hz:g}", "--shaping", shaping,
                         "--loss", f"{options.loss:g}", "--delay-ms", f"{options.delay_s * 1e3:g}",
+                        "--jitter-ms", f"{options.jitter_s * 1e3:g}",
                         "--seed", str(r.id), *options.extra_agent_args, *common]  # fmt: skip
                 if options.agent_logs:
                     argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
@@ -328,7 +330,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                            n_robots=len(scenario.robots), shaping=options.shaping,
                            seed=scenario.seed, params_json=json.dumps({
                                "rate_hz": options.rate_hz, "loss": options.loss,
-                               "delay_s": options.delay_s, "mocap_hz": options.mocap_hz,
+                               "delay_s": options.delay_s, "jitter_s": options.jitter_s,
+                               "mocap_hz": options.mocap_hz,
                                "duration_s": duration, "source": str(path)}))  # fmt: skip
             transport.publish(keys.run_key(options.fleet), info.encode())
             transport.publish(keys.event_key(options.fleet, None), Event(
