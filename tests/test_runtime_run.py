@@ -236,3 +236,17 @@ def test_unjam_run_can_use_an_external_router_and_a_fleet_name(tmp_path: Path) -
     assert result["success"] is True and result["clean"] is True
     contents = read_log(str(result["mcap"]))
     assert len(contents.table(RobotState).rows) > 0
+
+
+def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
+    argv = [sys.executable, "-m", "agent.cli", "bench", "fleet", "--agents", "3", "--duration",
+            "4", "--json"]  # fmt: skip
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
+                          cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout)
+    assert result["agents"] == 3 and result["agents_reporting"] == 3
+    assert 0 < result["rate_hz"] and 0 <= result["on_time_share"] <= 1
+    assert set(result["state_age_ms"]) == {"p50", "p99"}
+    for name in ("rss_mb_per_agent", "cpu_cores", "startup_s"):
+        assert result[name] > 0
