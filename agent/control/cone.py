@@ -154,35 +154,42 @@ class Cone:
         self._ang_tol = ang_tol
         self._start = 0.0
         self._width = 0.0
+        if A.shape[1] == 2 and A.shape[0] > 0:
+            # scalar arithmetic: a robot has a handful of generators, where numpy's
+            # per-call overhead would dominate
+            two_pi = 2.0 * math.pi
+            rows = A.tolist()
+            pairs = sorted((math.atan2(y, x), i) for i, (x, y) in enumerate(rows)
+                           if x * x + y * y > _EPS * _EPS)
+            kept: list[tuple[float, int]] = []
+            for a_i, i in pairs:
+                if not kept or a_i - kept[-1][0] > ang_tol:
+                    kept.append((a_i, i))
+            if len(kept) > 1 and kept[0][0] + two_pi - kept[-1][0] <= ang_tol:
+                kept.pop()  # the same direction on both sides of -pi
+            K = len(kept)
+            if K:
+                a = [k_[0] for k_ in kept]
+                gaps = [a[i + 1] - a[i] for i in range(K - 1)] + [a[0] + two_pi - a[-1]]
+                big = max(gaps)
+                if abs(big - math.pi) > 1e-7:
+                    self._two_d = True
+                    self.A = A[[k_[1] for k_ in kept]]
+                    if big > math.pi:
+                        j = gaps.index(big)
+                        self._start = a[(j + 1) % K]
+                        self._width = two_pi - big
+                        self._covers = False
+                        self.boundary = np.array(sorted({(j + 1) % K, j}), dtype=np.int64)
+                    else:
+                        self._covers = True
+                        # the gap left if generator i were removed
+                        self.boundary = np.array(
+                            [i for i in range(K) if gaps[i - 1] + gaps[i] >= math.pi - 1e-12],
+                            dtype=np.int64)
+                    return
         if A.shape[0]:
             A = A[np.einsum("ij,ij->i", A, A) > _EPS * _EPS]
-        if A.shape[1] == 2 and A.shape[0] > 0:
-            ang = np.arctan2(A[:, 1], A[:, 0])
-            order = np.argsort(ang)
-            a = ang[order]
-            keep = np.r_[True, np.diff(a) > ang_tol]
-            if keep.sum() > 1 and (a[0] + 2 * np.pi - a[-1]) <= ang_tol:
-                keep[-1] = False  # the same direction on both sides of -pi
-            order, a = order[keep], a[keep]
-            K = a.shape[0]
-            gaps = np.diff(np.r_[a, a[0] + 2 * np.pi])  # gap after generator i
-            big = float(gaps.max())
-            if abs(big - np.pi) > 1e-7:
-                self._two_d = True
-                self.A = A[order]
-                if big > np.pi:
-                    j = int(np.argmax(gaps))
-                    self._start = float(a[(j + 1) % K])
-                    self._width = 2 * np.pi - big
-                    self._covers = False
-                    ends = {(j + 1) % K, j}
-                    self.boundary = np.array(sorted(ends), dtype=np.int64)
-                else:
-                    self._covers = True
-                    before = np.roll(gaps, 1)
-                    merged = before + gaps  # the gap left if generator i were removed
-                    self.boundary = np.flatnonzero(merged >= np.pi - 1e-12).astype(np.int64)
-                return
         self.A = A[unique_directions(A)] if A.shape[0] else A
         self.boundary = boundary_set(self.A)
         self._covers = covers_space(self.A) if self.A.shape[0] else False
@@ -201,7 +208,7 @@ class Cone:
         if self._two_d:
             if self._covers:
                 return True
-            d = (float(np.arctan2(b[1], b[0])) - self._start) % (2 * np.pi)
+            d = (math.atan2(float(b[1]), float(b[0])) - self._start) % (2 * math.pi)
             tol = max(rel_tol, self._ang_tol)  # merged near-parallel generators
             return d <= self._width + tol or d >= 2 * np.pi - tol
         return in_cone(self.A, b, rel_tol)

@@ -82,6 +82,8 @@ class Controller:
             s_max=config.s_max,
         )
         self._zero_k = np.zeros(k)
+        self._theta_r = config.user_theta
+        self._s_r2 = (float(self.s_r[0]), float(self.s_r[-1]))
         fp = config.body.footprint
         self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
@@ -143,7 +145,11 @@ class Controller:
         if obs.links.shape[0]:
             parts.append(barriers.connectivity(x, obs.links, cfg.R_c))
         if ob.bounds is not None:
-            parts.append(barriers.workspace_bounds(x, ob.bounds, body.radius))
+            # walls are sensed like obstacles: only within the sensing radius
+            x0, y0, x1, y1 = ob.bounds
+            px, py = float(x[0]), float(x[1])
+            if min(px - x0, x1 - px, py - y0, y1 - py) - body.radius <= cfg.sensing_radius:
+                parts.append(barriers.workspace_bounds(x, ob.bounds, body.radius))
         return BarrierRows.stack(parts, n)
 
     def _rotation_robust(self, rows: BarrierRows) -> BarrierRows:
@@ -255,7 +261,11 @@ class Controller:
     def _shape_step(self, det: Detection, e: FloatArray, dt: float) -> None:
         """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted."""
         cfg = self.config
-        if det.risk == RiskLevel.COMPLETELY_FREE and self._at_user_shape():
+        free = det.risk == RiskLevel.COMPLETELY_FREE
+        if free and self._at_user_shape():
+            return
+        if free and self.k == 2:
+            self._rebound_2d(dt)
             return
         omega, sdot = rebound_rates(self.Q, self.s, self.Q_r, self.s_r, cfg.k_rebound,
                                     self._basis)
@@ -271,11 +281,39 @@ class Controller:
         nw = omega.shape[0]
         self.Q = cayley_step(self.Q, hat(z[:nw], self._basis, self.k), dt)
         self.s = np.clip(self.s + dt * z[nw:], cfg.s_min, cfg.s_max)
-        if det.risk == RiskLevel.COMPLETELY_FREE and (
-            float(np.abs(self.Q - self.Q_r).max()) < 1e-6
-            and float(np.abs(self.s - self.s_r).max()) < 1e-6
-        ):
-            self.reset()  # rebound complete: snap to exactly the user's shape
+        if free:
+            self._snap_if_rebounded()
+
+    def _rebound_2d(self, dt: float) -> None:
+        """The rebound of a 2-D shape ``(theta, s1, s2)`` in scalar arithmetic.
+
+        Same law as :func:`shaping.rebound_rates` (rates ``k (ref - current)``, capped at
+        ``max_shape_rate``), without array overhead: it runs on most free cycles.
+        """
+        cfg = self.config
+        kr = cfg.k_rebound
+        th = math.atan2(self.Q[1, 0], self.Q[0, 0])
+        om = kr * math.remainder(self._theta_r - th, 2.0 * math.pi)
+        s1, s2 = float(self.s[0]), float(self.s[1])
+        d1, d2 = -kr * (s1 - self._s_r2[0]), -kr * (s2 - self._s_r2[1])
+        nz = math.sqrt(om * om + d1 * d1 + d2 * d2)
+        if nz == 0.0:
+            return
+        if nz > cfg.max_shape_rate:
+            f = cfg.max_shape_rate / nz
+            om, d1, d2 = om * f, d1 * f, d2 * f
+        th += om * dt
+        c, sn = math.cos(th), math.sin(th)
+        self.Q = np.array([[c, -sn], [sn, c]])
+        self.s = np.array([min(max(s1 + d1 * dt, cfg.s_min), cfg.s_max),
+                           min(max(s2 + d2 * dt, cfg.s_min), cfg.s_max)])
+        self._snap_if_rebounded()
+
+    def _snap_if_rebounded(self) -> None:
+        """Rebound complete (within 1e-3 in every shape entry): exactly the user's shape."""
+        if (float(np.abs(self.Q - self.Q_r).max()) < 1e-3
+                and float(np.abs(self.s - self.s_r).max()) < 1e-3):
+            self.reset()
 
     def _at_user_shape(self) -> bool:
         return bool(np.array_equal(self.s, self.s_r) and np.array_equal(self.Q, self.Q_r))
