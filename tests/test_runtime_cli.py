@@ -53,3 +53,13 @@ def test_an_agent_for_a_robot_not_in_the_scenario_fails_with_a_message() -> None
     )  # fmt: skip
     assert result.returncode == 2
     assert "no robot 9" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_the_radio_range_follows_the_fleets_sensing_reach() -> None:
+    from agent.runtime.agent_process import radio_range
+
+    assert radio_range(load_scenario("swap3"), AgentOptions(robot_id=0)) == (2.0, 1.0)
+    comm, cell = radio_range(load_scenario("narrow-passage"), AgentOptions(robot_id=0))
+    assert comm == pytest.approx(11.0) and cell == pytest.approx(5.5)
+    with pytest.raises(ConfigError, match="comm_radius"):
+        radio_range(load_scenario("swap3"), AgentOptions(robot_id=0, comm_radius=1.5))

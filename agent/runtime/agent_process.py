@@ -28,7 +28,8 @@ its way back; if its token then goes away it becomes such an obstacle after all)
 A robot whose token went away is followed through motion capture while it is dead, so
 one that died out of range, never heard, is still an obstacle where it stands.
 Fresh neighbours are carried forward at their published velocity by the age of their
-state, which compensates the loop and network latency.
+state, and the own pose by its age at the last command, which compensates the loop
+and network latency (the batch runner, sensing instantly, needs neither).
 Malformed bytes are counted and logged, never raised.
 """
 
@@ -95,7 +96,7 @@ radio range is taken to have left the range (it is forgotten: if it came back it
 be heard); one that falls silent nearer is kept as a stationary obstacle."""
 PREDICTION_HORIZON_S = 0.2
 """[s] A fresh neighbour's position is carried forward at its velocity by the age of its
-state, at most this long (compensates the network and loop latency)."""
+state, and the own pose at the last command by its age, at most this long."""
 CELL_SLACK_M = 0.2
 """[m] Padding of the subscribed disc, so cells are recomputed only every 10 cm of travel."""
 STALE_DRIFT_S = 0.5
@@ -110,11 +111,14 @@ class AgentOptions:
     """How one agent runs (validated when built).
 
     ``robot_id`` which scenario robot; ``fleet`` key chunk; ``rate_hz`` control rate;
-    ``comm_radius`` [m] range of the emulated radio (states from farther are dropped;
-    it must exceed the controller's sensing reach ``sensing_radius + 2 radius``);
-    ``cell_size`` [m] of the spatial state cells, the same for the whole fleet (smaller
-    cells follow the disc more closely, so fewer states arrive only to be dropped, at
-    the price of more subscriptions);
+    ``comm_radius`` [m] range of the emulated radio (states from farther are dropped);
+    it must exceed the fleet's sensing reach ``sensing_radius + 2 max radius`` by
+    :data:`RANGE_EDGE_M`; ``None``: that plus 0.3 m, at least
+    :data:`DEFAULT_COMM_RADIUS`; ``cell_size`` [m] of the spatial state cells, the same
+    for the whole fleet (smaller cells follow the disc more closely, so fewer states
+    arrive only to be dropped, at the price of more subscriptions); ``None``: half the
+    default radio range, at least :data:`DEFAULT_CELL_SIZE` (both defaults depend only
+    on fleet-wide values, so every agent of a scenario agrees on them);
     ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle;
     ``pose_timeout_s`` age of the own pose after which the robot is stopped;
     ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
@@ -126,8 +130,8 @@ class AgentOptions:
     robot_id: int
     fleet: str = keys.DEFAULT_FLEET
     rate_hz: float = 20.0
-    comm_radius: float = DEFAULT_COMM_RADIUS
-    cell_size: float = DEFAULT_CELL_SIZE
+    comm_radius: float | None = None
+    cell_size: float | None = None
     stale_after_s: float = 0.5
     pose_timeout_s: float = 0.5
     shaping: bool | None = None
@@ -137,10 +141,11 @@ class AgentOptions:
     def __post_init__(self) -> None:
         keys.check_fleet(self.fleet)
         checks = (
-            ("rate_hz", self.rate_hz), ("comm_radius", self.comm_radius),
+            ("rate_hz", self.rate_hz),
             ("stale_after_s", self.stale_after_s), ("pose_timeout_s", self.pose_timeout_s),
             ("metrics_period_s", self.metrics_period_s),
-            ("cell_size", self.cell_size),
+            ("comm_radius", 1.0 if self.comm_radius is None else self.comm_radius),
+            ("cell_size", 1.0 if self.cell_size is None else self.cell_size),
         )  # fmt: skip
         for name, value in checks:
             if not (math.isfinite(value) and value > 0):
@@ -151,6 +156,18 @@ class AgentOptions:
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
+
+
+def radio_range(scenario: Scenario, options: AgentOptions) -> tuple[float, float]:
+    """``(comm_radius, cell_size)`` [m] of ``options`` in ``scenario`` (see AgentOptions)."""
+    reach = scenario.controller.sensing_radius + 2 * max(r.radius for r in scenario.robots)
+    auto = max(DEFAULT_COMM_RADIUS, reach + RANGE_EDGE_M + 0.3)
+    comm = auto if options.comm_radius is None else options.comm_radius
+    if comm < reach + RANGE_EDGE_M:
+        raise ConfigError(field="comm_radius", problem=f"{comm:g} m is less than the sensing "
+                          f"reach {reach:g} m + {RANGE_EDGE_M:g} m")  # fmt: skip
+    cell = max(DEFAULT_CELL_SIZE, auto / 2) if options.cell_size is None else options.cell_size
+    return comm, cell
 
 
 class _Neighbour:
@@ -206,6 +223,7 @@ class AgentNode:
         self.transport = transport
         self.clock = clock
         self._obstacles = scenario.obstacles()
+        self.comm_radius, self.cell_size = radio_range(scenario, options)
         self.malformed = MalformedCounter(f"agent {self.id}")
         self.states_received = 0
         self.states_out_of_range = 0
@@ -231,6 +249,7 @@ class AgentNode:
         self._error_now = 0.0
         self._qp_ok = True
         self._last_cycle_ns: int | None = None
+        self._last_cmd = (0.0, 0.0, 0.0)
         self._last_logged_pose = -1
         self._ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES)
         self._next_metrics_s = 0.0
@@ -280,7 +299,7 @@ class AgentNode:
         if own is not None:  # the radio's exact range (cells only bound it from above)
             pose = own[0]
             distance = math.hypot(state.x - pose.x, state.y - pose.y)
-            if distance > self.options.comm_radius:
+            if distance > self.comm_radius:
                 self.states_out_of_range += 1
                 return
         now = self.clock()
@@ -361,11 +380,11 @@ class AgentNode:
         if last is not None and math.hypot(x - last[0], y - last[1]) < 0.5 * CELL_SLACK_M:
             return
         self._cells_at = (x, y)
-        size = self.options.cell_size
-        wanted = set(keys.cells_within(x, y, self.options.comm_radius + CELL_SLACK_M, size))
+        size = self.cell_size
+        wanted = set(keys.cells_within(x, y, self.comm_radius + CELL_SLACK_M, size))
         if wanted <= self._cells.keys() and len(self._cells) <= len(wanted) + 8:
             return
-        keep = set(keys.cells_within(x, y, self.options.comm_radius + 2 * CELL_SLACK_M, size))
+        keep = set(keys.cells_within(x, y, self.comm_radius + 2 * CELL_SLACK_M, size))
         for cell in [c for c in self._cells if c not in keep]:
             self._cells.pop(cell).undeclare()
         for cell in wanted - self._cells.keys():
@@ -401,7 +420,7 @@ class AgentNode:
             r = self._radii[rid]
             if math.hypot(pose.x - px, pose.y - py) <= cfg.sensing_radius + self.spec.radius + r:
                 extra.append((pose.x, pose.y, r + margin))
-        edge = self.options.comm_radius - RANGE_EDGE_M
+        edge = self.comm_radius - RANGE_EDGE_M
         for rid, nb in known:
             if rid in dead:
                 continue
@@ -467,12 +486,17 @@ class AgentNode:
             self._seq += 1
             stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
             self._publish(self._cmd_key, stop, now)
+            self._last_cmd = (0.0, 0.0, 0.0)
             return None
         pose = own[0]
         if self._log is not None and pose.seq != self._last_logged_pose:
             self._log.write(pose, log_time_ns=own[1])
             self._last_logged_pose = pose.seq
-        x = np.array([pose.x, pose.y, pose.heading][: self.n])
+        # Where the robot is now, not when it was measured: the last command carried it on.
+        ahead = min(max(now - pose.stamp_ns, 0), int(PREDICTION_HORIZON_S * 1e9)) / 1e9
+        lvx, lvy, lomega = self._last_cmd
+        x = np.array([pose.x + lvx * ahead, pose.y + lvy * ahead,
+                      pose.heading + lomega * ahead][: self.n])  # fmt: skip
         self._update_cells(pose.x, pose.y)
         obs, events = self._observation(x, now)
         out = self.controller.step(obs, dt=dt)
@@ -480,15 +504,16 @@ class AgentNode:
         self._seq += 1
         u = out.u
         if self.n == 3:  # body-frame input -> world-frame command (the backend turns it back)
-            c, s = math.cos(pose.heading), math.sin(pose.heading)
+            c, s = math.cos(float(x[2])), math.sin(float(x[2]))
             vx, vy, omega = c * u[0] - s * u[1], s * u[0] + c * u[1], float(u[2])
         else:
             vx, vy, omega = float(u[0]), float(u[1]), 0.0
         cmd = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=vx, vy=vy,
                               omega=omega)  # fmt: skip
         self._publish(self._cmd_key, cmd, now)
+        self._last_cmd = (vx, vy, omega)
         state = self._state(pose, out, vx, vy, omega)
-        cell = keys.cell_of(pose.x, pose.y, self.options.cell_size)
+        cell = keys.cell_of(pose.x, pose.y, self.cell_size)
         key = self._state_key_cache.get(cell)
         if key is None:
             key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, self.id, cell))

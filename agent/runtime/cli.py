@@ -75,10 +75,12 @@ def register(commands: Any, bench: Any) -> None:
     agent.add_argument("--rate", type=_positive, default=20.0, help="control rate [Hz]")
     agent.add_argument("--shaping", type=_on_off, default=None, metavar="on|off",
                        help="CLF shaping module (default: the scenario's)")
-    agent.add_argument("--comm-radius", type=_positive, default=2.0,
-                       help="range of the emulated radio [m] (default 2.0)")
-    agent.add_argument("--cell-size", type=_positive, default=1.0,
-                       help="side of the spatial cells of state keys [m], fleet-wide")
+    agent.add_argument("--comm-radius", type=_positive, default=None,
+                       help="range of the emulated radio [m] (default: the sensing reach "
+                       "plus 0.6 m, at least 2)")
+    agent.add_argument("--cell-size", type=_positive, default=None,
+                       help="side of the spatial cells of state keys [m], fleet-wide "
+                       "(default: half the default radio range, at least 1)")
     agent.add_argument("--stale-after", type=_positive, default=0.5,
                        help="age [s] after which a neighbour counts as a stationary obstacle")
     agent.add_argument("--margin", type=float, default=0.01,
