@@ -273,7 +273,7 @@ class Scenario:
             fm = self.formation
             goals = {q.id: q.goal for q in self.robots}
             offsets = tuple((j, (r.goal[0] - goals[j][0], r.goal[1] - goals[j][1]))
-                            for j in fm.neighbours(robot_id))
+                            for j in fm.neighbours(robot_id) if j in goals)
             return FormationTask(offsets=offsets, target=r.goal, tolerance=fm.tolerance,
                                  goal=r.goal if robot_id == fm.leader else None)
         if self.workshop is not None:
@@ -294,8 +294,12 @@ class Scenario:
         return int(rng.integers(len(self.workshop.stations)))
 
     def link_edges(self) -> tuple[tuple[int, int], ...]:
-        """Robot id pairs that carry a connectivity CBF (the formation's topology)."""
-        return () if self.formation is None else self.formation.edges
+        """Robot id pairs that carry a connectivity CBF (the formation's topology; edges
+        to robots left out of a run, e.g. by ``unjam run --robots``, are dropped)."""
+        if self.formation is None:
+            return ()
+        ids = {r.id for r in self.robots}
+        return tuple((a, b) for a, b in self.formation.edges if a in ids and b in ids)
 
     def initial_pose(self, robot_id: int) -> FloatArray:
         """Start state [n]: ``[px, py]`` or ``[px, py, theta]``."""
