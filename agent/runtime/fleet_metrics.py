@@ -6,7 +6,8 @@ what the fleet published instead of a batch trace:
 - ground truth is the sim backend's ``MocapPose`` stream (every robot in each frame,
   one stamp per frame): success and completion time (every robot within
   :data:`~agent.tasks.GOAL_TOLERANCE_M` of its goal), path lengths, minimum robot-robot
-  and robot-obstacle clearances (surface to surface, bounding discs);
+  and robot-obstacle clearances (surface to surface: bounding discs screen every pair,
+  exact polygon gaps refine the nearest ones for polygonal robots);
 - each agent's ``RobotState`` gives the controller times per cycle, QP failures and the
   share of robot-cycles in each risk level (Sec. IV-B);
 - collisions are the backend's ``COLLISION`` events.
@@ -17,6 +18,7 @@ Times count from the run's start (its ``RunInfo`` stamp, else the first frame).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,40 +51,108 @@ def mocap_frames(contents: LogContents, ids: list[int]) -> tuple[NDArray[np.int6
     return stamps[whole].astype(np.int64), poses[whole]
 
 
-def _min_robot_gap(P: FloatArray, radii: FloatArray) -> float | None:
+MAX_REFINED = 20_000
+"""Exact polygon gaps computed at most per metric (nearest bounding-disc gaps first)."""
+
+
+def _tightest(lower: FloatArray, needs: NDArray[np.bool_],
+              exact: Callable[[int], float]) -> float:  # fmt: skip
+    """The smallest exact gap: ``lower`` [M] bounds every entry from below and is exact
+    where ``needs`` is false; ``exact(k)`` computes entry ``k``, nearest bounds first."""
+    best = float(lower[~needs].min()) if (~needs).any() else math.inf
+    candidates = np.flatnonzero(needs)
+    for k in candidates[np.argsort(lower[candidates], kind="stable")][:MAX_REFINED].tolist():
+        if lower[k] >= best:
+            break
+        best = min(best, exact(k))
+    return best
+
+
+class _Bodies:
+    """Robot bodies along the logged frames: poses [F, N, 3], bounding radii, footprints."""
+
+    def __init__(self, poses: FloatArray, scenario: Scenario) -> None:
+        self.P = poses
+        self.radii = np.array([r.radius for r in scenario.robots])
+        self.footprints = [r.footprint_array() for r in scenario.robots]
+        self.polygonal = np.array([f is not None for f in self.footprints])
+
+    def polygon(self, frame: int, i: int) -> FloatArray:
+        fp = self.footprints[i]
+        assert fp is not None
+        x, y, heading = self.P[frame, i]
+        return geometry.posed(fp, float(x), float(y), float(heading))
+
+    def gap(self, frame: int, i: int, j: int) -> float:
+        """Exact surface gap of robots ``i`` and ``j`` in ``frame`` [m]."""
+        a = self.polygon(frame, i) if self.polygonal[i] else None
+        b = self.polygon(frame, j) if self.polygonal[j] else None
+        if a is not None and b is not None:
+            return geometry.polygon_gap(a, b)
+        if a is None and b is None:
+            d = math.dist(self.P[frame, i, :2], self.P[frame, j, :2])
+            return float(d - self.radii[i] - self.radii[j])
+        disc, poly = (i, b) if a is None else (j, a)
+        assert poly is not None
+        centre = self.P[frame, disc : disc + 1, :2]
+        return float(geometry.signed_distance(centre, poly)[0] - self.radii[disc])
+
+
+def _min_robot_gap(bodies: _Bodies) -> float | None:
+    P, radii = bodies.P, bodies.radii
     n = radii.size
     if n < 2 or P.shape[0] == 0:
         return None
     ii, jj = np.triu_indices(n, k=1)
-    d = np.hypot(P[:, ii, 0] - P[:, jj, 0], P[:, ii, 1] - P[:, jj, 1])
-    return float((d - radii[ii] - radii[jj]).min())
+    lower = np.hypot(P[:, ii, 0] - P[:, jj, 0], P[:, ii, 1] - P[:, jj, 1]) - radii[ii] - radii[jj]
+    needs = np.broadcast_to(bodies.polygonal[ii] | bodies.polygonal[jj], lower.shape)
+
+    def exact(k: int) -> float:
+        frame, pair = divmod(k, ii.size)
+        return bodies.gap(frame, int(ii[pair]), int(jj[pair]))
+
+    return _tightest(lower.ravel(), needs.ravel(), exact)
 
 
-def _min_obstacle_gap(P: FloatArray, radii: FloatArray, scenario: Scenario) -> float | None:
+def _min_obstacle_gap(bodies: _Bodies, scenario: Scenario) -> float | None:
+    P, radii = bodies.P, bodies.radii
     if P.shape[0] == 0 or not (scenario.circles or scenario.polygons):
         return None
-    gaps = []
-    for c in scenario.circles:
-        d = np.hypot(P[..., 0] - c.center[0], P[..., 1] - c.center[1])
-        gaps.append(float((d - c.radius - radii[None, :]).min()))
+    F, N = P.shape[:2]
     flat = P[..., :2].reshape(-1, 2)
-    r = np.broadcast_to(radii[None, :], P.shape[:2]).reshape(-1)
-    for poly in scenario.polygons:
-        gaps.append(float((geometry.signed_distance(flat, poly.array()) - r).min()))
-    return min(gaps)
+    columns = []
+    for c in scenario.circles:
+        d = np.hypot(flat[:, 0] - c.center[0], flat[:, 1] - c.center[1])
+        columns.append(d - c.radius)
+    shapes = [poly.array() for poly in scenario.polygons]
+    columns += [geometry.signed_distance(flat, verts) for verts in shapes]
+    lower = np.stack(columns, axis=1) - np.tile(radii, F)[:, None]  # [F * N, obstacles]
+    needs = np.broadcast_to(np.tile(bodies.polygonal, F)[:, None], lower.shape)
+    n_circles = len(scenario.circles)
+
+    def exact(k: int) -> float:
+        row, o = divmod(k, lower.shape[1])
+        frame, i = divmod(row, N)
+        body = bodies.polygon(frame, i)
+        if o < n_circles:
+            c = scenario.circles[o]
+            return float(geometry.signed_distance(np.array([c.center]), body)[0] - c.radius)
+        return float(geometry.polygon_gap(body, shapes[o - n_circles]))
+
+    return _tightest(lower.ravel(), needs.ravel(), exact)
 
 
 def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     """The metrics of the run logged in ``path`` (a recorder's MCAP) of ``scenario``."""
     contents = read_log(path, warn=False)
     ids = [r.id for r in scenario.robots]
-    radii = np.array([r.radius for r in scenario.robots])
     goals = np.array([r.goal for r in scenario.robots]).reshape(-1, 2)
     stamps, poses = mocap_frames(contents, ids)
     run = contents.run_info()
     t0 = run.stamp_ns if run is not None else (int(stamps[0]) if stamps.size else 0)
     after = stamps >= t0
     stamps, poses = stamps[after], poses[after]
+    bodies = _Bodies(poses, scenario)
     P = poses[..., :2]
     at_goal = np.hypot(*(P - goals[None]).transpose(2, 0, 1)) <= GOAL_TOLERANCE_M
     done = np.flatnonzero(at_goal.all(axis=1)) if at_goal.size else np.zeros(0, dtype=int)
@@ -106,8 +176,8 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
         path_length_per_robot_m=tuple(float(x) for x in lengths),
         cycle_time_us=Percentiles.of_seconds(states["cycle_time_us"] * 1e-6),
         solve_time_us=Percentiles.of_seconds(states["solve_time_us"] * 1e-6),
-        min_robot_gap_m=_min_robot_gap(P, radii),
-        min_obstacle_gap_m=_min_obstacle_gap(P, radii, scenario),
+        min_robot_gap_m=_min_robot_gap(bodies),
+        min_obstacle_gap_m=_min_obstacle_gap(bodies, scenario),
         collisions=collisions,
         qp_failures=int(np.count_nonzero(states["qp_success"] == 0)),
         risk_time_share=risk_time_share(states["risk"].astype(np.int8)),

@@ -1,0 +1,55 @@
+"""Run metrics from a recorder's log: known answers on hand-made logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.runtime.fleet_metrics import _Bodies, _min_robot_gap, fleet_metrics
+from agent.wire.mcap_log import LogWriter
+from agent.wire.messages import MocapPose, RunInfo
+from sim_backend import geometry
+from sim_backend.scenario import load_scenario
+
+SECOND = 1_000_000_000
+
+
+def test_straight_lines_through_the_centre(tmp_path: Path) -> None:
+    """swap3's robots driven straight to their goals in 4 s meet at the centre at 2 s."""
+    scenario = load_scenario("swap3")
+    t0 = 100 * SECOND
+    path = tmp_path / "lines.mcap"
+    with LogWriter(path, source="test", scene_hz=0) as log:
+        log.write(RunInfo(stamp_ns=t0, run_id="lines", scenario="swap3", n_robots=3,
+                          shaping=True), log_time_ns=t0)  # fmt: skip
+        for k in range(51):  # 10 Hz for 5 s, at the goal from 4 s on
+            s = min(k / 40, 1.0)
+            stamp = t0 + k * SECOND // 10
+            for r in scenario.robots:
+                x, y = (1 - s) * np.array(r.start) + s * np.array(r.goal)
+                pose = MocapPose(robot_id=r.id, stamp_ns=stamp, seq=k, x=float(x), y=float(y))
+                log.write(pose, log_time_ns=stamp)
+    m = fleet_metrics(path, scenario)
+    assert m.success and m.robots_at_goal == 3
+    assert m.completion_time_s == pytest.approx(4.0)  # the first frame within 5 cm
+    assert m.path_length_m == pytest.approx(4.0)
+    assert m.min_robot_gap_m == pytest.approx(-0.4)  # all three at the origin at 2 s
+    assert m.min_obstacle_gap_m is None and m.collisions == 0
+
+
+def test_polygonal_robots_are_measured_exactly() -> None:
+    scenario = load_scenario("polygons")
+    n = len(scenario.robots)
+    poses = np.zeros((1, n, 3))
+    poses[0, :, 0] = np.arange(n) * 10.0  # far apart ...
+    a, b = 0, 1
+    fa, fb = scenario.robots[a].footprint_array(), scenario.robots[b].footprint_array()
+    assert fa is not None and fb is not None
+    reach = scenario.robots[a].radius + scenario.robots[b].radius
+    poses[0, b, :2] = poses[0, a, :2] + [0.9 * reach, 0.0]  # ... but these discs overlap
+    bodies = _Bodies(poses, scenario)
+    exact = geometry.polygon_gap(geometry.posed(fa, *poses[0, a]), geometry.posed(fb, *poses[0, b]))
+    assert _min_robot_gap(bodies) == pytest.approx(exact)
+    assert exact > -0.1 * reach
