@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from collections import deque
@@ -81,6 +82,11 @@ from .transport import Handle, LinkModel, LossyLink, Transport
 from .zenoh_config import ZenohSettings
 
 log = logging.getLogger(__name__)
+
+_XY_OFFSET: int = RobotState.DTYPE.fields["x"][1]  # type: ignore[index]
+assert RobotState.DTYPE.fields["y"][1] == _XY_OFFSET + 8  # type: ignore[index]
+_XY = struct.Struct("<dd")
+"""The position ``(x, y)`` inside a ``RobotState`` payload."""
 
 Clock = Callable[[], int]
 """Fleet clock [ns] (``time.time_ns`` in distributed runs: stamps are compared across
@@ -288,20 +294,23 @@ class AgentNode:
         if key.endswith(self._own_suffix):
             return  # its own state, looped back by the session
         self.states_received += 1
+        own = self._pose
+        distance = 0.0
+        if own is not None and len(payload) == RobotState.SIZE:
+            # The radio's exact range (cells only bound it from above), checked on the raw
+            # position so that what the radio would not deliver is never decoded.
+            x, y = _XY.unpack_from(payload, _XY_OFFSET)
+            pose = own[0]
+            distance = math.hypot(x - pose.x, y - pose.y)
+            if distance > self.comm_radius:  # False for NaN: decoding then rejects it
+                self.states_out_of_range += 1
+                return
         state = decode_counted(RobotState, key, payload, self.malformed)
         if state is None:
             return
         rid = state.robot_id
         if rid == self.id:
             return
-        own = self._pose
-        distance = 0.0
-        if own is not None:  # the radio's exact range (cells only bound it from above)
-            pose = own[0]
-            distance = math.hypot(state.x - pose.x, state.y - pose.y)
-            if distance > self.comm_radius:
-                self.states_out_of_range += 1
-                return
         now = self.clock()
         with self._lock:
             known = self._neighbours.get(rid)
