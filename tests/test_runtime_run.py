@@ -250,3 +250,13 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     assert set(result["state_age_ms"]) == {"p50", "p99"}
     for name in ("rss_mb_per_agent", "cpu_cores", "startup_s"):
         assert result[name] > 0
+
+
+def test_a_run_whose_agents_cannot_start_fails_fast_and_cleanly(tmp_path: Path) -> None:
+    options = RunOptions(scenario="swap3", duration_s=60.0, out_dir=tmp_path, progress=False,
+                         extra_agent_args=("--comm-radius", "0.5"))  # below the sensing reach
+    result = run_fleet(options)
+    assert result.reason.startswith("failed: not every agent came up")
+    assert "agent-0" in result.reason  # noticed the exit rather than waiting it out
+    assert _processes_started_by(os.getpid()) == []
+    assert result.exit_codes["recorder"] == 0 and result.exit_codes["sim-backend"] == 0

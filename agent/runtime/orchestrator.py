@@ -323,8 +323,10 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             children += agents.values()
             ids = set(agents)
             if not _until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,
-                          also=core):  # fmt: skip
-                raise _Abort("not every agent came up")
+                          also=children):  # fmt: skip
+                dead = [c.name for c in children if not c.alive()]
+                raise _Abort(f"not every agent came up (exited: {', '.join(dead) or 'none'}; "
+                             f"see {log_dir})")
             startup_s = time.monotonic() - t_start
             info = RunInfo(stamp_ns=time.time_ns(), run_id=mcap.stem, scenario=scenario.name,
                            n_robots=len(scenario.robots), shaping=options.shaping,
