@@ -257,6 +257,6 @@ def test_a_run_whose_agents_cannot_start_fails_fast_and_cleanly(tmp_path: Path) 
                          extra_agent_args=("--comm-radius", "0.5"))  # below the sensing reach
     result = run_fleet(options)
     assert result.reason.startswith("failed: not every agent came up")
-    assert "agent-0" in result.reason  # noticed the exit rather than waiting it out
+    assert "exited: agent-" in result.reason  # noticed an exit rather than waiting it out
     assert _processes_started_by(os.getpid()) == []
     assert result.exit_codes["recorder"] == 0 and result.exit_codes["sim-backend"] == 0
