@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -28,8 +28,8 @@ from sim_backend import load_scenario, run
 class TimedController:
     """A :class:`Controller` that records the wall and CPU time of every ``step``."""
 
-    wall: list[float] = []
-    cpu: list[float] = []
+    wall: ClassVar[list[float]] = []
+    cpu: ClassVar[list[float]] = []
 
     def __init__(self, config: ControllerConfig, n: int) -> None:
         self._inner = Controller(config, n)
