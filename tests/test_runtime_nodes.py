@@ -283,6 +283,8 @@ def test_fresh_neighbours_are_carried_forward_by_the_age_of_their_state(setup: S
     obs = node.last_observation
     assert obs is not None
     assert obs.neighbours.positions.tolist() == [[pytest.approx(0.05), pytest.approx(1.2)]]
+    # 0.1 s old where the loop alone makes 0.05 s: the disc grows by 0.5 v_max * 0.05 s
+    assert obs.neighbours.radii.tolist() == [pytest.approx(0.2 + 0.01 + 0.025)]
 
 
 # -- formation and workshop tasks in the agent ------------------------------------------

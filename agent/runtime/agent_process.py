@@ -105,6 +105,10 @@ PREDICTION_HORIZON_S = 0.2
 state, and the own pose at the last command by its age, at most this long."""
 CELL_SLACK_M = 0.2
 """[m] Padding of the subscribed disc, so cells are recomputed only every 10 cm of travel."""
+UNCERTAIN_SPEED_SHARE = 0.5
+"""A neighbour's state older than one control period also grows its disc, by this share
+of the speed bound per second of extra age: the carried-forward position misses the
+velocity changes of that time (lossy or slow links, loaded machines)."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
@@ -419,6 +423,7 @@ class AgentNode:
         horizon_ns = int(PREDICTION_HORIZON_S * 1e9)
         drift_ns = int(STALE_DRIFT_S * 1e9)
         margin = self.options.margin_m
+        uncertain_speed = UNCERTAIN_SPEED_SHARE * self.config.v_max
         ids, positions, radii, headings = [], [], [], []
         extra: list[tuple[float, float, float]] = []
         events: list[Event] = []
@@ -458,7 +463,8 @@ class AgentNode:
             ids.append(rid)
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
             positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
-            radii.append(st.radius + margin)
+            late = max(ahead - self.options.period_s, 0.0)  # older than the loop alone makes it
+            radii.append(st.radius + margin + uncertain_speed * late)
             headings.append(st.heading)
         neighbours = Neighbours(
             ids=np.array(ids, dtype=np.int64), positions=np.array(positions).reshape(-1, 2),
