@@ -94,6 +94,7 @@ class Controller:
         """Back to the user's CLF shape."""
         self.Q = self.Q_r.copy()
         self.s = self.s_r.copy()
+        self._user_shape = True
 
     # -- model -------------------------------------------------------------------------
     def _g(self, x: FloatArray) -> FloatArray:
@@ -223,6 +224,7 @@ class Controller:
                 new = escape(det, e, self._prm)
                 if new is not None:
                     self.Q, self.s = canonical(new[0], new[1], self.Q_r, self.s_r)
+                    self._user_shape = False
                     res, _, _ = self._solve(obs, g, rows, Lgh, rhs)
                     solve_time += res.solve_time_s
             elif det.risk != RiskLevel.STRONG_DEADLOCK:
@@ -281,6 +283,7 @@ class Controller:
         nw = omega.shape[0]
         self.Q = cayley_step(self.Q, hat(z[:nw], self._basis, self.k), dt)
         self.s = np.clip(self.s + dt * z[nw:], cfg.s_min, cfg.s_max)
+        self._user_shape = False
         if free:
             self._snap_if_rebounded()
 
@@ -305,6 +308,7 @@ class Controller:
         th += om * dt
         c, sn = math.cos(th), math.sin(th)
         self.Q = np.array([[c, -sn], [sn, c]])
+        self._user_shape = False
         self.s = np.array([min(max(s1 + d1 * dt, cfg.s_min), cfg.s_max),
                            min(max(s2 + d2 * dt, cfg.s_min), cfg.s_max)])
         self._snap_if_rebounded()
@@ -316,4 +320,6 @@ class Controller:
             self.reset()
 
     def _at_user_shape(self) -> bool:
-        return bool(np.array_equal(self.s, self.s_r) and np.array_equal(self.Q, self.Q_r))
+        """Whether the shape is exactly the user's: a flag set by :meth:`reset` and cleared
+        by every shape change (comparing arrays each cycle costs more)."""
+        return self._user_shape
