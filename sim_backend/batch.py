@@ -19,7 +19,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +31,31 @@ from .scenario import Scenario, load_scenario
 FloatArray = NDArray[np.float64]
 Progress = Callable[[int, int], None]
 """``progress(done, total)`` called after each finished trial."""
+R = TypeVar("R")
+
+
+def run_jobs(fn: Callable[..., R], jobs: list[tuple[Any, ...]], workers: int,
+             progress: Progress | None = None) -> list[R]:
+    """``fn(*job)`` for every job, in ``workers`` spawned processes (1: in this one).
+
+    Results come back in completion order; ``progress(done, total)`` after each. Spawned
+    (not forked) workers, so each measures its own cycle times from a clean start.
+    """
+    results: list[R] = []
+    if workers == 1:
+        for job in jobs:
+            results.append(fn(*job))
+            if progress is not None:
+                progress(len(results), len(jobs))
+        return results
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures: list[Future[R]] = [pool.submit(fn, *job) for job in jobs]
+        for fut in as_completed(futures):
+            results.append(fut.result())
+            if progress is not None:
+                progress(len(results), len(jobs))
+    return results
 
 TABLE_II_SCENARIO = "circle20"
 
@@ -176,23 +201,9 @@ def navigation_benchmark(trials: int = 50, *, workers: int = 2,
         raise ValueError("trials must be >= 1")
     if workers < 1:
         raise ValueError("workers must be >= 1")
-    jobs = [(first_seed + i, shaping) for i in range(trials) for shaping in (True, False)]
-    results: list[TrialResult] = []
-    if workers == 1:
-        for seed, shaping in jobs:
-            results.append(run_trial(scenario, seed, shaping, steps))
-            if progress is not None:
-                progress(len(results), len(jobs))
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures: list[Future[TrialResult]] = [
-                pool.submit(run_trial, scenario, seed, shaping, steps) for seed, shaping in jobs
-            ]
-            for fut in as_completed(futures):
-                results.append(fut.result())
-                if progress is not None:
-                    progress(len(results), len(jobs))
+    jobs = [(scenario, first_seed + i, shaping, steps)
+            for i in range(trials) for shaping in (True, False)]
+    results = run_jobs(run_trial, jobs, workers, progress)
     results.sort(key=lambda r: (r.seed, not r.shaping))
     return NavigationBenchmark(
         scenario=scenario,

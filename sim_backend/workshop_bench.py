@@ -19,15 +19,14 @@ trace to the congestion levels per time step before sending it back.
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .batch import run_jobs
 from .metrics import compute_metrics
 from .runner import Trace, run
 from .scenario import load_scenario
@@ -184,24 +183,9 @@ def workshop_benchmark(trials: int = 10, *, minutes: float = 5.0, workers: int =
         raise ValueError("workers must be >= 1")
     if not minutes > 0:
         raise ValueError("minutes must be > 0")
-    jobs = [(first_seed + i, shaping) for i in range(trials) for shaping in (True, False)]
-    results: list[WorkshopTrial] = []
-    if workers == 1:
-        for seed, shaping in jobs:
-            results.append(run_workshop_trial(scenario, seed, shaping, minutes))
-            if progress is not None:
-                progress(len(results), len(jobs))
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures: list[Future[WorkshopTrial]] = [
-                pool.submit(run_workshop_trial, scenario, seed, shaping, minutes)
-                for seed, shaping in jobs
-            ]
-            for fut in as_completed(futures):
-                results.append(fut.result())
-                if progress is not None:
-                    progress(len(results), len(jobs))
+    jobs = [(scenario, first_seed + i, shaping, minutes)
+            for i in range(trials) for shaping in (True, False)]
+    results = run_jobs(run_workshop_trial, jobs, workers, progress)
     results.sort(key=lambda r: (r.seed, not r.shaping))
     return WorkshopBenchmark(
         scenario=scenario, minutes=minutes,
