@@ -123,3 +123,16 @@ def test_detection_works_in_three_dimensions() -> None:
     A6 = np.vstack([np.eye(3), -np.eye(3)])
     assert detect(e, np.zeros(3), A6, e).risk == RiskLevel.STRONG_DEADLOCK
     assert detect(e, np.zeros(3), np.zeros((0, 3)), e).risk == RiskLevel.COMPLETELY_FREE
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.05, 20), st.floats(0.05, 20), st.floats(-math.pi, math.pi))
+def test_closed_form_2d_eigen_decomposition(s1: float, s2: float, theta: float) -> None:
+    from agent.control.shaping import _eig_sym_2d, rotation_2d
+
+    R = rotation_2d(theta)
+    P = R @ np.diag([s1, s2]) @ R.T
+    Q, s = _eig_sym_2d(P, 0.01, 100.0)
+    assert np.allclose(P_of(Q, s), P, atol=1e-9 * max(s1, s2))
+    assert np.isclose(np.linalg.det(Q), 1.0)
+    assert s[0] >= s[1]

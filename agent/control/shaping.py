@@ -133,6 +133,19 @@ def canonical(Q: FloatArray, s: FloatArray, Q_r: FloatArray, s_r: FloatArray) ->
     return Qn, sn
 
 
+def _eig_sym_2d(P: FloatArray, s_min: float, s_max: float) -> tuple[FloatArray, FloatArray]:
+    """``(Q, s)`` with ``P = Q diag(s) Q^T`` for a symmetric 2x2 ``P``, in closed form.
+
+    ``Q = R(theta)`` with ``theta = atan2(2 b, a - c) / 2`` for ``P = [[a, b], [b, c]]``;
+    ``s`` clipped to ``[s_min, s_max]``.
+    """
+    a, b, c = float(P[0, 0]), 0.5 * float(P[0, 1] + P[1, 0]), float(P[1, 1])
+    mean, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    theta = 0.5 * math.atan2(2.0 * b, a - c)
+    s_vals = np.array([min(max(mean + rad, s_min), s_max), min(max(mean - rad, s_min), s_max)])
+    return rotation_2d(theta), s_vals
+
+
 def fit_shape(
     e: FloatArray, w: FloatArray, *, max_angle: float, s_min: float, s_max: float
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -171,6 +184,8 @@ def fit_shape(
     if L <= s_max and 1.0 / L >= s_min:
         w_fit = (eh + math.tan(phi) * th) * ne
         P = np.outer(w_fit, w_fit) / float(w_fit @ e) + np.eye(k) - np.outer(eh, eh)
+        if k == 2:
+            return _eig_sym_2d(P, s_min, s_max)
         vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
         if np.linalg.det(vecs) < 0:
             vecs[:, 0] = -vecs[:, 0]
