@@ -117,11 +117,6 @@ def covers_space(A: FloatArray) -> bool:
     return all(in_cone(A, -A[i]) for i in range(K))
 
 
-def contained_in_halfspace(A: FloatArray) -> bool:
-    """Whether some ``n_c != 0`` has ``n_c^T a >= 0`` for every generator (weak-deadlock test)."""
-    return not covers_space(A)
-
-
 def ray_offset(v: FloatArray, q: FloatArray) -> FloatArray:
     """``P_v q - q`` with ``P_v q = (v^T q / ||v||^2) v``: from ``q`` to the line of ``v``.
 
