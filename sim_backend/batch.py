@@ -34,6 +34,20 @@ Progress = Callable[[int, int], None]
 R = TypeVar("R")
 
 
+def on_off_jobs(scenario: str, trials: int, workers: int, first_seed: int,
+                *extra: Any) -> list[tuple[Any, ...]]:
+    """Jobs ``(scenario, seed, shaping, *extra)`` for ``trials`` seeds, shaping on and off.
+
+    Validates the counts every benchmark takes (``trials``, ``workers`` >= 1).
+    """
+    if trials < 1:
+        raise ValueError("trials must be >= 1")
+    if workers < 1:
+        raise ValueError("workers must be >= 1")
+    return [(scenario, first_seed + i, shaping, *extra)
+            for i in range(trials) for shaping in (True, False)]
+
+
 def run_jobs(fn: Callable[..., R], jobs: list[tuple[Any, ...]], workers: int,
              progress: Progress | None = None) -> list[R]:
     """``fn(*job)`` for every job, in ``workers`` spawned processes (1: in this one).
@@ -197,12 +211,7 @@ def navigation_benchmark(trials: int = 50, *, workers: int = 2,
 
     ``workers`` processes run the trials (1: in this process).
     """
-    if trials < 1:
-        raise ValueError("trials must be >= 1")
-    if workers < 1:
-        raise ValueError("workers must be >= 1")
-    jobs = [(scenario, first_seed + i, shaping, steps)
-            for i in range(trials) for shaping in (True, False)]
+    jobs = on_off_jobs(scenario, trials, workers, first_seed, steps)
     results = run_jobs(run_trial, jobs, workers, progress)
     results.sort(key=lambda r: (r.seed, not r.shaping))
     return NavigationBenchmark(

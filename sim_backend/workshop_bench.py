@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .batch import run_jobs
+from .batch import on_off_jobs, run_jobs
 from .metrics import compute_metrics
 from .runner import Trace, run
 from .scenario import load_scenario
@@ -177,14 +177,9 @@ def workshop_benchmark(trials: int = 10, *, minutes: float = 5.0, workers: int =
 
     ``workers`` processes run the trials (1: in this process).
     """
-    if trials < 1:
-        raise ValueError("trials must be >= 1")
-    if workers < 1:
-        raise ValueError("workers must be >= 1")
     if not minutes > 0:
         raise ValueError("minutes must be > 0")
-    jobs = [(scenario, first_seed + i, shaping, minutes)
-            for i in range(trials) for shaping in (True, False)]
+    jobs = on_off_jobs(scenario, trials, workers, first_seed, minutes)
     results = run_jobs(run_workshop_trial, jobs, workers, progress)
     results.sort(key=lambda r: (r.seed, not r.shaping))
     return WorkshopBenchmark(
