@@ -136,13 +136,15 @@ class _Monitor:
         ]
         if follow_states:  # every state of the fleet: only when progress or completion needs it
             self.handles.append(transport.subscribe(keys.all_states_expr(fleet), self._on_state))
-        self.handles += [transport.subscribe(keys.metrics_key(fleet, rid), self._on_metrics)
-                         for rid in robot_ids]  # fmt: skip
+        self._robot_ids = frozenset(robot_ids)
+        self.handles.append(transport.subscribe(keys.all_metrics_expr(fleet), self._on_metrics))
 
     def _on_metrics(self, key: str, payload: bytes) -> None:
         try:
             metrics = Metrics.decode(payload, topic=key)
         except ValueError:
+            return
+        if metrics.robot_id not in self._robot_ids:  # fleet-wide, or not of this run
             return
         with self.lock:
             self.metrics[metrics.robot_id] = metrics.as_dict()

@@ -156,10 +156,14 @@ def all_mocap_expr(fleet: str = DEFAULT_FLEET) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/mocap/*"
 
 
+def _who(robot_id: int | None) -> str:
+    """A robot's key chunk, or the fleet-wide one for ``None``."""
+    return FLEET_WIDE if robot_id is None else str(_robot(robot_id))
+
+
 def event_key(fleet: str, robot_id: int | None) -> str:
     """Events about ``robot_id``, or fleet-wide events when it is ``None``."""
-    who = FLEET_WIDE if robot_id is None else str(_robot(robot_id))
-    return f"{PREFIX}/{check_fleet(fleet)}/event/{who}"
+    return f"{PREFIX}/{check_fleet(fleet)}/event/{_who(robot_id)}"
 
 
 def all_events_expr(fleet: str = DEFAULT_FLEET) -> str:
@@ -167,8 +171,11 @@ def all_events_expr(fleet: str = DEFAULT_FLEET) -> str:
 
 
 def metrics_key(fleet: str, robot_id: int | None) -> str:
-    who = FLEET_WIDE if robot_id is None else str(_robot(robot_id))
-    return f"{PREFIX}/{check_fleet(fleet)}/metrics/{who}"
+    return f"{PREFIX}/{check_fleet(fleet)}/metrics/{_who(robot_id)}"
+
+
+def all_metrics_expr(fleet: str = DEFAULT_FLEET) -> str:
+    return f"{PREFIX}/{check_fleet(fleet)}/metrics/*"
 
 
 def run_key(fleet: str = DEFAULT_FLEET) -> str:
@@ -266,6 +273,7 @@ __all__ = [
     "all_alive_expr",
     "all_cmds_expr",
     "all_events_expr",
+    "all_metrics_expr",
     "all_mocap_expr",
     "all_states_expr",
     "cell_of",
