@@ -42,6 +42,19 @@ def test_memory_delivery_follows_key_expressions_in_subscription_order() -> None
     ]
 
 
+def test_memory_remote_subscriptions_leave_out_own_puts_and_queued_need_no_poll() -> None:
+    bus = MemoryBus()
+    a, b = MemoryTransport(bus), MemoryTransport(bus)
+    remote: list[str] = []
+    queued: list[str] = []
+    a.subscribe("x/**", lambda k, p: remote.append(k), remote=True)
+    a.subscribe("x/**", lambda k, p: queued.append(k), queued=True)
+    a.publish("x/own", b"1")
+    b.publish("x/other", b"2")
+    assert remote == ["x/other"]
+    assert queued == ["x/own", "x/other"] and a.poll() == 0  # synchronous delivery
+
+
 def test_undeclare_and_close_stop_delivery() -> None:
     bus = MemoryBus()
     a, b = MemoryTransport(bus), MemoryTransport(bus)

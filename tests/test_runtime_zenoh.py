@@ -114,6 +114,39 @@ def test_liveliness_token_disappears_when_its_session_closes(router_port: int) -
         assert agent.session.is_closed()
 
 
+def test_queued_subscriptions_deliver_on_poll_in_the_polling_thread(router_port: int) -> None:
+    with client(router_port) as agent, client(router_port) as backend:
+        got: list[tuple[str, str]] = []
+        probe: list[str] = []
+        handle = agent.subscribe("unjam/t/mocap/*", lambda k, p: got.append(
+            (k, threading.current_thread().name)), queued=True)  # fmt: skip
+        agent.subscribe("unjam/t/**", lambda k, p: probe.append(k), queued=True)
+        pose = MocapPose(robot_id=3, stamp_ns=time.time_ns(), seq=1, x=1.0, y=2.0)
+        publish = lambda: backend.publish(keys.mocap_key("t", 3), pose.encode())  # noqa: E731
+        assert wait_for(lambda: agent.poll() > 0 and bool(got), poke=publish)
+        assert got[0] == ("unjam/t/mocap/3", threading.current_thread().name)
+        handle.undeclare()
+        count, probed = len(got), len(probe)
+        assert wait_for(lambda: agent.poll() > 0 and len(probe) > probed, poke=publish)
+        assert len(got) == count  # undeclared: the other subscription hears, this one not
+
+
+def test_remote_subscriptions_leave_out_the_sessions_own_puts(router_port: int) -> None:
+    with client(router_port) as agent, client(router_port) as other:
+        mine: list[str] = []
+        everything: list[str] = []
+        agent.subscribe("unjam/t/state/**", lambda k, p: mine.append(k), remote=True)
+        agent.subscribe("unjam/t/state/**", lambda k, p: everything.append(k))
+
+        def publish() -> None:
+            agent.publish("unjam/t/state/own", b"x")
+            other.publish("unjam/t/state/other", b"y")
+
+        assert wait_for(lambda: "unjam/t/state/other" in mine
+                        and "unjam/t/state/own" in everything, poke=publish)  # fmt: skip
+        assert "unjam/t/state/own" not in mine
+
+
 def test_close_undeclares_everything_and_is_idempotent(router_port: int) -> None:
     t = client(router_port)
     t.subscribe("unjam/t/**", lambda k, p: None)

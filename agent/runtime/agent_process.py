@@ -16,10 +16,12 @@ process. Each cycle (Fig. 6 of the paper, one robot):
    ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics), plus events.
 
 Network callbacks only store the latest value; the loop never waits on the network
-(puts drop rather than block). Neighbour states arrive over a range-limited radio: the
-agent subscribes to the state keys of the spatial cells that intersect its
-communication disc (re-subscribing as it moves), drops states from beyond the exact
-communication radius, and may pass everything through a seeded :class:`LossyLink`.
+(puts drop rather than block). Poses and neighbour states queue on their subscriptions
+and are taken at the start of each cycle (``Transport.poll``). Neighbour states arrive
+over a range-limited radio: the agent subscribes to the state keys of the spatial cells
+that intersect its communication disc (re-subscribing as it moves; never to its own
+states), drops states from beyond the exact communication radius, and may pass
+everything through a seeded :class:`LossyLink`.
 A neighbour whose latest state is older than ``stale_after_s``, or whose liveliness
 token went away, is kept as a stationary obstacle at its last known position (a disc
 covering the stretch it may have drifted on its last command), unless it fell silent
@@ -279,7 +281,8 @@ class AgentNode:
     def start(self) -> None:
         """Subscribe to the own pose and to liveliness, declare the own token."""
         t = self.transport
-        self._handles.append(t.subscribe(keys.mocap_key(self._fleet, self.id), self._on_mocap))
+        self._handles.append(t.subscribe(keys.mocap_key(self._fleet, self.id), self._on_mocap,
+                                        queued=True))  # fmt: skip
         self._handles.append(t.subscribe_liveliness(keys.all_alive_expr(self._fleet),
                                                     self._on_alive))  # fmt: skip
         self._handles.append(t.declare_liveliness(keys.alive_key(self._fleet, self.id)))
@@ -358,8 +361,8 @@ class AgentNode:
                 handle.undeclare()
             self._dead_poses.pop(rid, None)
             if not alive and rid in self._radii:
-                self._dead[rid] = self.transport.subscribe(keys.mocap_key(self._fleet, rid),
-                                                           self._on_dead_pose)  # fmt: skip
+                key = keys.mocap_key(self._fleet, rid)
+                self._dead[rid] = self.transport.subscribe(key, self._on_dead_pose, queued=True)
 
     def _on_dead_pose(self, key: str, payload: bytes) -> None:
         pose = decode_counted(MocapPose, key, payload, self.malformed)
@@ -402,7 +405,8 @@ class AgentNode:
             self._cells.pop(cell).undeclare()
         for cell in wanted - self._cells.keys():
             expr = keys.cell_states_expr(self._fleet, cell)
-            self._cells[cell] = self.transport.subscribe(expr, self._on_state)
+            self._cells[cell] = self.transport.subscribe(expr, self._on_state, queued=True,
+                                                         remote=True)  # not its own states
 
     # -- control side ------------------------------------------------------------------
     def _publish(self, key: str, message: Message, now: int) -> None:
@@ -489,6 +493,7 @@ class AgentNode:
 
     def cycle(self) -> ControlOutput | None:
         """One control cycle; the output, or ``None`` when the robot had no fresh pose."""
+        self.transport.poll()  # what arrived since the last cycle: poses, neighbour states
         now = self.clock()
         self._flush_events(now)
         self._follow_dead()

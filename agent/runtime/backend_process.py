@@ -183,7 +183,7 @@ class BackendNode:
 
     def start(self) -> None:
         self._handles.append(self.transport.subscribe(keys.all_cmds_expr(self.options.fleet),
-                                                      self._on_cmd))  # fmt: skip
+                                                      self._on_cmd, queued=True))  # fmt: skip
         self.publish_mocap()
         self._event(NO_ROBOT, EventKind.AGENT_STARTED, detail=READY_DETAIL)
 
@@ -208,7 +208,9 @@ class BackendNode:
         self.transport.publish(key, event.encode())
 
     def apply_commands(self) -> None:
-        """Hold each robot's latest command; zero it when older than the watchdog."""
+        """Take the commands that arrived (``Transport.poll``) and hold each robot's
+        latest; zero it when older than the watchdog."""
+        self.transport.poll()
         now = time.monotonic_ns()
         limit = int(self.options.watchdog_s * 1e9)
         for i, cmd in enumerate(self._latest):

@@ -9,6 +9,10 @@ look like a lossy radio: seeded loss, delay and jitter.
 
 Callbacks run on the transport's delivery thread (Zenoh's, the link's timer thread, or
 the publisher's for :class:`MemoryTransport`); they must be quick and must not block.
+A subscription made with ``queued=True`` instead holds what arrives until its owner
+calls :meth:`Transport.poll`, which runs the callbacks on the polling thread: a control
+loop that polls once per cycle saves a thread hand-over per message (with Zenoh, about
+half of a message's receive cost), and sees the same latest values it would have seen.
 An exception escaping a callback is logged and counted (``callback_errors``), never
 propagated into the transport.
 """
@@ -34,6 +38,9 @@ Callback = Callable[[str, bytes], None]
 """``callback(key, payload)`` for each sample received."""
 LivelinessCallback = Callable[[str, bool], None]
 """``callback(key, alive)``: a token appeared (``True``) or went away (``False``)."""
+
+QUEUE_CAPACITY = 64
+"""Samples a queued subscription holds between polls (the oldest go first)."""
 
 log = logging.getLogger(__name__)
 
@@ -80,8 +87,19 @@ class Transport(ABC):
         """Send ``payload`` under concrete ``key``; never blocks on the network."""
 
     @abstractmethod
-    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
-        """Call ``callback(key, payload)`` for everything published under ``key_expr``."""
+    def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
+                  remote: bool = False) -> Handle:  # fmt: skip
+        """Call ``callback(key, payload)`` for everything published under ``key_expr``
+        (with ``remote``, only what other sessions published: not this one's own puts).
+
+        ``queued``: hold samples until :meth:`poll` (at most :data:`QUEUE_CAPACITY` per
+        subscription; when the poller falls behind the oldest are dropped, as a radio
+        would). Transports that deliver synchronously may deliver at once.
+        """
+
+    def poll(self) -> int:
+        """Run the callbacks of what queued subscriptions hold, on this thread; how many."""
+        return 0
 
     @abstractmethod
     def declare_liveliness(self, key: str) -> Handle:
@@ -127,6 +145,7 @@ class _Route:
     expr: str
     callback: Callable[..., None]
     owner: MemoryTransport
+    remote_only: bool = False
 
 
 class MemoryBus:
@@ -148,10 +167,10 @@ class MemoryBus:
         return self._seq
 
     def add_route(
-        self, expr: str, callback: Callback, owner: MemoryTransport
+        self, expr: str, callback: Callback, owner: MemoryTransport, *, remote_only: bool = False
     ) -> Callable[[], None]:
         with self._lock:
-            route = _Route(self._next(), expr, callback, owner)
+            route = _Route(self._next(), expr, callback, owner, remote_only)
             prefix = _literal_prefix(expr)
             self._routes.setdefault(prefix, {})[route.seq] = route
 
@@ -164,7 +183,8 @@ class MemoryBus:
 
         return remove
 
-    def deliver(self, key: str, payload: bytes) -> None:
+    def deliver(self, key: str, payload: bytes, sender: MemoryTransport | None = None) -> None:
+        """Call every matching route (but ``remote_only`` ones of ``sender``)."""
         chunks = key.split("/")
         with self._lock:
             found: list[_Route] = []
@@ -175,6 +195,8 @@ class MemoryBus:
         if len(found) > 1:
             found.sort(key=lambda r: r.seq)
         for route in found:
+            if route.remote_only and route.owner is sender:
+                continue
             if key_matches(route.expr, key):
                 route.owner._call(route.callback, key, payload)
 
@@ -255,11 +277,12 @@ class MemoryTransport(Transport):
         if self._closed:
             return
         self.published += 1
-        self.bus.deliver(key, bytes(payload))
+        self.bus.deliver(key, bytes(payload), self)
 
-    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
-        self._check_open()
-        return self._declare(self.bus.add_route(key_expr, callback, self))
+    def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
+                  remote: bool = False) -> Handle:  # fmt: skip
+        self._check_open()  # delivery is synchronous, so queued subscriptions need no poll
+        return self._declare(self.bus.add_route(key_expr, callback, self, remote_only=remote))
 
     def declare_liveliness(self, key: str) -> Handle:
         self._check_open()
@@ -402,11 +425,13 @@ class LossyLink(Transport):
     ) -> Handle:
         return self.inner.subscribe_liveliness(key_expr, callback, history=history)
 
-    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
+    def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
+                  remote: bool = False) -> Handle:  # fmt: skip
         if self.model.is_perfect:
-            return self.inner.subscribe(key_expr, callback)
+            return self.inner.subscribe(key_expr, callback, queued=queued, remote=remote)
         token = Handle(lambda: None)  # marks whether this subscription is still wanted
-        inner = self.inner.subscribe(key_expr, lambda k, p: self._receive(k, p, callback, token))
+        inner = self.inner.subscribe(key_expr, lambda k, p: self._receive(k, p, callback, token),
+                                     queued=queued, remote=remote)  # fmt: skip
 
         def undeclare() -> None:
             token.undeclare()
@@ -455,10 +480,12 @@ class LossyLink(Transport):
         return count
 
     def poll(self, now_ns: int | None = None) -> int:
-        """Deliver, in the caller's thread, every message due by ``now_ns``; how many."""
+        """Poll ``inner``, then deliver in the caller's thread every delayed message due by
+        ``now_ns``; how many callbacks ran."""
+        count = self.inner.poll()
         with self._cond:
             items = self._due(self._clock() if now_ns is None else now_ns)
-        return self._deliver(items)
+        return count + self._deliver(items)
 
     def _run(self) -> None:
         while True:
@@ -489,6 +516,7 @@ class LossyLink(Transport):
 
 
 __all__ = [
+    "QUEUE_CAPACITY",
     "Callback",
     "Handle",
     "LinkModel",

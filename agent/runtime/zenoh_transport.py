@@ -15,7 +15,7 @@ from typing import Any
 
 import zenoh
 
-from .transport import Callback, Handle, LivelinessCallback, Transport
+from .transport import QUEUE_CAPACITY, Callback, Handle, LivelinessCallback, Transport
 
 PUBLISHER_CACHE = 64
 """Declared publishers kept per session (least recently used are undeclared)."""
@@ -38,6 +38,8 @@ class ZenohTransport(Transport):
         self._lock = threading.RLock()
         self._declared: list[Handle] = []
         self._publishers: OrderedDict[str, zenoh.Publisher] = OrderedDict()
+        self._queued: dict[int, tuple[zenoh.Subscriber[Any], Callback]] = {}
+        self._next_queue = 0
         self._closed = False
         self.callback_errors = 0
         self.published = 0
@@ -84,12 +86,51 @@ class ZenohTransport(Transport):
                 raise
             # Closed by another thread meanwhile: a dead radio, as documented.
 
-    def subscribe(self, key_expr: str, callback: Callback) -> Handle:
+    def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
+                  remote: bool = False) -> Handle:  # fmt: skip
+        """A callback subscriber, or with ``queued`` one on a ring channel that
+        :meth:`poll` drains (Zenoh's callbacks run on a thread of their own per
+        subscriber; draining in the owner's loop saves that hand-over). ``remote``:
+        samples of other sessions only (``Locality.REMOTE``)."""
+        origin = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
+
         def on_sample(sample: zenoh.Sample) -> None:
             self._call(callback, str(sample.key_expr), sample.payload.to_bytes())
 
         self._check_open()
-        return self._track(self.session.declare_subscriber(key_expr, on_sample))
+        if not queued:
+            return self._track(self.session.declare_subscriber(key_expr, on_sample,
+                                                               allowed_origin=origin))  # fmt: skip
+        subscriber = self.session.declare_subscriber(
+            key_expr, zenoh.handlers.RingChannel(QUEUE_CAPACITY), allowed_origin=origin
+        )
+        with self._lock:
+            token = self._next_queue
+            self._next_queue += 1
+            self._queued[token] = (subscriber, callback)
+
+        def undeclare() -> None:
+            with self._lock:
+                self._queued.pop(token, None)
+            subscriber.undeclare()  # type: ignore[no-untyped-call]
+
+        return self._track(_Declared(undeclare))
+
+    def poll(self) -> int:
+        """Run, on this thread, the callbacks of every sample the queued subscribers hold."""
+        with self._lock:
+            if self._closed:
+                return 0
+            queued = list(self._queued.values())
+        count = 0
+        for subscriber, callback in queued:
+            try:
+                while (sample := subscriber.try_recv()) is not None:
+                    self._call(callback, str(sample.key_expr), sample.payload.to_bytes())
+                    count += 1
+            except zenoh.ZError:
+                continue  # undeclared by another thread meanwhile: nothing more to take
+        return count
 
     def declare_liveliness(self, key: str) -> Handle:
         self._check_open()
@@ -119,6 +160,7 @@ class ZenohTransport(Transport):
                 return
             self._closed = True
             declared, self._declared = self._declared, []
+            self._queued.clear()
             publishers = list(self._publishers.values())
             self._publishers.clear()
         try:
@@ -129,6 +171,15 @@ class ZenohTransport(Transport):
         finally:
             if self._owns:
                 self.session.close()  # type: ignore[no-untyped-call]
+
+
+class _Declared:
+    """Something with an ``undeclare`` method, for :meth:`ZenohTransport._track`."""
+
+    __slots__ = ("undeclare",)
+
+    def __init__(self, undeclare: Callable[[], None]) -> None:
+        self.undeclare = undeclare
 
 
 def _quietly(undeclare: Callable[[], object]) -> None:
