@@ -40,9 +40,12 @@ def _radial(
     """``h = sign * 0.5 (|p - c|^2 - d2)``, ``grad = sign (p - c)`` for centres [K, 2]."""
     n = x.shape[0]
     diff = x[:2] - centres
-    r2 = diff[:, 0] ** 2 + diff[:, 1] ** 2
-    grad = np.zeros((centres.shape[0], n))
-    grad[:, :2] = diff
+    r2 = np.einsum("ij,ij->i", diff, diff)
+    if n == 2:
+        grad = diff  # a new array already
+    else:
+        grad = np.zeros((centres.shape[0], n))
+        grad[:, :2] = diff
     if not r2.all():
         grad[r2 == 0.0, 0] = 1.0
     if sign < 0.0:

@@ -82,12 +82,16 @@ class Controller:
             s_max=config.s_max,
         )
         self._zero_k = np.zeros(k)
+        self._zero_k.flags.writeable = False
         self._theta_r = config.user_theta
         self._s_r2 = (float(self.s_r[0]), float(self.s_r[-1]))
         fp = config.body.footprint
         self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
         self._empty_cone = cone.Cone(np.zeros((0, k)))
+        self._eye2 = np.eye(2)
+        self._eye2.flags.writeable = False
+        self._P_cache: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -99,7 +103,7 @@ class Controller:
     # -- model -------------------------------------------------------------------------
     def _g(self, x: FloatArray) -> FloatArray:
         if self.n == 2:
-            return np.eye(2)
+            return self._eye2
         c, s = math.cos(float(x[2])), math.sin(float(x[2]))
         return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -171,18 +175,29 @@ class Controller:
         return BarrierRows(h=np.repeat(rows.h, 2), grad_h=g, kind=np.repeat(rows.kind, 2))
 
     # -- one cycle ---------------------------------------------------------------------
-    def _solve(self, obs: Observation, g: FloatArray, rows: BarrierRows, Lgh: FloatArray,
-               rhs: FloatArray) -> tuple[QpResult, FloatArray, float]:
-        e = obs.e
-        Pe = P_of(self.Q, self.s) @ e
-        V = 0.5 * float(e @ Pe)
-        gamma_V = self.config.gamma(V)
+    def _P(self) -> FloatArray:
+        """``P = Q S Q^T`` of the current shape (eq. 29), computed once per shape: ``Q``
+        and ``s`` are only ever replaced, never changed in place."""
+        cached = self._P_cache
+        if cached is None or cached[0] is not self.Q or cached[1] is not self.s:
+            cached = self._P_cache = (self.Q, self.s, P_of(self.Q, self.s))
+        return cached[2]
+
+    def _clf(self, e: FloatArray, g: FloatArray) -> tuple[FloatArray, float, FloatArray]:
+        """``grad_V = P e`` (eq. 30), ``gamma(V)`` and ``L_g V`` of the current shape."""
+        Pe = self._P() @ e
+        gamma_V = self.config.gamma(0.5 * float(e @ Pe))
         if self.n == self.k:
             LgV = Pe if self.n == 2 else Pe @ g
         else:
             grad_V = np.zeros(self.n)
             grad_V[: self.k] = Pe
             LgV = grad_V @ g
+        return Pe, gamma_V, LgV
+
+    def _solve(self, obs: Observation, g: FloatArray, rows: BarrierRows, Lgh: FloatArray,
+               rhs: FloatArray) -> tuple[QpResult, FloatArray, float]:
+        Pe, gamma_V, LgV = self._clf(obs.e, g)
         res = self._qp.solve(LgV, gamma_V, Lgh, rhs, obs.u_bar)
         return res, Pe, gamma_V
 
@@ -225,11 +240,12 @@ class Controller:
                 if new is not None:
                     self.Q, self.s = canonical(new[0], new[1], self.Q_r, self.s_r)
                     self._user_shape = False
-                    res, _, _ = self._solve(obs, g, rows, Lgh, rhs)
+                    _, gamma_V, LgV = self._clf(e, g)
+                    res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
                     solve_time += res.solve_time_s
             elif det.risk != RiskLevel.STRONG_DEADLOCK:
                 self._shape_step(det, e, dt)
-        active = np.flatnonzero(res.active).astype(np.int64)
+        active = res.active.nonzero()[0]
         return ControlOutput(
             u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
             D=det.D, Q=self.Q.copy(), s=self.s.copy(), active=active,
@@ -248,10 +264,9 @@ class Controller:
         if idx.shape[0] == 0:
             return self._free(Pe)
         grad_H = rows.grad_h[idx, :k]
-        if obs.u_bar is not None:
-            f_gubar = (g @ np.asarray(obs.u_bar, dtype=float))[:k]
-        else:
-            f_gubar = np.zeros(k)
+        if obs.u_bar is None:  # f = 0 and no nominal input: q1 = 0 (eq. 32)
+            return detect(Pe, self._zero_k, grad_H, e)
+        f_gubar = (g @ np.asarray(obs.u_bar, dtype=float))[:k]
         q1, _ = stabilizing_terms(Pe, f_gubar, None, self.config.p, gamma_V)
         return detect(Pe, q1, grad_H, e)
 

@@ -41,7 +41,7 @@ def lookahead_set(
     h: FloatArray, rho: FloatArray, active: NDArray[np.bool_]
 ) -> NDArray[np.int64]:
     """Indices of ``H_rho = {h_i | h_i <= rho_i, constraint i active}`` (eq. 24)."""
-    return np.flatnonzero(active & (h <= rho)).astype(np.int64)
+    return (active & (h <= rho)).nonzero()[0]
 
 
 def stabilizing_terms(
