@@ -7,6 +7,14 @@ jumps (eqs. 35-38, 33); otherwise a virtual controller (eqs. 40-43) rebounds it 
 user's shape ``(Q_r, S_r)`` while keeping ``q2`` at least ``D0`` away from the
 potential deadlock region. ``s`` stays in ``[s_min, s_max]`` so ``P`` is always
 positive definite.
+
+In 2-D (``k = 2``, the common case) every function here runs on plain floats: the
+vectors hold two entries, where numpy's per-call overhead (~1 us) would dominate. The
+scalar paths compute the same expressions in the same order as the generic ones, so
+results agree up to rounding (numpy's dot products fuse multiply-adds): ~1e-15
+relative, more only where the generic code is itself ill-conditioned (``q2`` within
+~1e-7 of a generator's line). ``_FAST_2D = False`` routes 2-D inputs through the
+generic code (the tests compare the two).
 """
 
 from __future__ import annotations
@@ -22,6 +30,13 @@ from .detection import Detection
 
 FloatArray = NDArray[np.float64]
 _EPS = 1e-12
+_FAST_2D = True
+"""Take the scalar 2-D paths (``False``: the generic code, for testing)."""
+
+_Vec2 = tuple[float, float]
+_Shape2 = tuple[float, float, float, float, float, float]
+"""A 2-D shape ``(Q00, Q01, Q10, Q11, s1, s2)``."""
+_SO2_BASIS = [[0.0, -1.0], [1.0, 0.0]]
 
 
 def rotation_2d(theta: float) -> FloatArray:
@@ -69,11 +84,34 @@ def grad_V_rates(
     ``d/dt (Q S Q^T e) = Q (hat(omega) S - S hat(omega) + diag(s_dot)) Q^T e``, so it is
     ``J_omega @ omega + J_s @ s_dot`` with ``J_omega`` [k, k(k-1)/2], ``J_s`` [k, k].
     """
+    if _FAST_2D and Q.shape[0] == 2 and _is_so2_basis(basis):
+        Jw0, Jw1, Js00, Js01, Js10, Js11 = _grad_V_rates_2d(Q, s, e)
+        return np.array([[Jw0], [Jw1]]), np.array([[Js00, Js01], [Js10, Js11]])
     y = Q.T @ e
     J_s = Q * y
     cols = [Q @ (E @ (s * y) - s * (E @ y)) for E in basis]
     J_omega = np.stack(cols, axis=1) if cols else np.zeros((Q.shape[0], 0))
     return J_omega, J_s
+
+
+def _is_so2_basis(basis: list[FloatArray]) -> bool:
+    """Whether ``basis`` is :func:`so_basis` ``(2)``, the one the 2-D scalar paths assume."""
+    return len(basis) == 1 and basis[0].tolist() == _SO2_BASIS
+
+
+def _grad_V_rates_2d(
+    Q: FloatArray, s: FloatArray, e: FloatArray
+) -> tuple[float, float, float, float, float, float]:
+    """:func:`grad_V_rates` for ``k = 2`` and ``E = [[0, -1], [1, 0]]`` in scalars:
+    ``(J_omega[0], J_omega[1], J_s[0, 0], J_s[0, 1], J_s[1, 0], J_s[1, 1])``."""
+    (q00, q01), (q10, q11) = Q.tolist()
+    s0, s1 = s.tolist()
+    e0, e1 = e.tolist()
+    y0, y1 = q00 * e0 + q10 * e1, q01 * e0 + q11 * e1  # Q^T e
+    # E (s y) - s (E y) with E y = (-y1, y0)
+    c0, c1 = -(s1 * y1) - s0 * -y1, s0 * y0 - s1 * y0
+    return (q00 * c0 + q01 * c1, q10 * c0 + q11 * c1,
+            q00 * y0, q01 * y1, q10 * y0, q11 * y1)
 
 
 def cayley_step(Q: FloatArray, W: FloatArray, dt: float) -> FloatArray:
@@ -108,6 +146,8 @@ def canonical(Q: FloatArray, s: FloatArray, Q_r: FloatArray, s_r: FloatArray) ->
     rebound (Algorithm 1, line 20) short instead of spinning through an equivalent shape.
     """
     k = Q.shape[0]
+    if k == 2 and _FAST_2D:
+        return _canonical_2d(Q, s, Q_r, s_r)
     if k == 2:
         best: tuple[float, FloatArray, FloatArray] | None = None
         th_r = math.atan2(Q_r[1, 0], Q_r[0, 0])
@@ -131,6 +171,28 @@ def canonical(Q: FloatArray, s: FloatArray, Q_r: FloatArray, s_r: FloatArray) ->
     if np.linalg.det(Qn) < 0:
         Qn[:, 0] = -Qn[:, 0]
     return Qn, sn
+
+
+def _canonical_2d(Q: FloatArray, s: FloatArray, Q_r: FloatArray, s_r: FloatArray) -> tuple[
+    FloatArray, FloatArray
+]:
+    """:func:`canonical` for ``k = 2`` in scalars: the four candidates are ``Q``'s angle
+    plus quarter turns, with ``s`` swapped on odd ones; only the winner is built."""
+    (q00, q01), (q10, q11) = Q.tolist()
+    s0, s1 = s.tolist()
+    r0, r1 = s_r.tolist()
+    th_r = math.atan2(float(Q_r[1, 0]), float(Q_r[0, 0]))
+    th = math.atan2(q10, q00) if q00 * q11 - q01 * q10 > 0 else math.atan2(-q10, -q00)
+    log_cost = (abs(math.log(s0 / r0)) + abs(math.log(s1 / r1)),   # s as it is
+                abs(math.log(s1 / r0)) + abs(math.log(s0 / r1)))   # s swapped
+    best_cost, best_rem, best_m = math.inf, 0.0, -1
+    for m in range(4):
+        rem = math.remainder(th + m * math.pi / 2 - th_r, 2 * math.pi)
+        cost = abs(rem) + log_cost[m % 2]
+        if best_m < 0 or cost < best_cost:
+            best_cost, best_rem, best_m = cost, rem, m
+    s_new = [s0, s1] if best_m % 2 == 0 else [s1, s0]
+    return rotation_2d(th_r + best_rem), np.array(s_new)
 
 
 def _eig_sym_2d(P: FloatArray, s_min: float, s_max: float) -> tuple[FloatArray, FloatArray]:
@@ -163,6 +225,14 @@ def fit_shape(
     ``w = -e``.
     """
     k = e.shape[0]
+    if k == 2 and _FAST_2D:
+        e0, e1 = e.tolist()
+        w0, w1 = w.tolist()
+        fit = _fit_shape_2d(e0, e1, w0, w1, max_angle, s_min, s_max)
+        if fit is None:
+            return None
+        q00, q01, q10, q11, s0, s1 = fit
+        return np.array([[q00, q01], [q10, q11]]), np.array([s0, s1])
     ne, nw = float(np.linalg.norm(e)), float(np.linalg.norm(w))
     if k < 2 or ne <= _EPS or nw <= _EPS:
         return None
@@ -213,6 +283,56 @@ def fit_shape(
     if np.linalg.det(Q) < 0:
         Q[:, 1] = -Q[:, 1]
     return Q, s_vals
+
+
+def _fit_shape_2d(
+    e0: float, e1: float, w0: float, w1: float, max_angle: float, s_min: float, s_max: float
+) -> _Shape2 | None:
+    """:func:`fit_shape` for ``k = 2`` in scalars, the same steps in the same order."""
+    ne, nw = math.sqrt(e0 * e0 + e1 * e1), math.sqrt(w0 * w0 + w1 * w1)
+    if ne <= _EPS or nw <= _EPS:
+        return None
+    eh0, eh1 = e0 / ne, e1 / ne
+    c = (eh0 * w0 + eh1 * w1) / nw
+    t0, t1 = w0 / nw - c * eh0, w1 / nw - c * eh1
+    nt = math.sqrt(t0 * t0 + t1 * t1)
+    if nt <= 1e-12:
+        if c <= 0:
+            return None
+        return 1.0, 0.0, 0.0, 1.0, 1.0, 1.0
+    th0, th1 = t0 / nt, t1 / nt
+    phi = min(math.atan2(nt, c), max_angle)
+    tau2 = math.tan(phi) ** 2
+    L = 0.5 * (2.0 + tau2 + math.sqrt((2.0 + tau2) ** 2 - 4.0))
+    if L <= s_max and 1.0 / L >= s_min:
+        tp = math.tan(phi)
+        f0, f1 = (eh0 + tp * th0) * ne, (eh1 + tp * th1) * ne
+        den = f0 * e0 + f1 * e1
+        # P = f f^T / (f^T e) + I - eh eh^T, then _eig_sym_2d
+        a = f0 * f0 / den + 1.0 - eh0 * eh0
+        b = f0 * f1 / den - eh0 * eh1
+        cc = f1 * f1 / den + 1.0 - eh1 * eh1
+        mean, rad = 0.5 * (a + cc), math.hypot(0.5 * (a - cc), b)
+        theta = 0.5 * math.atan2(2.0 * b, a - cc)
+        cs, sn = math.cos(theta), math.sin(theta)
+        return (cs, -sn, sn, cs, min(max(mean + rad, s_min), s_max),
+                min(max(mean - rad, s_min), s_max))
+    t = 1.0 / math.cos(phi) - math.tan(phi)
+    r = t * t
+    psi = math.atan2(1.0, t)
+    cp, sp = math.cos(psi), math.sin(psi)
+    u10, u11 = cp * eh0 + sp * th0, cp * eh1 + sp * th1
+    u20, u21 = sp * eh0 - cp * th0, sp * eh1 - cp * th1
+    lam1 = 1.0 / (cp ** 2 + r * sp ** 2)
+    lam2 = r * lam1
+    if lam1 > s_max:
+        lam1, lam2 = s_max, r * s_max
+    if lam2 < s_min:
+        lam1, lam2 = s_min / r, s_min
+    if u10 * u21 - u20 * u11 < 0:
+        u20, u21 = -u20, -u21
+    return (u10, u20, u11, u21, min(max(lam1, s_min), s_max),
+            min(max(lam2, s_min), s_max))
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +388,8 @@ def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[
     """
     A, q1, q2 = det.grad_H, det.q1, det.q2
     k = q2.shape[0]
+    if k == 2 and _FAST_2D:
+        return [np.array(c) for c in _escape_candidates_2d(det, e, prm)]
     cands: list[FloatArray] = []
     centre = np.sum(A / np.linalg.norm(A, axis=1, keepdims=True), axis=0)
     for i in det.boundary:
@@ -300,6 +422,87 @@ def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[
     return cands
 
 
+def _sign(x: float) -> int:
+    return (x > 0.0) - (x < 0.0)
+
+
+def _escape_candidates_2d(det: Detection, e: FloatArray, prm: EscapeParams) -> list[_Vec2]:
+    """:func:`escape_candidates` for ``k = 2`` in scalars (with :func:`_within_reach`)."""
+    rows = det.grad_H.tolist()
+    q10, q11 = det.q1.tolist()
+    q20, q21 = det.q2.tolist()
+    e0, e1 = e.tolist()
+    ne = math.sqrt(e0 * e0 + e1 * e1)
+    nq2 = math.sqrt(q20 * q20 + q21 * q21)
+    cos_min = math.cos(0.98 * prm.max_angle)
+    q1e = q10 * e0 + q11 * e1
+    centre: _Vec2 | None = None
+    cands: list[_Vec2] = []
+    for i in det.boundary.tolist():
+        v0, v1 = rows[i]
+        if v0 * e0 + v1 * e1 < 0.0:
+            continue
+        nv = math.sqrt(v0 * v0 + v1 * v1)
+        vh0, vh1 = v0 / nv, v1 / nv
+        t = abs(vh0 * q20 + vh1 * q21)
+        p0, p1 = t * vh0, t * vh1
+        d0, d1 = p0 - q20, p1 - q21
+        nd = math.sqrt(d0 * d0 + d1 * d1)
+        if nd <= 1e-9 * max(1.0, nq2):
+            if centre is None:
+                c0 = c1 = 0.0
+                for r0, r1 in rows:
+                    nr = math.sqrt(r0 * r0 + r1 * r1)
+                    c0, c1 = c0 + r0 / nr, c1 + r1 / nr
+                centre = (c0, c1)
+            c0, c1 = centre
+            cv = c0 * vh0 + c1 * vh1
+            d0, d1 = -(c0 - cv * vh0), -(c1 - cv * vh1)
+            if math.sqrt(d0 * d0 + d1 * d1) <= 1e-9:
+                z = prm.zeta or 1.0
+                d0, d1 = -vh1 * z, vh0 * z
+            nd = math.sqrt(d0 * d0 + d1 * d1)
+            if nd <= 1e-9:
+                continue
+        D0 = min(prm.D0, math.tan(prm.overshoot) * math.sqrt(p0 * p0 + p1 * p1))
+        n0, n1 = d0 / nd, d1 / nd
+        for _ in range(12):  # _within_reach
+            x0, x1 = p0 + D0 * n0, p1 + D0 * n1
+            nq = math.sqrt(x0 * x0 + x1 * x1)
+            a = x0 * e0 + x1 * e1
+            if nq > _EPS and a >= cos_min * nq * ne:
+                f = max(-prm.mu * q1e / a, 1.0)
+                cands.append((f * x0, f * x1))
+                break
+            D0 *= 0.5
+    if prm.zeta != 0.0 and cands:
+        sz = _sign(prm.zeta)
+        turn = [c for c in cands if _sign(q20 * c[1] - q21 * c[0]) == sz]
+        cands = turn or cands
+    cands.sort(key=lambda c: math.sqrt((q20 - c[0]) ** 2 + (q21 - c[1]) ** 2))
+    return cands
+
+
+def _escape_2d(det: Detection, e: FloatArray, prm: EscapeParams) -> _Shape2 | None:
+    """:func:`escape` for ``k = 2`` in scalars; only the containment test takes an array."""
+    q10, q11 = det.q1.tolist()
+    e0, e1 = e.tolist()
+    for c0, c1 in _escape_candidates_2d(det, e, prm):
+        fit = _fit_shape_2d(e0, e1, c0 + q10, c1 + q11, prm.max_angle, prm.s_min, prm.s_max)
+        if fit is None:
+            continue
+        a0, a1, b0, b1, s0, s1 = fit  # Q = [[a0, a1], [b0, b1]]
+        # P = (Q * s) @ Q^T, then P e - q1
+        p00 = a0 * s0 * a0 + a1 * s1 * a1
+        p01 = a0 * s0 * b0 + a1 * s1 * b1
+        p10 = b0 * s0 * a0 + b1 * s1 * a1
+        p11 = b0 * s0 * b0 + b1 * s1 * b1
+        q2_new = np.array([p00 * e0 + p01 * e1 - q10, p10 * e0 + p11 * e1 - q11])
+        if not det.hull.contains(q2_new, rel_tol=1e-6):
+            return fit
+    return None
+
+
 def escape(
     det: Detection, e: FloatArray, prm: EscapeParams
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -309,6 +512,12 @@ def escape(
     first whose fitted shape really leaves the cone wins. ``None``: no shape escapes
     (e.g. the degenerate case of Appendix A), and the shape is left as it is.
     """
+    if _FAST_2D and e.shape[0] == 2:
+        shape = _escape_2d(det, e, prm)
+        if shape is None:
+            return None
+        q00, q01, q10, q11, s0, s1 = shape
+        return np.array([[q00, q01], [q10, q11]]), np.array([s0, s1])
     for q2c in escape_candidates(det, e, prm):
         fit = fit_shape(e, q2c + det.q1, max_angle=prm.max_angle, s_min=prm.s_min,
                         s_max=prm.s_max)
@@ -326,6 +535,15 @@ def rebound_rates(
     basis: list[FloatArray],
 ) -> tuple[FloatArray, FloatArray]:
     """Reference virtual inputs ``(omega_r, s_dot_r)`` that drive the shape to ``(Q_r, S_r)``."""
+    if _FAST_2D and Q.shape[0] == 2:
+        (a00, a01), (a10, a11) = Q.tolist()
+        (b00, _), (b10, _) = Q_r.tolist()
+        s0, s1 = s.tolist()
+        r0, r1 = s_r.tolist()
+        # the angle of Q^T Q_r (_rotation_log_vec)
+        ang = math.atan2(a01 * b00 + a11 * b10, a00 * b00 + a10 * b10)
+        return (np.array([k_rebound * ang]),
+                np.array([-k_rebound * (s0 - r0), -k_rebound * (s1 - r1)]))
     omega_r = k_rebound * _rotation_log_vec(Q.T @ Q_r, basis)
     sdot_r = -k_rebound * (s - s_r)
     return omega_r, sdot_r
@@ -351,6 +569,8 @@ def virtual_cbf_rates(
     ``min ||z - z_r||^2 s.t. D_dot >= -beta (D - D0)`` (eqs. 41, 43) is the projection of
     ``z_r`` onto one half-space. Returns ``(omega, s_dot, constraint_was_active)``.
     """
+    if _FAST_2D and Q.shape[0] == 2 and _is_so2_basis(basis):
+        return _virtual_cbf_rates_2d(det, Q, s, e, omega_r, sdot_r, D0, beta)
     A, q2 = det.grad_H, det.q2
     best: FloatArray | None = None
     bestD = math.inf
@@ -375,3 +595,42 @@ def virtual_cbf_rates(
         return omega_r, sdot_r, False
     z = z_r + (-slack / aa) * a
     return z[: omega_r.shape[0]], z[omega_r.shape[0] :], True
+
+
+def _virtual_cbf_rates_2d(
+    det: Detection, Q: FloatArray, s: FloatArray, e: FloatArray, omega_r: FloatArray,
+    sdot_r: FloatArray, D0: float, beta: float,
+) -> tuple[FloatArray, FloatArray, bool]:
+    """:func:`virtual_cbf_rates` for ``k = 2`` (basis :func:`so_basis` ``(2)``) in scalars."""
+    rows = det.grad_H.tolist()
+    q0, q1 = det.q2.tolist()
+    best: _Vec2 | None = None
+    bestD = math.inf
+    for i in det.boundary.tolist():
+        v0, v1 = rows[i]
+        vq = v0 * q0 + v1 * q1
+        if vq < 0.0:
+            continue
+        vv = v0 * v0 + v1 * v1
+        if vv <= _EPS:  # -cone.ray_offset(v, q2)
+            d0, d1 = q0, q1
+        else:
+            t = vq / vv
+            d0, d1 = -(t * v0 - q0), -(t * v1 - q1)
+        nd = math.sqrt(d0 * d0 + d1 * d1)
+        if nd < bestD:
+            best, bestD = (d0, d1), nd
+    if best is None or bestD <= _EPS:
+        return omega_r, sdot_r, False
+    n0, n1 = best[0] / bestD, best[1] / bestD
+    Jw0, Jw1, Js00, Js01, Js10, Js11 = _grad_V_rates_2d(Q, s, e)
+    a0, a1, a2 = n0 * Jw0 + n1 * Jw1, n0 * Js00 + n1 * Js10, n0 * Js01 + n1 * Js11
+    (zw,) = omega_r.tolist()
+    z1, z2 = sdot_r.tolist()
+    b = -beta * (bestD - D0)
+    aa = a0 * a0 + a1 * a1 + a2 * a2
+    slack = a0 * zw + a1 * z1 + a2 * z2 - b
+    if slack >= 0.0 or aa <= _EPS:
+        return omega_r, sdot_r, False
+    f = -slack / aa
+    return np.array([zw + f * a0]), np.array([z1 + f * a1, z2 + f * a2]), True
