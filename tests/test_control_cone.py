@@ -7,6 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.control import cone
+from agent.control.detection import detect
+from agent.control.types import RiskLevel
 
 
 def test_nnls_projects_onto_a_2d_sector() -> None:
@@ -98,3 +100,30 @@ def test_closed_form_2d_cone_agrees_with_nnls(
                 for i in cone.boundary_set(uniq)}
         got = {tuple(np.round(hull.A[i] / np.linalg.norm(hull.A[i]), 3)) for i in hull.boundary}
         assert got == want
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=1, max_size=6),
+       st.tuples(st.floats(-5, 5), st.floats(-5, 5)), st.tuples(st.floats(-5, 5), st.floats(-5, 5)))
+def test_planar_detection_matches_the_general_one(
+    gens: list[tuple[float, float]], grad_V: tuple[float, float], e: tuple[float, float]
+) -> None:
+    """The plane's scalar ``D`` (eqs. 35, 40) equals the any-dimension code's, run on the
+    same vectors embedded in 3-D (where cone membership is decided by NNLS)."""
+    A = np.array(gens)
+    A = A[np.linalg.norm(A, axis=1) > 1e-3]
+    g, ev = np.array(grad_V), np.array(e)
+    if A.shape[0] == 0 or np.linalg.norm(g) < 1e-3:
+        return
+    ang = np.sort(np.arctan2(A[:, 1], A[:, 0]))
+    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    if A.shape[0] > 1 and (gaps.min() < 1e-3 or np.abs(gaps - np.pi).min() < 1e-3):
+        return  # ill-conditioned: nearly parallel generators or a gap of nearly pi
+    _, r = cone.nnls(A, g)
+    if 1e-9 * np.linalg.norm(g) < r < 1e-3 * np.linalg.norm(g):
+        return  # on the cone's edge: membership is a matter of tolerance
+    plane = detect(g, np.zeros(2), A, ev)
+    embed = lambda v: np.column_stack([v, np.zeros(len(v))]) if v.ndim == 2 else np.r_[v, 0.0]  # noqa: E731
+    space = detect(embed(g), np.zeros(3), embed(A), embed(ev))
+    assert (plane.risk == RiskLevel.RESTRICTED_FREE) == (space.risk == RiskLevel.RESTRICTED_FREE)
+    assert np.isclose(plane.D, space.D, rtol=1e-9, atol=1e-12)

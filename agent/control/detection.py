@@ -82,17 +82,50 @@ def detect(
     A, boundary = hull.A, hull.boundary
     if A.shape[0] == 0:
         return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, A, boundary, hull)
-    if not hull.contains(q2):
+    inside = hull.contains(q2)
+    if A.shape[1] == 2:  # scalar arithmetic for the plane: a handful of boundary rows
+        D = _signed_distance_2d(A, boundary, q2, e, inside)
+        if not inside:
+            return Detection(RiskLevel.RESTRICTED_FREE, hull.distance(q2) if D is None else D,
+                             q1, q2, A, boundary, hull)  # fmt: skip
+    elif not inside:
         masked = [i for i in boundary if float(A[i] @ q2) >= 0.0]
-        if masked:
-            D = min(_ray_distance(A[i], q2) for i in masked)
-        else:
-            D = hull.distance(q2)
+        D = min(_ray_distance(A[i], q2) for i in masked) if masked else hull.distance(q2)
         return Detection(RiskLevel.RESTRICTED_FREE, D, q1, q2, A, boundary, hull)
-    risk = RiskLevel.STRONG_DEADLOCK if hull.covers_space else RiskLevel.WEAK_DEADLOCK
-    valid = [i for i in boundary if float(A[i] @ e) >= 0.0] or list(boundary)
-    if valid:
-        D = -min(float(np.linalg.norm(cone.ray_offset(A[i], q2))) for i in valid)
     else:
-        D = 0.0
-    return Detection(risk, D, q1, q2, A, boundary, hull)
+        valid = [i for i in boundary if float(A[i] @ e) >= 0.0] or list(boundary)
+        D = -min((float(np.linalg.norm(cone.ray_offset(A[i], q2))) for i in valid),
+                 default=0.0)  # fmt: skip
+    risk = RiskLevel.STRONG_DEADLOCK if hull.covers_space else RiskLevel.WEAK_DEADLOCK
+    return Detection(risk, 0.0 if D is None else D, q1, q2, A, boundary, hull)
+
+
+def _signed_distance_2d(A: FloatArray, boundary: NDArray[np.int64], q2: FloatArray,
+                        e: FloatArray, inside: bool) -> float | None:  # fmt: skip
+    """``D`` of :func:`detect` for ``k = 2``: outside the cone the distance to the nearest
+    boundary ray with ``v^T q2 >= 0`` (``None`` if there is none), inside minus the
+    distance to the nearest boundary line with ``v^T e >= 0`` (all if none qualifies)."""
+    qx, qy = float(q2[0]), float(q2[1])
+    rows = [A[i].tolist() for i in boundary]
+    if not inside:
+        out = [_ray_distance_2d(vx, vy, qx, qy) for vx, vy in rows if vx * qx + vy * qy >= 0.0]
+        return min(out) if out else None
+    ex, ey = float(e[0]), float(e[1])
+    valid = [(vx, vy) for vx, vy in rows if vx * ex + vy * ey >= 0.0] or rows
+    return -min((_line_distance_2d(vx, vy, qx, qy) for vx, vy in valid), default=0.0)
+
+
+def _line_distance_2d(vx: float, vy: float, qx: float, qy: float) -> float:
+    """``||P_v q - q||`` (:func:`cone.ray_offset`) in the plane: ``|v x q| / ||v||``."""
+    vv = vx * vx + vy * vy
+    if vv <= 1e-12:  # as cone.ray_offset
+        return math.hypot(qx, qy)
+    t = (vx * qx + vy * qy) / vv
+    return math.hypot(t * vx - qx, t * vy - qy)
+
+
+def _ray_distance_2d(vx: float, vy: float, qx: float, qy: float) -> float:
+    """:func:`_ray_distance` in the plane."""
+    if vx * qx + vy * qy <= 0.0:
+        return math.hypot(qx, qy)
+    return _line_distance_2d(vx, vy, qx, qy)
