@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 
@@ -15,6 +16,7 @@ from agent.errors import WireError
 from agent.wire.messages import (
     HEADER,
     MAGIC,
+    MAX_ROBOT_ID,
     MESSAGE_CLASSES,
     NO_ROBOT,
     Event,
@@ -279,3 +281,53 @@ def test_columns_are_tidy() -> None:
     assert "magic" not in columns and "version" not in columns
     assert columns["at_goal"].dtype == np.bool_
     assert columns["s0"][0] == 2.0 and math.isnan(columns["s1"][0])
+
+
+_any_float = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(
+    [0.0, -0.0, 1e308, -1e308, math.nan, math.inf, -math.inf]))
+
+
+@SETTINGS
+@given(robot_states, st.data())
+def test_decoding_accepts_exactly_what_the_constructor_accepts(
+    message: RobotState, data: st.DataObject
+) -> None:
+    """Decoders skip ``__post_init__`` after a cheaper check; it must be equivalent."""
+    values = {n: data.draw(_any_float) if data.draw(st.booleans()) else getattr(message, n)
+              for n in ("x", "y", "heading", "vx", "vy", "omega", "goal_error", "D", "theta",
+                        "radius")}  # fmt: skip
+    s = tuple(data.draw(_any_float) for _ in message.s)
+    robot_id = data.draw(st.sampled_from([message.robot_id, MAX_ROBOT_ID, MAX_ROBOT_ID + 1]))
+    raw = bytearray(message.encode())
+    fields = dict(zip([name for name, _ in RobotState.LAYOUT],
+                      RobotState.STRUCT.unpack(bytes(raw)), strict=True))  # fmt: skip
+    fields.update(values, robot_id=robot_id)
+    for i, v in enumerate(s):
+        fields[f"s{i}"] = v
+    packed = RobotState.STRUCT.pack(*fields.values())
+    try:
+        old = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+        want = RobotState(**{**old, **values, "robot_id": robot_id, "s": s})
+    except WireError:
+        with pytest.raises(WireError):
+            RobotState.decode(packed)
+        return
+    assert RobotState.decode(packed) == want
+
+
+@SETTINGS
+@given(st.sampled_from([MocapPose, VelocityCommand]), _any_float, _any_float, _any_float,
+       st.sampled_from([0, 7, MAX_ROBOT_ID, MAX_ROBOT_ID + 1]))
+def test_triples_decode_exactly_what_the_constructor_accepts(
+    cls: type[MocapPose] | type[VelocityCommand], a: float, b: float, c: float, robot_id: int
+) -> None:
+    f0, f1, f2 = cls.FLOATS
+    packed = cls.STRUCT.pack(*HEADER.unpack(cls(robot_id=0, stamp_ns=5, seq=1, **{
+        f0: 0.0, f1: 0.0}).encode()[:4]), robot_id, 1, 5, a, b, c)  # fmt: skip
+    try:
+        want = cls(robot_id=robot_id, stamp_ns=5, seq=1, **{f0: a, f1: b, f2: c})
+    except WireError:
+        with pytest.raises(WireError):
+            cls.decode(packed)
+        return
+    assert cls.decode(packed) == want

@@ -114,6 +114,9 @@ velocity changes of that time (lossy or slow links, loaded machines)."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
+_NO_NEIGHBOURS = Neighbours()
+_NO_LINKS = np.zeros((0, 2))
+_NO_LINKS.flags.writeable = False
 AGE_SAMPLES = 20_000
 """Most recent neighbour-state ages kept for the p50/p99 statistics."""
 
@@ -470,20 +473,29 @@ class AgentNode:
             late = max(ahead - self.options.period_s, 0.0)  # older than the loop alone makes it
             radii.append(st.radius + margin + uncertain_speed * late)
             headings.append(st.heading)
-        neighbours = Neighbours(
-            ids=np.array(ids, dtype=np.int64), positions=np.array(positions).reshape(-1, 2),
-            radii=np.array(radii, dtype=float), headings=np.array(headings, dtype=float),
-        )  # fmt: skip
-        sensed = sensed_obstacles(np.array([[px, py]]), np.array([self.spec.radius]),
-                                  np.array([cfg.sensing_radius]), self._obstacles)[0]
+        if ids:
+            neighbours = Neighbours(
+                ids=np.array(ids, dtype=np.int64), positions=np.array(positions),
+                radii=np.array(radii, dtype=float), headings=np.array(headings, dtype=float),
+            )  # fmt: skip
+        else:
+            neighbours = _NO_NEIGHBOURS
+        ob = self._obstacles
+        if ob.circles.shape[0] or ob.polygons:
+            sensed = sensed_obstacles(np.array([[px, py]]), np.array([self.spec.radius]),
+                                      np.array([cfg.sensing_radius]), ob)[0]  # fmt: skip
+        else:
+            sensed = ob  # only the bounds, always known
         if extra:
             sensed = replace(sensed, circles=np.vstack([sensed.circles, np.array(extra)]))
         heard = {rid: nb.state for rid, nb in known}  # graph neighbours: latest state heard
         peers = {rid: np.array([heard[rid].x, heard[rid].y])
                  for rid in self.task.peers if rid in heard}  # fmt: skip
         status = self.task.evaluate(x, peers)
-        links = np.array([[heard[rid].x, heard[rid].y]
-                          for rid in self.task.links if rid in heard]).reshape(-1, 2)
+        links = _NO_LINKS
+        if self.task.links:
+            links = np.array([[heard[rid].x, heard[rid].y]
+                              for rid in self.task.links if rid in heard]).reshape(-1, 2)
         obs = Observation(x=x, e=status.e, neighbours=neighbours, obstacles=sensed,
                           u_bar=status.u_bar, links=links)
         self._at_goal_now = status.done

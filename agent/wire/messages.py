@@ -41,6 +41,7 @@ HEADER = struct.Struct("<2sBB")
 NO_ROBOT = 0xFFFF_FFFF
 """Robot id field value meaning "no robot" (fleet-wide events and metrics)."""
 MAX_ROBOT_ID = NO_ROBOT - 1
+_RISKS: tuple[RiskLevel, ...] = tuple(RiskLevel)
 MAX_SHAPE_DIM = 3
 """Largest CLF shape dimension ``k`` a ``RobotState`` carries (``s`` has ``k`` scales)."""
 MAX_DETAIL_BYTES = 255
@@ -218,6 +219,19 @@ def _fixed_layout(cls: type[_M]) -> type[_M]:
     return cls
 
 
+def _trusted(cls: type[_M], values: dict[str, Any]) -> _M:
+    """An instance of ``cls`` from every field's value, already known to be valid.
+
+    Decoders use it after a check equivalent to ``__post_init__`` but cheaper (the
+    struct codes already bound the integers; one sum is finite only if every term is),
+    and fall back to the validating constructor, which names the problem, otherwise.
+    """
+    obj = object.__new__(cls)
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
 def _header_ok(cls: type[FixedMessage], rows: NDArray[np.void]) -> NDArray[np.bool_]:
     ok: NDArray[np.bool_] = (
         (rows["magic"] == MAGIC) & (rows["version"] == cls.VERSION) & (rows["type"] == cls.TYPE)
@@ -354,14 +368,19 @@ class RobotState(FixedMessage):
             raise _fail(cls, f"shape dimension {k} is more than {MAX_SHAPE_DIM}", topic)
         if ok > 1 or at_goal > 1:
             raise _fail(cls, "qp_success/at_goal byte is not 0 or 1", topic)
+        s = (s0, s1, s2)[:k]
+        values = dict(
+            robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, x=x, y=y, heading=heading,
+            vx=vx, vy=vy, omega=omega, goal_error=goal_error, risk=_RISKS[risk], D=D,
+            theta=theta, s=s, solve_time_us=solve_us, cycle_time_us=cycle_us,
+            n_constraints=n_rows, qp_success=bool(ok), tasks_done=tasks,
+            at_goal=bool(at_goal), radius=radius,
+        )  # fmt: skip
+        if (robot_id <= MAX_ROBOT_ID and radius >= 0.0 and goal_error >= 0.0 and D == D
+                and math.isfinite(x + y + heading + vx + vy + omega + theta + radius + sum(s))):
+            return _trusted(cls, values)  # what __post_init__ would accept
         try:
-            return cls(
-                robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, x=x, y=y, heading=heading,
-                vx=vx, vy=vy, omega=omega, goal_error=goal_error, risk=RiskLevel(risk), D=D,
-                theta=theta, s=(s0, s1, s2)[:k], solve_time_us=solve_us,
-                cycle_time_us=cycle_us, n_constraints=n_rows, qp_success=bool(ok),
-                tasks_done=tasks, at_goal=bool(at_goal), radius=radius,
-            )  # fmt: skip
+            return cls(**values)
         except WireError as exc:
             raise WireError(problem=exc.problem, topic=topic) from None
 
@@ -411,10 +430,13 @@ class _RobotTriple(FixedMessage):
         if len(data) != cls.SIZE:
             raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
         _, _, _, robot_id, seq, stamp_ns, a, b, c = cls.STRUCT.unpack(data)
-        values = dict(zip(cls.FLOATS, (a, b, c), strict=True))
+        f0, f1, f2 = cls.FLOATS
+        values = {"robot_id": robot_id, "stamp_ns": stamp_ns, "seq": seq, f0: a, f1: b, f2: c}
+        if robot_id <= MAX_ROBOT_ID and math.isfinite(a + b + c):
+            return _trusted(cls, values)  # what __post_init__ would accept
         build: Callable[..., Self] = cls  # the concrete dataclass's keyword constructor
         try:
-            return build(robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, **values)
+            return build(**values)
         except WireError as exc:
             raise WireError(problem=exc.problem, topic=topic) from None
 
