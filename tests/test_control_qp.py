@@ -84,23 +84,6 @@ def _random_qp(rng: np.random.Generator) -> tuple[np.ndarray, float, np.ndarray,
             rng.normal(size=M) + 0.5)  # fmt: skip
 
 
-def test_a_few_speed_sides_give_the_full_polygons_optimum() -> None:
-    """Only the speed-polygon sides near the expected direction go to PIQP; the answer is
-    still the optimum over the whole polygon (checked, re-centred when violated)."""
-    rng = np.random.default_rng(0)
-    lazy = ClfMcbfQp(m=2, p=5.0, v_max=1.0)
-    full = ClfMcbfQp(m=2, p=5.0, v_max=1.0, speed_rows=None)
-    for _ in range(400):  # random directions: the sides often have to be re-centred
-        problem = _random_qp(rng)
-        a, b = lazy.solve(*problem), full.solve(*problem)
-        assert a.success == b.success
-        if a.success:
-            assert np.allclose(a.u, b.u, atol=1e-4)
-            assert np.max(lazy._normals @ a.u) <= lazy._side_h * (1 + 1e-6) + 1e-8
-            assert np.array_equal(a.active, b.active)
-    assert lazy.recentres > 0
-
-
 def test_resolve_with_a_new_clf_row_equals_a_fresh_solve() -> None:
     rng = np.random.default_rng(1)
     qp = ClfMcbfQp(m=2, p=5.0, v_max=1.0)

@@ -43,24 +43,12 @@ class QpResult:
     solve_time_s: float
 
 
-SPEED_ROWS = 4
-"""Sides of the speed polygon given to PIQP each cycle: the four nearest the expected
-direction of ``u`` (see :class:`ClfMcbfQp`)."""
-
-
 class ClfMcbfQp:
     """A reusable PIQP dense solver for eq. (6) with ``m`` inputs.
 
-    The speed bound ``||u_xy|| <= v_max`` is a regular polygon of ``polygon_sides``
-    sides inscribed in the circle. Only ``speed_rows`` of them (``None``: all) go to
-    PIQP each cycle, the ones nearest the direction of the previous command: a QP over
-    fewer rows is faster, and its optimum is the optimum of the full problem whenever it
-    satisfies every side (the reduced feasible set contains the full one), which is
-    checked. If it does not, the sides are re-centred on the new solution and it is
-    solved again; after :data:`MAX_RECENTRES` the full polygon is used.
+    The speed bound ``||u_xy|| <= v_max`` is the regular polygon of ``polygon_sides``
+    sides inscribed in the circle.
     """
-
-    MAX_RECENTRES = 2
 
     def __init__(
         self,
@@ -70,26 +58,23 @@ class ClfMcbfQp:
         v_max: float | None,
         u_max: tuple[float, ...] | None = None,
         polygon_sides: int = 16,
-        speed_rows: int | None = SPEED_ROWS,
         active_tol: float = 1e-3,
         capacity: int = 8,
     ) -> None:
         self.m = m
         self.p = p
         self.active_tol = active_tol
-        self._args = (m, p, v_max, u_max, polygon_sides, active_tol)
         self._P = np.asfortranarray(np.diag(np.r_[np.ones(m), p]))
-        self._sides = polygon_sides if v_max is not None else 0
-        self._step = 2.0 * math.pi / polygon_sides
-        self._side_h = v_max * math.cos(math.pi / polygon_sides) if v_max is not None else 0.0
-        ang = self._step * np.arange(self._sides)
-        self._normals = np.column_stack([np.cos(ang), np.sin(ang)])
-        self._k = self._sides if speed_rows is None else min(speed_rows, self._sides)
-        self._first_side: int | None = None  # index of the first side in the PIQP rows
-        self._last_u = np.zeros(2)
-        self._full: ClfMcbfQp | None = None
-        self.recentres = 0
-        """Cycles that needed a second solve for the speed polygon (statistics)."""
+        if v_max is not None:
+            ang = 2.0 * math.pi * np.arange(polygon_sides) / polygon_sides
+            speed = np.zeros((polygon_sides, m + 1))
+            speed[:, 0] = np.cos(ang)
+            speed[:, 1] = np.sin(ang)
+            self._speed_G = speed
+            self._speed_h = np.full(polygon_sides, v_max * math.cos(math.pi / polygon_sides))
+        else:
+            self._speed_G = np.zeros((0, m + 1))
+            self._speed_h = np.zeros(0)
         lo = np.full(m + 1, -_BIG)
         hi = np.full(m + 1, _BIG)
         if u_max is not None:
@@ -101,11 +86,9 @@ class ClfMcbfQp:
         self._x_u = hi
         self._capacity = 0
         self._solver: piqp.DenseSolver | None = None
-        self._fixed = 1 + self._k
+        self._fixed = 1 + self._speed_G.shape[0]
         self._rows_used = 0
         self._c_set = False
-        self._c_now: FloatArray | None = None
-        """The linear cost ``c = (-u_bar, 0)`` of the last solve (``None``: zero)."""
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -117,41 +100,15 @@ class ClfMcbfQp:
         self._c_set = False
         self._G = np.zeros((self._fixed + cap, self.m + 1), order="F")
         self._h = np.ones(self._fixed + cap)
-        self._first_side = None
-        self._set_sides(math.atan2(*self._last_u[::-1]))
+        self._G[1 : self._fixed] = self._speed_G
+        self._h[1 : self._fixed] = self._speed_h
         solver = piqp.DenseSolver()
         solver.settings.verbose = False
         solver.settings.compute_timings = False
         solver.settings.max_iter = 100
-        # Three well-scaled variables: Ruiz scaling buys nothing and costs ~15% of a solve
-        # (the solutions agree to 1e-9 m without it).
-        solver.settings.preconditioner_iter = 0
         solver.setup(self._P, np.zeros(self.m + 1), None, None, self._G, None, self._h,
                      self._x_l, self._x_u)
         self._solver = solver
-
-    def _set_sides(self, angle: float) -> None:
-        """Put the ``speed_rows`` sides nearest direction ``angle`` into the rows."""
-        if self._k == 0:
-            return
-        if self._k == self._sides:
-            first = 0
-        else:  # sides j-1 .. j+2 around the angle, which lies between sides j and j+1
-            first = (math.floor(angle / self._step) - (self._k - 1) // 2) % self._sides
-        if first == self._first_side:
-            return
-        self._first_side = first
-        idx = (first + np.arange(self._k)) % self._sides
-        self._G[1 : self._fixed, :2] = self._normals[idx]
-        self._h[1 : self._fixed] = self._side_h
-
-    def _speed_ok(self, u: FloatArray) -> bool:
-        """Whether ``u`` satisfies every side of the speed polygon."""
-        ux, uy = float(u[0]), float(u[1])
-        limit = self._side_h * (1.0 + 1e-7) + 1e-9
-        if self._k == self._sides or ux * ux + uy * uy <= limit * limit:
-            return True  # inside the inscribed circle, or every side was in the QP
-        return bool(np.max(self._normals @ u[:2]) <= limit)
 
     def solve(
         self,
@@ -193,10 +150,9 @@ class ClfMcbfQp:
                 if u_bar is not None:
                     c[: self.m] = -u_bar
                 self._c_set = u_bar is not None
-            self._c_now = c if u_bar is not None else None
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
-        return self._run(c, M, t0, u_bar)
+        return self._run(c, M, t0)
 
     def resolve_clf(self, LgV: FloatArray, LfV_plus_gamma: float) -> QpResult:
         """Solve again with a new CLF row (6b) and this cycle's CBF rows and ``u_bar``
@@ -207,44 +163,26 @@ class ClfMcbfQp:
             return self._failed("non-finite constraint data", M, t0)
         self._G[0, : self.m] = LgV
         self._h[0] = -LfV_plus_gamma
-        c = self._c_now
-        u_bar = None if c is None else -c[: self.m]
-        return self._run(None, M, t0, u_bar)
+        return self._run(None, M, t0)
 
-    def _run(self, c: FloatArray | None, M: int, t0: float, u_bar: FloatArray | None) -> QpResult:
-        """Solve what the rows hold (``c``: also a new linear cost), re-centring the speed
-        sides while the solution violates one; then the full polygon."""
+    def _run(self, c: FloatArray | None, M: int, t0: float) -> QpResult:
+        """Solve what the rows hold (``c``: also a new linear cost)."""
         assert self._solver is not None
         G, h, f = self._G, self._h, self._fixed
         try:
-            for attempt in range(self.MAX_RECENTRES + 1):
-                if attempt == 0 and c is not None:
-                    self._solver.update(c=c, G=G, h_u=h)
-                else:
-                    self._solver.update(G=G, h_u=h)
-                status = self._solver.solve()
-                if status != piqp.PIQP_SOLVED:
-                    break
-                z = np.asarray(self._solver.result.x)
-                if self._k == 0 or self._speed_ok(z):
-                    break
-                if attempt == self.MAX_RECENTRES:
-                    return self._solve_full(G[0, : self.m].copy(), -float(h[0]),
-                                            -G[f : f + M, : self.m], h[f : f + M].copy(),
-                                            u_bar, t0)  # fmt: skip
-                self.recentres += attempt == 0
-                self._set_sides(math.atan2(float(z[1]), float(z[0])))
+            if c is not None:
+                self._solver.update(c=c, G=G, h_u=h)
+            else:
+                self._solver.update(G=G, h_u=h)
+            status = self._solver.solve()
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
         elapsed = time.perf_counter() - t0
         if status != piqp.PIQP_SOLVED:
             return self._failed(str(status).split(".")[-1].lower(), M, t0, elapsed)
-        self._last_u[:] = z[:2]
-        self._set_sides(math.atan2(float(z[1]), float(z[0])))  # next cycle's guess
-        return self._result(z, np.asarray(self._solver.result.z_u), G, h, f, M, elapsed)
-
-    def _result(self, z: FloatArray, y: FloatArray, G: FloatArray, h: FloatArray, f: int,
-                M: int, elapsed: float) -> QpResult:  # fmt: skip
+        res = self._solver.result
+        z = np.asarray(res.x)
+        y = np.asarray(res.z_u)
         hr = h[f : f + M]
         lam = y[f : f + M].copy()
         slack = hr - G[f : f + M] @ z
@@ -252,21 +190,6 @@ class ClfMcbfQp:
         return QpResult(u=z[: self.m].copy(), delta=float(z[self.m]), success=True,
                         status="solved", lambda_clf=float(y[0]), lambda_cbf=lam, active=active,
                         solve_time_s=elapsed)  # fmt: skip
-
-    def _solve_full(self, LgV: FloatArray, LfV_plus_gamma: float, Lgh: FloatArray,
-                    rhs: FloatArray, u_bar: FloatArray | None, t0: float) -> QpResult:  # fmt: skip
-        """The same QP with every side of the speed polygon (rarely needed)."""
-        if self._full is None:
-            m, p, v_max, u_max, sides, tol = self._args
-            self._full = ClfMcbfQp(m, p, v_max=v_max, u_max=u_max, polygon_sides=sides,
-                                   speed_rows=None, active_tol=tol)  # fmt: skip
-        res = self._full.solve(LgV, LfV_plus_gamma, Lgh, rhs, u_bar)
-        if res.success:
-            self._last_u[:] = res.u[:2]
-            self._set_sides(math.atan2(float(res.u[1]), float(res.u[0])))
-        return QpResult(u=res.u, delta=res.delta, success=res.success, status=res.status,
-                        lambda_clf=res.lambda_clf, lambda_cbf=res.lambda_cbf, active=res.active,
-                        solve_time_s=time.perf_counter() - t0)  # fmt: skip
 
     def _failed(self, why: str, M: int, t0: float, elapsed: float | None = None) -> QpResult:
         return QpResult(
