@@ -88,6 +88,8 @@ class Controller:
         fp = config.body.footprint
         self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
+        self._kinds_cache: dict[tuple[int, int], NDArray[np.int8]] = {}
+        """Row kinds of ``K`` robots then ``C`` circles, per ``(K, C)`` (read-only)."""
         self._empty_cone = cone.Cone(np.zeros((0, k)))
         self._eye2 = np.eye(2)
         self._eye2.flags.writeable = False
@@ -118,11 +120,17 @@ class Controller:
         if body.footprint is None:
             C = ob.circles.shape[0]
             if nb.count and C:  # one fused pass over robots and circles
+                K = nb.count
+                kinds = self._kinds_cache.get((K, C))
+                if kinds is None:
+                    kinds = self._kinds_cache[K, C] = np.repeat(self._disc_kinds, (K, C))
+                    kinds.flags.writeable = False
+                d = np.empty(K + C)
+                d[:K] = nb.radii
+                d[K:] = ob.circles[:, 2]
+                d += body.radius
                 parts.append(barriers.discs(
-                    x, np.concatenate([nb.positions, ob.circles[:, :2]]),
-                    np.concatenate([nb.radii, ob.circles[:, 2]]) + body.radius,
-                    np.repeat(self._disc_kinds, (nb.count, C)),
-                ))
+                    x, np.concatenate([nb.positions, ob.circles[:, :2]]), d, kinds))
             elif nb.count:
                 parts.append(barriers.robot_discs(x, nb.positions, nb.radii + body.radius))
             elif C:
@@ -224,7 +232,7 @@ class Controller:
         if x.shape != (self.n,) or e.shape != (k,):
             return self._stop(f"observation has x {x.shape}, e {e.shape}; want ({self.n},), "
                               f"({k},)", t0)
-        if not math.isfinite(float(x.sum()) + float(e.sum())):
+        if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
             return self._stop("non-finite state or task error", t0)
         g = self._g(x)
         rows = self.rows(obs)

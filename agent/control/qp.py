@@ -25,6 +25,10 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 _BIG = 1e30
+_NO_ROWS = np.zeros(0)
+_NO_ROWS.flags.writeable = False
+_NO_ACTIVE = np.zeros(0, dtype=bool)
+_NO_ACTIVE.flags.writeable = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,10 +187,14 @@ class ClfMcbfQp:
         res = self._solver.result
         z = np.asarray(res.x)
         y = np.asarray(res.z_u)
-        hr = h[f : f + M]
-        lam = y[f : f + M].copy()
-        slack = hr - G[f : f + M] @ z
-        active = (slack <= self.active_tol * np.maximum(1.0, np.abs(hr))) | (lam > self.active_tol)
+        if M:
+            hr = h[f : f + M]
+            lam = y[f : f + M].copy()
+            slack = hr - G[f : f + M] @ z
+            tol = self.active_tol
+            active = (slack <= tol * np.maximum(1.0, np.abs(hr))) | (lam > tol)
+        else:
+            lam, active = _NO_ROWS, _NO_ACTIVE
         return QpResult(u=z[: self.m].copy(), delta=float(z[self.m]), success=True,
                         status="solved", lambda_clf=float(y[0]), lambda_cbf=lam, active=active,
                         solve_time_s=elapsed)  # fmt: skip
