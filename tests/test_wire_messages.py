@@ -16,7 +16,6 @@ from agent.errors import WireError
 from agent.wire.messages import (
     HEADER,
     MAGIC,
-    MAX_ROBOT_ID,
     MESSAGE_CLASSES,
     NO_ROBOT,
     Event,
@@ -285,49 +284,44 @@ def test_columns_are_tidy() -> None:
 
 _any_float = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(
     [0.0, -0.0, 1e308, -1e308, math.nan, math.inf, -math.inf]))
+_odd = st.one_of(_any_float, st.integers(-3, 2**64), st.booleans(), st.none(), st.text(max_size=2),
+                 st.builds(np.float64, _any_float), st.builds(np.int64, st.integers(-5, 5)))
+
+
+def _unchecked(cls: type, values: dict[str, object]) -> object:
+    """An instance with these field values, ``__post_init__`` not run."""
+    obj = object.__new__(cls)
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
+def _sound(obj: object) -> None:
+    """The quick check may only accept what every field's check accepts."""
+    if obj._plainly_valid():  # type: ignore[attr-defined]
+        obj._check_each()  # type: ignore[attr-defined]
 
 
 @SETTINGS
 @given(robot_states, st.data())
-def test_decoding_accepts_exactly_what_the_constructor_accepts(
+def test_the_quick_robot_state_check_accepts_only_valid_states(
     message: RobotState, data: st.DataObject
 ) -> None:
-    """Decoders skip ``__post_init__`` after a cheaper check; it must be equivalent."""
-    values = {n: data.draw(_any_float) if data.draw(st.booleans()) else getattr(message, n)
-              for n in ("x", "y", "heading", "vx", "vy", "omega", "goal_error", "D", "theta",
-                        "radius")}  # fmt: skip
-    s = tuple(data.draw(_any_float) for _ in message.s)
-    robot_id = data.draw(st.sampled_from([message.robot_id, MAX_ROBOT_ID, MAX_ROBOT_ID + 1]))
-    raw = bytearray(message.encode())
-    fields = dict(zip([name for name, _ in RobotState.LAYOUT],
-                      RobotState.STRUCT.unpack(bytes(raw)), strict=True))  # fmt: skip
-    fields.update(values, robot_id=robot_id)
-    for i, v in enumerate(s):
-        fields[f"s{i}"] = v
-    packed = RobotState.STRUCT.pack(*fields.values())
-    try:
-        old = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
-        want = RobotState(**{**old, **values, "robot_id": robot_id, "s": s})
-    except WireError:
-        with pytest.raises(WireError):
-            RobotState.decode(packed)
-        return
-    assert RobotState.decode(packed) == want
+    """Constructors skip the field-by-field checks when a cheaper one passes; it must never
+    pass where they would fail (odd types, NaN, inf, out-of-range integers)."""
+    values = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+    for name in data.draw(st.lists(st.sampled_from(sorted(values)), max_size=4)):
+        values[name] = data.draw(_odd)
+    if data.draw(st.booleans()):
+        values["s"] = tuple(data.draw(st.lists(_odd, max_size=4)))
+    _sound(_unchecked(RobotState, values))
 
 
 @SETTINGS
-@given(st.sampled_from([MocapPose, VelocityCommand]), _any_float, _any_float, _any_float,
-       st.sampled_from([0, 7, MAX_ROBOT_ID, MAX_ROBOT_ID + 1]))
-def test_triples_decode_exactly_what_the_constructor_accepts(
-    cls: type[MocapPose] | type[VelocityCommand], a: float, b: float, c: float, robot_id: int
+@given(st.sampled_from([MocapPose, VelocityCommand]), st.lists(_odd, min_size=6, max_size=6))
+def test_the_quick_triple_check_accepts_only_valid_messages(
+    cls: type[MocapPose] | type[VelocityCommand], odd: list[object]
 ) -> None:
-    f0, f1, f2 = cls.FLOATS
-    packed = cls.STRUCT.pack(*HEADER.unpack(cls(robot_id=0, stamp_ns=5, seq=1, **{
-        f0: 0.0, f1: 0.0}).encode()[:4]), robot_id, 1, 5, a, b, c)  # fmt: skip
-    try:
-        want = cls(robot_id=robot_id, stamp_ns=5, seq=1, **{f0: a, f1: b, f2: c})
-    except WireError:
-        with pytest.raises(WireError):
-            cls.decode(packed)
-        return
-    assert cls.decode(packed) == want
+    names = ["robot_id", "stamp_ns", "seq", *cls.FLOATS]
+    _sound(_unchecked(cls, dict(zip(names, odd, strict=True))))
+    _sound(_unchecked(cls, dict(zip(names, [1, 5, 2, *odd[3:]], strict=True))))

@@ -35,9 +35,11 @@ def _kinds(kind: BarrierKind, count: int) -> NDArray[np.int8]:
 
 
 def _radial(
-    x: FloatArray, centres: FloatArray, d2: FloatArray | float, sign: float, kind: BarrierKind
+    x: FloatArray, centres: FloatArray, d2: FloatArray | float, sign: float,
+    kind: BarrierKind | NDArray[np.int8],
 ) -> BarrierRows:
-    """``h = sign * 0.5 (|p - c|^2 - d2)``, ``grad = sign (p - c)`` for centres [K, 2]."""
+    """``h = sign * 0.5 (|p - c|^2 - d2)``, ``grad = sign (p - c)`` for centres [K, 2];
+    ``kind`` one for every row, or one per row."""
     n = x.shape[0]
     diff = x[:2] - centres
     r2 = np.einsum("ij,ij->i", diff, diff)
@@ -48,9 +50,10 @@ def _radial(
         grad[:, :2] = diff
     if not r2.all():
         grad[r2 == 0.0, 0] = 1.0
+    kinds = kind if isinstance(kind, np.ndarray) else _kinds(kind, centres.shape[0])
     if sign < 0.0:
-        return BarrierRows(h=0.5 * (d2 - r2), grad_h=-grad, kind=_kinds(kind, centres.shape[0]))
-    return BarrierRows(h=0.5 * (r2 - d2), grad_h=grad, kind=_kinds(kind, centres.shape[0]))
+        return BarrierRows(h=0.5 * (d2 - r2), grad_h=-grad, kind=kinds)
+    return BarrierRows(h=0.5 * (r2 - d2), grad_h=grad, kind=kinds)
 
 
 def discs(x: FloatArray, centres: FloatArray, d: FloatArray, kind: NDArray[np.int8]) -> BarrierRows:
@@ -59,8 +62,7 @@ def discs(x: FloatArray, centres: FloatArray, d: FloatArray, kind: NDArray[np.in
     The fused form of :func:`robot_discs` and :func:`circle_obstacles` for the control
     loop: ``centres`` [K, 2], ``d`` [K] safety distances [m], ``kind`` [K] per row.
     """
-    rows = _radial(x, centres, d * d, 1.0, BarrierKind.ROBOT)
-    return BarrierRows(h=rows.h, grad_h=rows.grad_h, kind=kind)
+    return _radial(x, centres, d * d, 1.0, kind)
 
 
 def robot_discs(

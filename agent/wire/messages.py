@@ -219,19 +219,6 @@ def _fixed_layout(cls: type[_M]) -> type[_M]:
     return cls
 
 
-def _trusted(cls: type[_M], values: dict[str, Any]) -> _M:
-    """An instance of ``cls`` from every field's value, already known to be valid.
-
-    Decoders use it after a check equivalent to ``__post_init__`` but cheaper (the
-    struct codes already bound the integers; one sum is finite only if every term is),
-    and fall back to the validating constructor, which names the problem, otherwise.
-    """
-    obj = object.__new__(cls)
-    for name, value in values.items():
-        object.__setattr__(obj, name, value)
-    return obj
-
-
 def _header_ok(cls: type[FixedMessage], rows: NDArray[np.void]) -> NDArray[np.bool_]:
     ok: NDArray[np.bool_] = (
         (rows["magic"] == MAGIC) & (rows["version"] == cls.VERSION) & (rows["type"] == cls.TYPE)
@@ -319,6 +306,11 @@ class RobotState(FixedMessage):
     radius: float
 
     def __post_init__(self) -> None:
+        if not self._plainly_valid():
+            self._check_each()
+
+    def _check_each(self) -> None:
+        """Every field's check; raises :class:`WireError` naming the first that fails."""
         cls = type(self)
         _check_uint(cls, "robot_id", self.robot_id, MAX_ROBOT_ID)
         _check_stamp(cls, self.stamp_ns)
@@ -340,6 +332,26 @@ class RobotState(FixedMessage):
             raise _fail(cls, f"radius={self.radius!r} is negative")
         if self.goal_error < 0:
             raise _fail(cls, f"goal_error={self.goal_error!r} is negative")
+
+    def _plainly_valid(self) -> bool:
+        """The common case of :meth:`_check_each`, cheaply: plain ints in range, plain
+        floats whose sum is finite (only if each is). ``False`` means "check each field"
+        (which accepts numpy numbers too, and names the problem), not "invalid"."""
+        ints = (self.seq, self.solve_time_us, self.cycle_time_us, self.tasks_done)
+        s = self.s
+        if not (type(s) is tuple and len(s) <= MAX_SHAPE_DIM):
+            return False
+        floats = (self.x, self.y, self.heading, self.vx, self.vy, self.omega, self.theta,
+                  self.radius, *s)  # fmt: skip
+        return (type(self.robot_id) is int and 0 <= self.robot_id <= MAX_ROBOT_ID
+                and type(self.stamp_ns) is int and _I64_MIN <= self.stamp_ns <= _I64_MAX
+                and all(type(v) is int and 0 <= v <= _U32 for v in ints)
+                and type(self.n_constraints) is int and 0 <= self.n_constraints <= _U16
+                and type(self.risk) is RiskLevel
+                and all(type(v) is float for v in floats) and math.isfinite(sum(floats))
+                and self.radius >= 0.0
+                and type(self.goal_error) is float and self.goal_error >= 0.0
+                and type(self.D) is float and not math.isnan(self.D))
 
     def encode(self) -> bytes:
         s = self.s
@@ -376,9 +388,6 @@ class RobotState(FixedMessage):
             n_constraints=n_rows, qp_success=bool(ok), tasks_done=tasks,
             at_goal=bool(at_goal), radius=radius,
         )  # fmt: skip
-        if (robot_id <= MAX_ROBOT_ID and radius >= 0.0 and goal_error >= 0.0 and D == D
-                and math.isfinite(x + y + heading + vx + vy + omega + theta + radius + sum(s))):
-            return _trusted(cls, values)  # what __post_init__ would accept
         try:
             return cls(**values)
         except WireError as exc:
@@ -412,6 +421,21 @@ class _RobotTriple(FixedMessage):
         return (*_HEADER_LAYOUT, *ids, *((name, "d") for name in floats))
 
     def __post_init__(self) -> None:
+        if not self._plainly_valid():
+            self._check_each()
+
+    def _plainly_valid(self) -> bool:
+        """The common case of :meth:`_check_each`, cheaply (see RobotState)."""
+        robot_id, stamp_ns, seq = (getattr(self, n) for n in ("robot_id", "stamp_ns", "seq"))
+        a, b, c = (getattr(self, name) for name in self.FLOATS)
+        return (type(robot_id) is int and 0 <= robot_id <= MAX_ROBOT_ID
+                and type(stamp_ns) is int and _I64_MIN <= stamp_ns <= _I64_MAX
+                and type(seq) is int and 0 <= seq <= _U32
+                and type(a) is float and type(b) is float and type(c) is float
+                and math.isfinite(a + b + c))
+
+    def _check_each(self) -> None:
+        """Every field's check; raises :class:`WireError` naming the first that fails."""
         cls = type(self)
         robot_id, stamp_ns, seq = (getattr(self, n) for n in ("robot_id", "stamp_ns", "seq"))
         _check_uint(cls, "robot_id", robot_id, MAX_ROBOT_ID)
@@ -432,8 +456,6 @@ class _RobotTriple(FixedMessage):
         _, _, _, robot_id, seq, stamp_ns, a, b, c = cls.STRUCT.unpack(data)
         f0, f1, f2 = cls.FLOATS
         values = {"robot_id": robot_id, "stamp_ns": stamp_ns, "seq": seq, f0: a, f1: b, f2: c}
-        if robot_id <= MAX_ROBOT_ID and math.isfinite(a + b + c):
-            return _trusted(cls, values)  # what __post_init__ would accept
         build: Callable[..., Self] = cls  # the concrete dataclass's keyword constructor
         try:
             return build(**values)
