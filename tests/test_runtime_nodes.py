@@ -408,3 +408,41 @@ def test_backend_reports_a_robot_entering_an_obstacle() -> None:
                                    v=np.zeros(2))  # fmt: skip
     ((i, j, gap),) = physics.new_collisions()
     assert (i, j) == (5, -1 - k) and gap == pytest.approx(-0.2)
+
+
+def test_polygonal_agents_guard_one_barrier_per_pair() -> None:
+    """Workshop robots (rectangles) see each other by footprint, heading carried forward
+    like position: both sides of a pair then keep the same signed distance >= margin.
+    (Seen as the other's bounding disc, each robot guarded a different barrier, and in
+    the distributed workshop two robots overlapped by up to 6 cm, each keeping its own.)"""
+    from agent.control import geometry
+    from agent.control.types import BarrierKind
+
+    bus, clock = MemoryBus(), FakeClock()
+    scenario = load_scenario("workshop")
+    poses = {0: (1.0, 1.0, 0.3), 1: (1.28, 1.12, -0.5)}
+    nodes = {i: AgentNode(scenario, AgentOptions(robot_id=i, margin_m=0.01), MemoryTransport(bus),
+                          clock=clock) for i in poses}  # fmt: skip
+    net = MemoryTransport(bus)
+    for i, node in nodes.items():
+        node.start()
+        x, y, th = poses[i]
+        net.publish(keys.mocap_key(FLEET, i), MocapPose(robot_id=i, stamp_ns=clock(), seq=1, x=x,
+                                                         y=y, heading=th).encode())  # fmt: skip
+    for node in nodes.values():
+        node.cycle()  # subscribes, publishes its state
+    for node in nodes.values():
+        node.cycle()  # hears the other
+    h = {}
+    for i, node in nodes.items():
+        obs = node.last_observation
+        assert obs is not None and obs.neighbours.footprints is not None
+        rows = node.controller.rows(obs)
+        h[i] = float(rows.h[rows.kind == BarrierKind.ROBOT][0])
+    fp = scenario.robot(0).body.footprint
+    assert fp is not None
+    true = geometry.polygon_signed_distance(geometry.place(fp, np.array(poses[0])),
+                                            geometry.place(fp, np.array(poses[1])))  # fmt: skip
+    assert true > 0.02
+    assert h[0] == pytest.approx(true - 0.01, abs=1e-9)  # the clock stood still: no drift
+    assert h[1] == pytest.approx(true - 0.01, abs=1e-9)

@@ -148,8 +148,11 @@ class Controller:
                     else:
                         pose = np.array([*nb.positions[j], nb.headings[j]])
                         others.append(geometry.place(fp, pose))
-                parts.append(self._rotation_robust(
-                    barriers.polygon_robot(x, body.footprint, others, BarrierKind.ROBOT)))
+                robots = barriers.polygon_robot(x, body.footprint, others, BarrierKind.ROBOT)
+                if nb.margins is not None and nb.footprints is not None:
+                    m = np.where([fp is not None for fp in nb.footprints], nb.margins, 0.0)
+                    robots = BarrierRows(h=robots.h - m, grad_h=robots.grad_h, kind=robots.kind)
+                parts.append(self._rotation_robust(robots))
             obstacles = [circle_polygon(float(c[0]), float(c[1]), float(c[2]))
                          for c in ob.circles] + list(ob.polygons)
             if obstacles:

@@ -114,7 +114,10 @@ class Neighbours:
 
     ``ids`` [K]; ``positions`` [K, 2] [m]; ``radii`` [K] disc radius [m] (for polygonal
     robots the radius of their bounding disc); ``headings`` [K] [rad];
-    ``footprints``: body-frame polygons of the neighbours, or ``None`` for discs.
+    ``footprints``: body-frame polygons of the neighbours, or ``None`` for discs;
+    ``margins`` [K] extra clearance [m] a polygonal robot keeps from each neighbour with a
+    footprint (its barrier is the signed distance minus the margin); for a neighbour
+    drawn as a disc the margin belongs in its radius.
     """
 
     ids: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -122,6 +125,7 @@ class Neighbours:
     radii: FloatArray = field(default_factory=lambda: np.zeros(0))
     headings: FloatArray = field(default_factory=lambda: np.zeros(0))
     footprints: tuple[Polygon | None, ...] | None = None
+    margins: FloatArray | None = None
 
     @property
     def count(self) -> int:

@@ -249,6 +249,13 @@ class AgentNode:
         self._dead: dict[int, Handle] = {}
         self._dead_poses: dict[int, MocapPose] = {}
         self._radii = {r.id: r.radius for r in scenario.robots}
+        self._footprints = {r.id: r.body.footprint for r in scenario.robots}
+        self._polygonal = self.spec.footprint is not None
+        """A polygonal robot sees polygonal neighbours by their footprints, as the batch
+        runner does: both sides of a pair then guard the same signed distance (eq. 6c
+        per robot, each taking the other as static, adds up to a barrier of the pair);
+        a footprint against the other's bounding disc would give each robot a different
+        barrier, and two robots each keeping its own could still overlap."""
         """Neighbours taken to have left the radio range, kept in case they turn out dead."""
         self._lock = threading.Lock()
         self._pending: deque[Event] = deque()
@@ -431,7 +438,7 @@ class AgentNode:
         drift_ns = int(STALE_DRIFT_S * 1e9)
         margin = self.options.margin_m
         uncertain_speed = UNCERTAIN_SPEED_SHARE * self.config.v_max
-        ids, positions, radii, headings = [], [], [], []
+        ids, positions, radii, headings, margins = [], [], [], [], []
         extra: list[tuple[float, float, float]] = []
         events: list[Event] = []
         with self._lock:
@@ -472,11 +479,16 @@ class AgentNode:
             positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
             late = max(ahead - self.options.period_s, 0.0)  # older than the loop alone makes it
             radii.append(st.radius + margin + uncertain_speed * late)
-            headings.append(st.heading)
+            margins.append(margin + uncertain_speed * late)
+            headings.append(st.heading + st.omega * ahead)
         if ids:
+            footprints = None
+            if self._polygonal:
+                footprints = tuple(self._footprints.get(rid) for rid in ids)
             neighbours = Neighbours(
                 ids=np.array(ids, dtype=np.int64), positions=np.array(positions),
                 radii=np.array(radii, dtype=float), headings=np.array(headings, dtype=float),
+                footprints=footprints, margins=np.array(margins) if footprints else None,
             )  # fmt: skip
         else:
             neighbours = _NO_NEIGHBOURS
