@@ -96,10 +96,16 @@ class Controller:
         self._P_cache: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self.reset()
 
+    def _set_shape(self, Q: FloatArray, s: FloatArray) -> None:
+        """The CLF shape ``(Q, S)`` (eq. 29), frozen: outputs share it instead of copying,
+        and ``P`` is computed once per shape."""
+        Q.flags.writeable = False
+        s.flags.writeable = False
+        self.Q, self.s = Q, s
+
     def reset(self) -> None:
         """Back to the user's CLF shape."""
-        self.Q = self.Q_r.copy()
-        self.s = self.s_r.copy()
+        self._set_shape(self.Q_r.copy(), self.s_r.copy())
         self._user_shape = True
 
     # -- model -------------------------------------------------------------------------
@@ -249,7 +255,7 @@ class Controller:
             if det.risk == RiskLevel.WEAK_DEADLOCK:
                 new = escape(det, e, self._prm)
                 if new is not None:
-                    self.Q, self.s = canonical(new[0], new[1], self.Q_r, self.s_r)
+                    self._set_shape(*canonical(new[0], new[1], self.Q_r, self.s_r))
                     self._user_shape = False
                     _, gamma_V, LgV = self._clf(e, g)
                     res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
@@ -259,7 +265,7 @@ class Controller:
         active = res.active.nonzero()[0]
         return ControlOutput(
             u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
-            D=det.D, Q=self.Q.copy(), s=self.s.copy(), active=active,
+            D=det.D, Q=self.Q, s=self.s, active=active,
             n_constraints=rows.count, solve_time_s=solve_time,
             cycle_time_s=time.perf_counter() - t0,
         )
@@ -270,6 +276,8 @@ class Controller:
         if rows.count == 0 or gamma_V <= 0.0 or float(e @ e) <= (
             self.config.detect_min_error ** 2
         ):
+            return self._free(Pe)
+        if not res.active.any():  # no active constraint, so none in H_rho (eq. 24)
             return self._free(Pe)
         idx = lookahead_set(rows.h, self._rho[rows.kind], res.active)
         if idx.shape[0] == 0:
@@ -307,8 +315,8 @@ class Controller:
         if not np.any(z):
             return
         nw = omega.shape[0]
-        self.Q = cayley_step(self.Q, hat(z[:nw], self._basis, self.k), dt)
-        self.s = np.clip(self.s + dt * z[nw:], cfg.s_min, cfg.s_max)
+        self._set_shape(cayley_step(self.Q, hat(z[:nw], self._basis, self.k), dt),
+                        np.clip(self.s + dt * z[nw:], cfg.s_min, cfg.s_max))
         self._user_shape = False
         if free:
             self._snap_if_rebounded()
@@ -333,10 +341,10 @@ class Controller:
             om, d1, d2 = om * f, d1 * f, d2 * f
         th += om * dt
         c, sn = math.cos(th), math.sin(th)
-        self.Q = np.array([[c, -sn], [sn, c]])
+        self._set_shape(np.array([[c, -sn], [sn, c]]),
+                        np.array([min(max(s1 + d1 * dt, cfg.s_min), cfg.s_max),
+                                  min(max(s2 + d2 * dt, cfg.s_min), cfg.s_max)]))
         self._user_shape = False
-        self.s = np.array([min(max(s1 + d1 * dt, cfg.s_min), cfg.s_max),
-                           min(max(s2 + d2 * dt, cfg.s_min), cfg.s_max)])
         self._snap_if_rebounded()
 
     def _snap_if_rebounded(self) -> None:
