@@ -65,6 +65,13 @@ def test_nnls_is_optimal(gens: list[list[float]], target: list[float]) -> None:
     assert np.isclose(r, np.linalg.norm(A.T @ lam - b))
 
 
+def _ill_conditioned(A: np.ndarray) -> bool:
+    """Nearly parallel generators, or a gap between neighbours of nearly pi."""
+    ang = np.sort(np.arctan2(A[:, 1], A[:, 0]))
+    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    return A.shape[0] > 1 and bool(gaps.min() < 1e-3 or np.abs(gaps - np.pi).min() < 1e-3)
+
+
 @settings(max_examples=400, deadline=None)
 @given(st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=1, max_size=7),
        st.tuples(st.floats(-5, 5), st.floats(-5, 5)))
@@ -76,10 +83,8 @@ def test_closed_form_2d_cone_agrees_with_nnls(
     b = np.array(target)
     if A.shape[0] == 0 or np.linalg.norm(b) < 1e-3:
         return
-    ang = np.sort(np.arctan2(A[:, 1], A[:, 0]))
-    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
-    if A.shape[0] > 1 and (gaps.min() < 1e-3 or np.abs(gaps - np.pi).min() < 1e-3):
-        return  # ill-conditioned: nearly parallel generators or a gap of nearly pi
+    if _ill_conditioned(A):
+        return
     hull = cone.Cone(A)
     _, r = cone.nnls(A, b)
     nb = np.linalg.norm(b)
@@ -115,10 +120,8 @@ def test_planar_detection_matches_the_general_one(
     g, ev = np.array(grad_V), np.array(e)
     if A.shape[0] == 0 or np.linalg.norm(g) < 1e-3:
         return
-    ang = np.sort(np.arctan2(A[:, 1], A[:, 0]))
-    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
-    if A.shape[0] > 1 and (gaps.min() < 1e-3 or np.abs(gaps - np.pi).min() < 1e-3):
-        return  # ill-conditioned: nearly parallel generators or a gap of nearly pi
+    if _ill_conditioned(A):
+        return
     _, r = cone.nnls(A, g)
     if 1e-9 * np.linalg.norm(g) < r < 1e-3 * np.linalg.norm(g):
         return  # on the cone's edge: membership is a matter of tolerance

@@ -83,28 +83,32 @@ def detect(
     if A.shape[0] == 0:
         return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, A, boundary, hull)
     inside = hull.contains(q2)
-    if A.shape[1] == 2:  # scalar arithmetic for the plane: a handful of boundary rows
-        D = _signed_distance_2d(A, boundary, q2, e, inside)
-        if not inside:
-            return Detection(RiskLevel.RESTRICTED_FREE, hull.distance(q2) if D is None else D,
-                             q1, q2, A, boundary, hull)  # fmt: skip
-    elif not inside:
-        masked = [i for i in boundary if float(A[i] @ q2) >= 0.0]
-        D = min(_ray_distance(A[i], q2) for i in masked) if masked else hull.distance(q2)
+    signed = _signed_distance_2d if A.shape[1] == 2 else _signed_distance
+    D = signed(A, boundary, q2, e, inside)
+    if not inside:
+        D = hull.distance(q2) if D is None else D
         return Detection(RiskLevel.RESTRICTED_FREE, D, q1, q2, A, boundary, hull)
-    else:
-        valid = [i for i in boundary if float(A[i] @ e) >= 0.0] or list(boundary)
-        D = -min((float(np.linalg.norm(cone.ray_offset(A[i], q2))) for i in valid),
-                 default=0.0)  # fmt: skip
     risk = RiskLevel.STRONG_DEADLOCK if hull.covers_space else RiskLevel.WEAK_DEADLOCK
     return Detection(risk, 0.0 if D is None else D, q1, q2, A, boundary, hull)
 
 
+def _signed_distance(A: FloatArray, boundary: NDArray[np.int64], q2: FloatArray,
+                     e: FloatArray, inside: bool) -> float | None:  # fmt: skip
+    """``D`` of :func:`detect` in any dimension: outside the cone the distance to the
+    nearest boundary ray with ``v^T q2 >= 0`` (``None`` if there is none), inside minus
+    the distance to the nearest boundary line with ``v^T e >= 0`` (all if none
+    qualifies)."""
+    if not inside:
+        masked = [i for i in boundary if float(A[i] @ q2) >= 0.0]
+        return min(_ray_distance(A[i], q2) for i in masked) if masked else None
+    valid = [i for i in boundary if float(A[i] @ e) >= 0.0] or list(boundary)
+    return -min((float(np.linalg.norm(cone.ray_offset(A[i], q2))) for i in valid),
+                default=0.0)  # fmt: skip
+
+
 def _signed_distance_2d(A: FloatArray, boundary: NDArray[np.int64], q2: FloatArray,
                         e: FloatArray, inside: bool) -> float | None:  # fmt: skip
-    """``D`` of :func:`detect` for ``k = 2``: outside the cone the distance to the nearest
-    boundary ray with ``v^T q2 >= 0`` (``None`` if there is none), inside minus the
-    distance to the nearest boundary line with ``v^T e >= 0`` (all if none qualifies)."""
+    """:func:`_signed_distance` for ``k = 2``, in scalar arithmetic (a handful of rows)."""
     qx, qy = float(q2[0]), float(q2[1])
     rows = [A[i].tolist() for i in boundary]
     if not inside:

@@ -284,7 +284,6 @@ class AgentNode:
         self._fleet = options.fleet
         self._state_key_cache: dict[keys.Cell, str] = {}
         self._cmd_key = keys.cmd_key(self._fleet, self.id)
-        self._own_suffix = "/" + keys.state_key(self._fleet, self.id, (0, 0)).rsplit("/", 1)[1]
         self._event_key = keys.event_key(self._fleet, self.id)
 
     # -- network side (callbacks: store and return) -------------------------------------
@@ -308,8 +307,6 @@ class AgentNode:
             self._pose = (pose, self.clock())
 
     def _on_state(self, key: str, payload: bytes) -> None:
-        if key.endswith(self._own_suffix):
-            return  # its own state, looped back by the session
         self.states_received += 1
         own = self._pose
         distance = 0.0
@@ -478,8 +475,9 @@ class AgentNode:
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
             positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
             late = max(ahead - self.options.period_s, 0.0)  # older than the loop alone makes it
-            radii.append(st.radius + margin + uncertain_speed * late)
-            margins.append(margin + uncertain_speed * late)
+            clearance = margin + uncertain_speed * late
+            radii.append(st.radius + clearance)
+            margins.append(clearance)
             headings.append(st.heading + st.omega * ahead)
         if ids:
             footprints = None

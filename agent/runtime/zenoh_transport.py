@@ -53,8 +53,8 @@ class ZenohTransport(Transport):
     def closed(self) -> bool:
         return self._closed
 
-    def _track(self, entity: Any) -> Handle:
-        handle = Handle(entity.undeclare)
+    def _track(self, undeclare: Callable[[], None]) -> Handle:
+        handle = Handle(undeclare)
         with self._lock:
             if self._closed:
                 handle.undeclare()
@@ -99,8 +99,9 @@ class ZenohTransport(Transport):
 
         self._check_open()
         if not queued:
-            return self._track(self.session.declare_subscriber(key_expr, on_sample,
-                                                               allowed_origin=origin))  # fmt: skip
+            callback_subscriber = self.session.declare_subscriber(key_expr, on_sample,
+                                                                  allowed_origin=origin)
+            return self._track(callback_subscriber.undeclare)
         subscriber = self.session.declare_subscriber(
             key_expr, zenoh.handlers.RingChannel(QUEUE_CAPACITY), allowed_origin=origin
         )
@@ -114,7 +115,7 @@ class ZenohTransport(Transport):
                 self._queued.pop(token, None)
             subscriber.undeclare()  # type: ignore[no-untyped-call]
 
-        return self._track(_Declared(undeclare))
+        return self._track(undeclare)
 
     def poll(self) -> int:
         """Run, on this thread, the callbacks of every sample the queued subscribers hold."""
@@ -134,7 +135,7 @@ class ZenohTransport(Transport):
 
     def declare_liveliness(self, key: str) -> Handle:
         self._check_open()
-        return self._track(self.session.liveliness().declare_token(key))
+        return self._track(self.session.liveliness().declare_token(key).undeclare)
 
     def subscribe_liveliness(
         self, key_expr: str, callback: LivelinessCallback, *, history: bool = True
@@ -147,7 +148,7 @@ class ZenohTransport(Transport):
         subscriber = self.session.liveliness().declare_subscriber(
             key_expr, on_sample, history=history
         )
-        return self._track(subscriber)
+        return self._track(subscriber.undeclare)
 
     def _check_open(self) -> None:
         if self._closed:
@@ -171,15 +172,6 @@ class ZenohTransport(Transport):
         finally:
             if self._owns:
                 self.session.close()  # type: ignore[no-untyped-call]
-
-
-class _Declared:
-    """Something with an ``undeclare`` method, for :meth:`ZenohTransport._track`."""
-
-    __slots__ = ("undeclare",)
-
-    def __init__(self, undeclare: Callable[[], None]) -> None:
-        self.undeclare = undeclare
 
 
 def _quietly(undeclare: Callable[[], object]) -> None:
