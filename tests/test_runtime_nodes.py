@@ -446,3 +446,45 @@ def test_polygonal_agents_guard_one_barrier_per_pair() -> None:
     assert true > 0.02
     assert h[0] == pytest.approx(true - 0.01, abs=1e-9)  # the clock stood still: no drift
     assert h[1] == pytest.approx(true - 0.01, abs=1e-9)
+
+
+def test_steady_statistics_start_once_the_whole_fleet_is_alive(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    assert node.steady is None  # swap3 has robots 1 and 2, neither seen yet
+    values = dict(node.metrics().values)
+    assert math.isnan(values["steady_cycles"]) and values["cycles"] == node.stats.cycles
+    net.declare_liveliness(keys.alive_key(FLEET, 1))
+    node.cycle()
+    assert node.steady is None  # one of two
+    token = MemoryTransport(net.bus).declare_liveliness(keys.alive_key(FLEET, 2))
+    node.cycle()
+    steady = node.steady
+    assert steady is not None and steady.cycles == 0
+    node.stats.count(True, 0)
+    steady.count(False, 2)
+    values = dict(node.metrics().values)
+    assert values["steady_cycles"] == 1 and values["steady_skipped"] == 2
+    assert values["steady_on_time_share"] == pytest.approx(0.0)
+    assert values["on_time_share"] == pytest.approx(1.0)
+    token.undeclare()  # a robot leaving later does not restart the window
+    node.cycle()
+    assert node.steady is steady
+
+
+def test_steady_state_ages_are_the_ones_taken_after_it_began(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    _publish_state(net, _state(1, 0.0, 1.4, clock() - 30_000_000))  # 30 ms old when used
+    node.cycle()
+    net.declare_liveliness(keys.alive_key(FLEET, 1))
+    net.declare_liveliness(keys.alive_key(FLEET, 2))
+    _publish_state(net, _state(1, 0.0, 1.4, clock() - 5_000_000))  # 5 ms
+    node.cycle()  # the window opens in this cycle, before its ages are taken
+    values = dict(node.metrics().values)
+    assert values["steady_state_samples"] == 1
+    assert values["steady_state_age_p99_ms"] == pytest.approx(5.0)
+    assert values["state_samples"] == 2
+    assert values["state_age_p99_ms"] > 29.0

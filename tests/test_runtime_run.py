@@ -250,6 +250,10 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     assert set(result["state_age_ms"]) == {"p50", "p99"}
     for name in ("rss_mb_per_agent", "cpu_cores", "startup_s"):
         assert result[name] > 0
+    assert result["window"] == "steady"  # three agents all see each other come up
+    whole = result["whole_run"]
+    assert set(whole) == {"rate_hz", "on_time_share", "state_age_ms", "agent_cpu_cores"}
+    assert 0 <= whole["on_time_share"] <= 1 and set(whole["state_age_ms"]) == {"p50", "p99"}
 
 
 def test_a_run_whose_agents_cannot_start_fails_fast_and_cleanly(tmp_path: Path) -> None:

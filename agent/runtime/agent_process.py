@@ -201,17 +201,29 @@ class _Neighbour:
 
 @dataclass(slots=True)
 class LoopStats:
-    """Timing of the control loop: cycles run, on time, and skipped periods."""
+    """Timing of the control loop since ``started_s``: cycles run, on time, skipped periods.
+
+    ``cpu_at_start`` the process's CPU time [s] then; ``ages_from`` how many
+    neighbour-state ages had been taken then (the window's ages are the ones after).
+    """
 
     cycles: int = 0
     on_time: int = 0
     skipped: int = 0
     started_s: float = 0.0
+    cpu_at_start: float = 0.0
+    ages_from: int = 0
 
     @property
     def on_time_share(self) -> float:
         scheduled = self.cycles + self.skipped
         return self.on_time / scheduled if scheduled else math.nan
+
+    def count(self, on_time: bool, skipped: int) -> None:
+        """One cycle run, and the slots it overran."""
+        self.cycles += 1
+        self.on_time += on_time
+        self.skipped += skipped
 
 
 class AgentNode:
@@ -245,10 +257,13 @@ class AgentNode:
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
         self._departed: dict[int, _Neighbour] = {}
+        """Neighbours taken to have left the radio range, kept in case they turn out dead."""
         self._liveliness: deque[tuple[int, bool]] = deque()
         self._dead: dict[int, Handle] = {}
         self._dead_poses: dict[int, MocapPose] = {}
         self._radii = {r.id: r.radius for r in scenario.robots}
+        self._others = set(self._radii) - {self.id}
+        self._alive: set[int] = set()
         self._footprints = {r.id: r.body.footprint for r in scenario.robots}
         self._polygonal = self.spec.footprint is not None
         """A polygonal robot sees polygonal neighbours by their footprints, as the batch
@@ -256,7 +271,6 @@ class AgentNode:
         per robot, each taking the other as static, adds up to a barrier of the pair);
         a footprint against the other's bounding disc would give each robot a different
         barrier, and two robots each keeping its own could still overlap."""
-        """Neighbours taken to have left the radio range, kept in case they turn out dead."""
         self._lock = threading.Lock()
         self._pending: deque[Event] = deque()
         self._cells: dict[keys.Cell, Handle] = {}
@@ -274,9 +288,14 @@ class AgentNode:
         self._last_cmd = (0.0, 0.0, 0.0)
         self._last_logged_pose = -1
         self._ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES)
+        self._ages_taken = 0
         self._next_metrics_s = 0.0
-        self._cpu_at_start = 0.0
         self.stats = LoopStats()
+        """The loop since :meth:`start`."""
+        self.steady: LoopStats | None = None
+        """The loop since this agent first saw every robot of the scenario alive: the
+        fleet's steady state, without the start-up of the others (which, on one machine,
+        competes with the running loops for the CPU)."""
         self.last_output: ControlOutput | None = None
         self.last_observation: Observation | None = None
         self._log = LogWriter(log_path, source="agent", robot_id=self.id,
@@ -299,7 +318,7 @@ class AgentNode:
         self._update_cells(x, y)
         self._emit(EventKind.AGENT_STARTED, detail=f"rate {self.options.rate_hz:g} Hz")
         self.stats.started_s = time.monotonic()
-        self._cpu_at_start = cpu_seconds()
+        self.stats.cpu_at_start = cpu_seconds()
 
     def _on_mocap(self, key: str, payload: bytes) -> None:
         pose = decode_counted(MocapPose, key, payload, self.malformed)
@@ -354,8 +373,9 @@ class AgentNode:
         self._liveliness.append((rid, alive))  # the loop follows dead robots' mocap poses
         self._emit(EventKind.NEIGHBOUR_JOINED if alive else EventKind.NEIGHBOUR_LOST, other=rid)
 
-    def _follow_dead(self) -> None:
-        """Follow the motion-capture pose of every robot whose liveliness token went away.
+    def _follow_liveliness(self) -> None:
+        """Follow the motion-capture pose of every robot whose liveliness token went away,
+        and start :attr:`steady` when every other robot has been seen alive.
 
         A dead robot stops where its wheels' watchdog left it, possibly out of radio
         range of this one and never heard; its mocap pose (the infrastructure still sees
@@ -363,6 +383,10 @@ class AgentNode:
         """
         while self._liveliness:
             rid, alive = self._liveliness.popleft()
+            if alive:
+                self._alive.add(rid)
+            else:
+                self._alive.discard(rid)
             handle = self._dead.pop(rid, None)
             if handle is not None:
                 handle.undeclare()
@@ -370,6 +394,9 @@ class AgentNode:
             if not alive and rid in self._radii:
                 key = keys.mocap_key(self._fleet, rid)
                 self._dead[rid] = self.transport.subscribe(key, self._on_dead_pose, queued=True)
+        if self.steady is None and self._alive >= self._others:
+            self.steady = LoopStats(started_s=time.monotonic(), cpu_at_start=cpu_seconds(),
+                                    ages_from=self._ages_taken)  # fmt: skip
 
     def _on_dead_pose(self, key: str, payload: bytes) -> None:
         pose = decode_counted(MocapPose, key, payload, self.malformed)
@@ -471,6 +498,7 @@ class AgentNode:
                                         other=rid))  # fmt: skip
                 continue
             self._ages_ms.append(age / 1e6)
+            self._ages_taken += 1
             ids.append(rid)
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
             positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
@@ -518,7 +546,7 @@ class AgentNode:
         self.transport.poll()  # what arrived since the last cycle: poses, neighbour states
         now = self.clock()
         self._flush_events(now)
-        self._follow_dead()
+        self._follow_liveliness()
         own = self._pose
         dt = self.options.period_s
         if self._last_cycle_ns is not None:
@@ -625,39 +653,51 @@ class AgentNode:
             began = time.monotonic()
             self.cycle()
             ended = time.monotonic()
-            self.stats.cycles += 1
-            if began - slot <= 0.5 * period and ended <= slot + period:
-                self.stats.on_time += 1
+            on_time = began - slot <= 0.5 * period and ended <= slot + period
             slot += period
+            missed = 0
             if ended > slot:  # overran: the slots already gone are skipped
                 missed = math.ceil((ended - slot) / period)
-                self.stats.skipped += missed
                 slot += missed * period
+            self.stats.count(on_time, missed)
+            if self.steady is not None:
+                self.steady.count(on_time, missed)
             if ended >= self._next_metrics_s:
                 self.publish_metrics()
                 self._next_metrics_s = ended + self.options.metrics_period_s
             stop.wait(max(0.0, slot - time.monotonic()))
 
+    def _loop_values(self, stats: LoopStats | None, prefix: str, ages: list[float],
+                     now_s: float, cpu_s: float) -> list[tuple[str, float]]:  # fmt: skip
+        names = ("cycles", "on_time", "skipped", "rate_hz", "on_time_share",
+                 "state_age_p50_ms", "state_age_p99_ms", "state_samples", "cpu_cores",
+                 "elapsed_s")  # fmt: skip
+        if stats is None:
+            return [(prefix + name, math.nan) for name in names]
+        elapsed = max(now_s - stats.started_s, 1e-9)
+        taken = min(self._ages_taken - stats.ages_from, len(ages))
+        window = ages[len(ages) - taken :]
+        values = (float(stats.cycles), float(stats.on_time), float(stats.skipped),
+                  stats.cycles / elapsed, stats.on_time_share, percentile(window, 50),
+                  percentile(window, 99), float(len(window)),
+                  (cpu_s - stats.cpu_at_start) / elapsed, elapsed)  # fmt: skip
+        return [(prefix + name, value) for name, value in zip(names, values, strict=True)]
+
     def metrics(self) -> Metrics:
-        """Running statistics: rate, on-time share, neighbour-state ages, CPU, memory."""
-        elapsed = max(time.monotonic() - self.stats.started_s, 1e-9)
-        ages = list(self._ages_ms)
+        """Running statistics: rate, on-time share, neighbour-state ages, CPU, memory.
+
+        The loop's figures come twice: since the agent started, and with the prefix
+        ``steady_`` since it first saw the whole fleet alive (NaN until then).
+        """
+        now_s, cpu_s, ages = time.monotonic(), cpu_seconds(), list(self._ages_ms)
         values = (
-            ("cycles", float(self.stats.cycles)),
-            ("on_time", float(self.stats.on_time)),
-            ("skipped", float(self.stats.skipped)),
-            ("rate_hz", self.stats.cycles / elapsed),
-            ("on_time_share", self.stats.on_time_share),
-            ("state_age_p50_ms", percentile(ages, 50)),
-            ("state_age_p99_ms", percentile(ages, 99)),
-            ("state_samples", float(len(ages))),
+            *self._loop_values(self.stats, "", ages, now_s, cpu_s),
+            *self._loop_values(self.steady, "steady_", ages, now_s, cpu_s),
             ("states_received", float(self.states_received)),
             ("states_out_of_range", float(self.states_out_of_range)),
             ("malformed", float(self.malformed.count)),
             ("rss_mb", rss_mb()),
-            ("cpu_s", cpu_seconds()),
-            ("cpu_cores", (cpu_seconds() - self._cpu_at_start) / elapsed),
-            ("elapsed_s", elapsed),
+            ("cpu_s", cpu_s),
         )
         return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)
 

@@ -7,6 +7,13 @@ all as separate agent processes on the embedded loopback router with the sim bac
 default, enough for a 20 Hz control loop). Robots that arrive
 keep running their control loop, so the load stays on for the whole ``duration_s``.
 
+The loop figures (rate, on-time share, state ages, agent CPU) cover the fleet's steady
+state: each agent counts them from the moment it first saw every robot alive (see
+``AgentNode.steady``), so the start-up of the others, whose imports compete for the same
+two cores, is left out; ``window`` says ``"steady"``, or ``"whole run"`` if some agent
+never saw the whole fleet (then every agent's figures since its own start are used).
+The same figures since each agent's start are in ``whole_run``, start-up included.
+
 Reported (``--json``): ``agents``; ``rate_hz`` achieved control rate, mean per agent;
 ``on_time_share`` share of scheduled cycles that started within half a period of their
 slot and ended before the next (skipped slots count as late), over all agents;
@@ -50,22 +57,24 @@ class FleetBenchResult:
     agent_cpu_cores: float
     agents_reporting: int
     duration_s: float
+    window: str
+    whole_run: dict[str, Any]
 
     def to_json(self) -> dict[str, Any]:
-        def num(x: float) -> float | None:
-            return None if math.isnan(x) else round(x, 4)
-
         return {
             "agents": self.agents,
-            "rate_hz": num(self.rate_hz),
-            "on_time_share": num(self.on_time_share),
-            "state_age_ms": {"p50": num(self.state_age_p50_ms), "p99": num(self.state_age_p99_ms)},
-            "rss_mb_per_agent": num(self.rss_mb_per_agent),
-            "cpu_cores": num(self.cpu_cores),
-            "startup_s": num(self.startup_s),
-            "agent_cpu_cores": num(self.agent_cpu_cores),
+            "rate_hz": _rounded(self.rate_hz),
+            "on_time_share": _rounded(self.on_time_share),
+            "state_age_ms": {"p50": _rounded(self.state_age_p50_ms),
+                             "p99": _rounded(self.state_age_p99_ms)},
+            "rss_mb_per_agent": _rounded(self.rss_mb_per_agent),
+            "cpu_cores": _rounded(self.cpu_cores),
+            "startup_s": _rounded(self.startup_s),
+            "agent_cpu_cores": _rounded(self.agent_cpu_cores),
             "agents_reporting": self.agents_reporting,
             "duration_s": self.duration_s,
+            "window": self.window,
+            "whole_run": self.whole_run,
         }
 
 
@@ -126,23 +135,53 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         wall = time.monotonic() - t0
         cpu = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN) - cpu0
     reports = list(result.agent_metrics.values())
-    scheduled = sum(r.get("cycles", 0.0) + r.get("skipped", 0.0) for r in reports)
-    on_time = sum(r.get("on_time", 0.0) for r in reports)
+    steady = bool(reports) and all(r.get("steady_cycles", math.nan) > 0 for r in reports)
+    loop = _loop(reports, "steady_" if steady else "")
+    whole = _loop(reports, "")
     return FleetBenchResult(
         agents=agents,
-        rate_hz=_mean([r.get("rate_hz", math.nan) for r in reports]),
-        on_time_share=on_time / scheduled if scheduled else math.nan,
-        state_age_p50_ms=_median([r.get("state_age_p50_ms", math.nan) for r in reports]),
-        state_age_p99_ms=max((r.get("state_age_p99_ms", math.nan) for r in reports
-                              if not math.isnan(r.get("state_age_p99_ms", math.nan))),
-                             default=math.nan),
+        rate_hz=loop["rate_hz"],
+        on_time_share=loop["on_time_share"],
+        state_age_p50_ms=loop["state_age_p50_ms"],
+        state_age_p99_ms=loop["state_age_p99_ms"],
         rss_mb_per_agent=_mean([r.get("rss_mb", math.nan) for r in reports]),
         cpu_cores=cpu / wall if wall > 0 else math.nan,
         startup_s=result.startup_s,
-        agent_cpu_cores=sum(r.get("cpu_cores", 0.0) for r in reports),
+        agent_cpu_cores=loop["agent_cpu_cores"],
         agents_reporting=len(reports),
         duration_s=duration_s,
+        window="steady" if steady else "whole run",
+        whole_run={
+            "rate_hz": _rounded(whole["rate_hz"]),
+            "on_time_share": _rounded(whole["on_time_share"]),
+            "state_age_ms": {"p50": _rounded(whole["state_age_p50_ms"]),
+                             "p99": _rounded(whole["state_age_p99_ms"])},
+            "agent_cpu_cores": _rounded(whole["agent_cpu_cores"]),
+        },
     )  # fmt: skip
+
+
+def _rounded(x: float) -> float | None:
+    return None if math.isnan(x) else round(x, 4)
+
+
+def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
+    """The fleet's loop figures from the agents' ``prefix`` metrics (see the module doc)."""
+
+    def each(name: str) -> list[float]:
+        return [r.get(prefix + name, math.nan) for r in reports]
+
+    scheduled = sum(c + s for c, s in zip(each("cycles"), each("skipped"), strict=True)
+                    if not math.isnan(c + s))  # fmt: skip
+    on_time = sum(x for x in each("on_time") if not math.isnan(x))
+    p99 = [x for x in each("state_age_p99_ms") if not math.isnan(x)]
+    return {
+        "rate_hz": _mean(each("rate_hz")),
+        "on_time_share": on_time / scheduled if scheduled else math.nan,
+        "state_age_p50_ms": _median(each("state_age_p50_ms")),
+        "state_age_p99_ms": max(p99, default=math.nan),
+        "agent_cpu_cores": sum(x for x in each("cpu_cores") if not math.isnan(x)),
+    }
 
 
 __all__ = ["AREA_PER_ROBOT_M2", "FleetBenchResult", "bench_fleet", "bench_scenario"]
