@@ -488,3 +488,19 @@ def test_steady_state_ages_are_the_ones_taken_after_it_began(setup: Setup) -> No
     assert values["steady_state_age_p99_ms"] == pytest.approx(5.0)
     assert values["state_samples"] == 2
     assert values["state_age_p99_ms"] > 29.0
+
+
+def test_the_state_is_the_pose_carried_forward_to_the_cycle(setup: Setup) -> None:
+    node, net, tap, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    measured = clock()
+    node.cycle()
+    cmd = tap.of(VelocityCommand)[-1]
+    assert cmd.vy < 0
+    clock.advance(0.03)  # no new pose: the robot drove on at the command meanwhile
+    node.cycle()
+    state = tap.of(RobotState)[-1]
+    assert state.stamp_ns == measured + 30_000_000
+    assert state.x == pytest.approx(0.03 * cmd.vx) and state.y == pytest.approx(2.0 + 0.03 * cmd.vy)
+    values = dict(node.metrics().values)
+    assert values["pose_age_p99_ms"] == pytest.approx(30.0, abs=0.5)

@@ -252,7 +252,9 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
         assert result[name] > 0
     assert result["window"] == "steady"  # three agents all see each other come up
     whole = result["whole_run"]
-    assert set(whole) == {"rate_hz", "on_time_share", "state_age_ms", "agent_cpu_cores"}
+    assert set(result["pose_age_ms"]) == {"p50", "p99"}
+    assert set(whole) == {"rate_hz", "on_time_share", "state_age_ms", "pose_age_ms",
+                          "agent_cpu_cores"}  # fmt: skip
     assert 0 <= whole["on_time_share"] <= 1 and set(whole["state_age_ms"]) == {"p50", "p99"}
 
 

@@ -29,9 +29,12 @@ at the very edge of the radio range (it left the range, and would be heard again
 its way back; if its token then goes away it becomes such an obstacle after all).
 A robot whose token went away is followed through motion capture while it is dead, so
 one that died out of range, never heard, is still an obstacle where it stands.
-Fresh neighbours are carried forward at their published velocity by the age of their
-state, and the own pose by its age at the last command, which compensates the loop
-and network latency (the batch runner, sensing instantly, needs neither).
+The own pose is carried forward by its age at the last command, and the state is
+published as of that moment (the cycle's time), so neighbours get the robot's own best
+estimate rather than a measurement it has already moved on from; fresh neighbours are
+carried forward at their published velocity by the age of their state. Both
+compensate the loop and network latency (the batch runner, sensing instantly, needs
+neither).
 Malformed bytes are counted and logged, never raised.
 """
 
@@ -203,8 +206,9 @@ class _Neighbour:
 class LoopStats:
     """Timing of the control loop since ``started_s``: cycles run, on time, skipped periods.
 
-    ``cpu_at_start`` the process's CPU time [s] then; ``ages_from`` how many
-    neighbour-state ages had been taken then (the window's ages are the ones after).
+    ``cpu_at_start`` the process's CPU time [s] then; ``ages_from`` and
+    ``pose_ages_from`` how many neighbour-state and own-pose ages had been taken then
+    (the window's ages are the ones after).
     """
 
     cycles: int = 0
@@ -213,6 +217,7 @@ class LoopStats:
     started_s: float = 0.0
     cpu_at_start: float = 0.0
     ages_from: int = 0
+    pose_ages_from: int = 0
 
     @property
     def on_time_share(self) -> float:
@@ -289,6 +294,10 @@ class AgentNode:
         self._last_logged_pose = -1
         self._ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES)
         self._ages_taken = 0
+        self._pose_ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES // 4)
+        """Age of the own motion-capture pose when a cycle used it (the measurement
+        behind the state it publishes)."""
+        self._pose_ages_taken = 0
         self._next_metrics_s = 0.0
         self.stats = LoopStats()
         """The loop since :meth:`start`."""
@@ -396,7 +405,8 @@ class AgentNode:
                 self._dead[rid] = self.transport.subscribe(key, self._on_dead_pose, queued=True)
         if self.steady is None and self._alive >= self._others:
             self.steady = LoopStats(started_s=time.monotonic(), cpu_at_start=cpu_seconds(),
-                                    ages_from=self._ages_taken)  # fmt: skip
+                                    ages_from=self._ages_taken,
+                                    pose_ages_from=self._pose_ages_taken)  # fmt: skip
 
     def _on_dead_pose(self, key: str, payload: bytes) -> None:
         pose = decode_counted(MocapPose, key, payload, self.malformed)
@@ -563,7 +573,11 @@ class AgentNode:
             self._log.write(pose, log_time_ns=own[1])
             self._last_logged_pose = pose.seq
         # Where the robot is now, not when it was measured: the last command carried it on.
-        ahead = min(max(now - pose.stamp_ns, 0), int(PREDICTION_HORIZON_S * 1e9)) / 1e9
+        pose_age = max(now - pose.stamp_ns, 0)
+        self._pose_ages_ms.append(pose_age / 1e6)
+        self._pose_ages_taken += 1
+        ahead_ns = min(pose_age, int(PREDICTION_HORIZON_S * 1e9))
+        ahead = ahead_ns / 1e9
         lvx, lvy, lomega = self._last_cmd
         x = np.array([pose.x + lvx * ahead, pose.y + lvy * ahead,
                       pose.heading + lomega * ahead][: self.n])  # fmt: skip
@@ -582,7 +596,8 @@ class AgentNode:
                               omega=omega)  # fmt: skip
         self._publish(self._cmd_key, cmd, now)
         self._last_cmd = (vx, vy, omega)
-        state = self._state(pose, out, vx, vy, omega)
+        heading = float(x[2]) if self.n == 3 else pose.heading
+        state = self._state(x, heading, pose.stamp_ns + ahead_ns, out, vx, vy, omega)
         cell = keys.cell_of(pose.x, pose.y, self.cell_size)
         key = self._state_key_cache.get(cell)
         if key is None:
@@ -593,12 +608,14 @@ class AgentNode:
             self._publish(self._event_key, event, now)
         return out
 
-    def _state(self, pose: MocapPose, out: ControlOutput, vx: float, vy: float,
-               omega: float) -> RobotState:  # fmt: skip
+    def _state(self, x: np.ndarray, heading: float, stamp_ns: int, out: ControlOutput,
+               vx: float, vy: float, omega: float) -> RobotState:  # fmt: skip
+        """The state as of ``stamp_ns``: ``x`` and ``heading`` are the pose carried forward
+        to then."""
         D = out.D if not math.isnan(out.D) else math.inf
         return RobotState(
-            robot_id=self.id, stamp_ns=pose.stamp_ns, seq=self._seq & 0xFFFF_FFFF, x=pose.x,
-            y=pose.y, heading=pose.heading, vx=vx, vy=vy, omega=omega,
+            robot_id=self.id, stamp_ns=stamp_ns, seq=self._seq & 0xFFFF_FFFF, x=float(x[0]),
+            y=float(x[1]), heading=heading, vx=vx, vy=vy, omega=omega,
             goal_error=self._error_now, risk=out.risk, D=D, theta=out.theta,
             s=tuple(float(v) for v in out.s[:3]),
             solve_time_us=min(int(out.solve_time_s * 1e6), 0xFFFF_FFFF),
@@ -667,20 +684,21 @@ class AgentNode:
                 self._next_metrics_s = ended + self.options.metrics_period_s
             stop.wait(max(0.0, slot - time.monotonic()))
 
-    def _loop_values(self, stats: LoopStats | None, prefix: str, ages: list[float],
-                     now_s: float, cpu_s: float) -> list[tuple[str, float]]:  # fmt: skip
+    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float,
+                     cpu_s: float) -> list[tuple[str, float]]:  # fmt: skip
         names = ("cycles", "on_time", "skipped", "rate_hz", "on_time_share",
-                 "state_age_p50_ms", "state_age_p99_ms", "state_samples", "cpu_cores",
-                 "elapsed_s")  # fmt: skip
+                 "state_age_p50_ms", "state_age_p99_ms", "state_samples", "pose_age_p50_ms",
+                 "pose_age_p99_ms", "cpu_cores", "elapsed_s")  # fmt: skip
         if stats is None:
             return [(prefix + name, math.nan) for name in names]
         elapsed = max(now_s - stats.started_s, 1e-9)
-        taken = min(self._ages_taken - stats.ages_from, len(ages))
-        window = ages[len(ages) - taken :]
+        ages = _since(self._ages_ms, self._ages_taken - stats.ages_from)
+        pose_ages = _since(self._pose_ages_ms, self._pose_ages_taken - stats.pose_ages_from)
         values = (float(stats.cycles), float(stats.on_time), float(stats.skipped),
-                  stats.cycles / elapsed, stats.on_time_share, percentile(window, 50),
-                  percentile(window, 99), float(len(window)),
-                  (cpu_s - stats.cpu_at_start) / elapsed, elapsed)  # fmt: skip
+                  stats.cycles / elapsed, stats.on_time_share, percentile(ages, 50),
+                  percentile(ages, 99), float(len(ages)), percentile(pose_ages, 50),
+                  percentile(pose_ages, 99), (cpu_s - stats.cpu_at_start) / elapsed,
+                  elapsed)  # fmt: skip
         return [(prefix + name, value) for name, value in zip(names, values, strict=True)]
 
     def metrics(self) -> Metrics:
@@ -689,10 +707,10 @@ class AgentNode:
         The loop's figures come twice: since the agent started, and with the prefix
         ``steady_`` since it first saw the whole fleet alive (NaN until then).
         """
-        now_s, cpu_s, ages = time.monotonic(), cpu_seconds(), list(self._ages_ms)
+        now_s, cpu_s = time.monotonic(), cpu_seconds()
         values = (
-            *self._loop_values(self.stats, "", ages, now_s, cpu_s),
-            *self._loop_values(self.steady, "steady_", ages, now_s, cpu_s),
+            *self._loop_values(self.stats, "", now_s, cpu_s),
+            *self._loop_values(self.steady, "steady_", now_s, cpu_s),
             ("states_received", float(self.states_received)),
             ("states_out_of_range", float(self.states_out_of_range)),
             ("malformed", float(self.malformed.count)),
@@ -721,6 +739,12 @@ class AgentNode:
             self._handles.clear()
             if self._log is not None:
                 self._log.close()
+
+
+def _since(samples: deque[float], taken: int) -> list[float]:
+    """The last ``taken`` of ``samples`` (all it still holds if it dropped some)."""
+    kept = list(samples)
+    return kept[len(kept) - min(max(taken, 0), len(kept)) :]
 
 
 def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings, *,

@@ -18,7 +18,11 @@ Reported (``--json``): ``agents``; ``rate_hz`` achieved control rate, mean per a
 ``on_time_share`` share of scheduled cycles that started within half a period of their
 slot and ended before the next (skipped slots count as late), over all agents;
 ``state_age_ms`` ``p50`` the median of the agents' median ages of the neighbour states
-they used (stamp to use) and ``p99`` the largest of their 99th percentiles;
+they used (stamp to use; a state is stamped with its cycle's time, its pose carried
+forward by the robot's own last command) and ``p99`` the largest of their 99th
+percentiles; ``pose_age_ms`` the same of the age of each agent's own motion-capture pose
+when a cycle used it (the measurement behind the states it publishes: measurement to
+use is at most ``pose_age`` plus ``state_age``);
 ``rss_mb_per_agent`` mean resident memory of an agent process; ``cpu_cores`` CPU time of
 every process of the run (orchestrator with its router, backend, agents) divided by
 the run's wall time, start-up included; ``startup_s`` from the first spawn until every
@@ -51,6 +55,8 @@ class FleetBenchResult:
     on_time_share: float
     state_age_p50_ms: float
     state_age_p99_ms: float
+    pose_age_p50_ms: float
+    pose_age_p99_ms: float
     rss_mb_per_agent: float
     cpu_cores: float
     startup_s: float
@@ -67,6 +73,8 @@ class FleetBenchResult:
             "on_time_share": _rounded(self.on_time_share),
             "state_age_ms": {"p50": _rounded(self.state_age_p50_ms),
                              "p99": _rounded(self.state_age_p99_ms)},
+            "pose_age_ms": {"p50": _rounded(self.pose_age_p50_ms),
+                            "p99": _rounded(self.pose_age_p99_ms)},
             "rss_mb_per_agent": _rounded(self.rss_mb_per_agent),
             "cpu_cores": _rounded(self.cpu_cores),
             "startup_s": _rounded(self.startup_s),
@@ -144,6 +152,8 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         on_time_share=loop["on_time_share"],
         state_age_p50_ms=loop["state_age_p50_ms"],
         state_age_p99_ms=loop["state_age_p99_ms"],
+        pose_age_p50_ms=loop["pose_age_p50_ms"],
+        pose_age_p99_ms=loop["pose_age_p99_ms"],
         rss_mb_per_agent=_mean([r.get("rss_mb", math.nan) for r in reports]),
         cpu_cores=cpu / wall if wall > 0 else math.nan,
         startup_s=result.startup_s,
@@ -156,6 +166,8 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
             "on_time_share": _rounded(whole["on_time_share"]),
             "state_age_ms": {"p50": _rounded(whole["state_age_p50_ms"]),
                              "p99": _rounded(whole["state_age_p99_ms"])},
+            "pose_age_ms": {"p50": _rounded(whole["pose_age_p50_ms"]),
+                            "p99": _rounded(whole["pose_age_p99_ms"])},
             "agent_cpu_cores": _rounded(whole["agent_cpu_cores"]),
         },
     )  # fmt: skip
@@ -174,12 +186,16 @@ def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
     scheduled = sum(c + s for c, s in zip(each("cycles"), each("skipped"), strict=True)
                     if not math.isnan(c + s))  # fmt: skip
     on_time = sum(x for x in each("on_time") if not math.isnan(x))
-    p99 = [x for x in each("state_age_p99_ms") if not math.isnan(x)]
+    def worst(name: str) -> float:
+        return max((x for x in each(name) if not math.isnan(x)), default=math.nan)
+
     return {
         "rate_hz": _mean(each("rate_hz")),
         "on_time_share": on_time / scheduled if scheduled else math.nan,
         "state_age_p50_ms": _median(each("state_age_p50_ms")),
-        "state_age_p99_ms": max(p99, default=math.nan),
+        "state_age_p99_ms": worst("state_age_p99_ms"),
+        "pose_age_p50_ms": _median(each("pose_age_p50_ms")),
+        "pose_age_p99_ms": worst("pose_age_p99_ms"),
         "agent_cpu_cores": sum(x for x in each("cpu_cores") if not math.isnan(x)),
     }
 
