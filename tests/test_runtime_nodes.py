@@ -490,7 +490,7 @@ def test_steady_state_ages_are_the_ones_taken_after_it_began(setup: Setup) -> No
     assert values["state_age_p99_ms"] > 29.0
 
 
-def test_the_state_is_the_pose_carried_forward_to_the_cycle(setup: Setup) -> None:
+def test_the_state_is_the_pose_carried_forward_to_its_publication(setup: Setup) -> None:
     node, net, tap, clock = setup
     _pose(net, clock, 0.0, 2.0)
     measured = clock()
@@ -504,3 +504,28 @@ def test_the_state_is_the_pose_carried_forward_to_the_cycle(setup: Setup) -> Non
     assert state.x == pytest.approx(0.03 * cmd.vx) and state.y == pytest.approx(2.0 + 0.03 * cmd.vy)
     values = dict(node.metrics().values)
     assert values["pose_age_p99_ms"] == pytest.approx(30.0, abs=0.5)
+
+
+def test_the_state_is_stamped_when_it_is_sent_not_when_its_cycle_began() -> None:
+    bus = MemoryBus()
+    clock = FakeClock()
+
+    def ticking() -> int:  # a millisecond passes at every reading, as a loaded cycle takes
+        clock.advance(0.001)
+        return clock()
+
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=0), MemoryTransport(bus),
+                     clock=ticking)  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    node.start()
+    net = MemoryTransport(bus)
+    measured = clock()  # the pose's stamp (the agent's readings tick the clock on)
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    first = tap.of(VelocityCommand)[-1]
+    node.cycle()
+    began = tap.of(VelocityCommand)[-1].stamp_ns
+    state = tap.of(RobotState)[-1]
+    assert state.stamp_ns > began
+    driven = (state.stamp_ns - measured) / 1e9
+    assert state.y == pytest.approx(2.0 + first.vy * driven)

@@ -29,9 +29,10 @@ at the very edge of the radio range (it left the range, and would be heard again
 its way back; if its token then goes away it becomes such an obstacle after all).
 A robot whose token went away is followed through motion capture while it is dead, so
 one that died out of range, never heard, is still an obstacle where it stands.
-The own pose is carried forward by its age at the last command, and the state is
-published as of that moment (the cycle's time), so neighbours get the robot's own best
-estimate rather than a measurement it has already moved on from; fresh neighbours are
+The own pose is carried forward by its age at the last command, for the controller to
+the cycle's start and for the published state to its publication, so neighbours get the
+robot's own best estimate rather than a measurement it has already moved on from (the
+robot knows the command it drove on meanwhile, they do not); fresh neighbours are
 carried forward at their published velocity by the age of their state. Both
 compensate the loop and network latency (the batch runner, sensing instantly, needs
 neither).
@@ -108,6 +109,7 @@ be heard); one that falls silent nearer is kept as a stationary obstacle."""
 PREDICTION_HORIZON_S = 0.2
 """[s] A fresh neighbour's position is carried forward at its velocity by the age of its
 state, and the own pose at the last command by its age, at most this long."""
+_HORIZON_NS = int(PREDICTION_HORIZON_S * 1e9)
 CELL_SLACK_M = 0.2
 """[m] Padding of the subscribed disc, so cells are recomputed only every 10 cm of travel."""
 UNCERTAIN_SPEED_SHARE = 0.5
@@ -468,7 +470,7 @@ class AgentNode:
         cfg = self.config
         px, py = float(x[0]), float(x[1])
         stale_ns = int(self.options.stale_after_s * 1e9)
-        horizon_ns = int(PREDICTION_HORIZON_S * 1e9)
+        horizon_ns = _HORIZON_NS
         drift_ns = int(STALE_DRIFT_S * 1e9)
         margin = self.options.margin_m
         uncertain_speed = UNCERTAIN_SPEED_SHARE * self.config.v_max
@@ -572,15 +574,10 @@ class AgentNode:
         if self._log is not None and pose.seq != self._last_logged_pose:
             self._log.write(pose, log_time_ns=own[1])
             self._last_logged_pose = pose.seq
-        # Where the robot is now, not when it was measured: the last command carried it on.
-        pose_age = max(now - pose.stamp_ns, 0)
-        self._pose_ages_ms.append(pose_age / 1e6)
+        self._pose_ages_ms.append(max(now - pose.stamp_ns, 0) / 1e6)
         self._pose_ages_taken += 1
-        ahead_ns = min(pose_age, int(PREDICTION_HORIZON_S * 1e9))
-        ahead = ahead_ns / 1e9
-        lvx, lvy, lomega = self._last_cmd
-        x = np.array([pose.x + lvx * ahead, pose.y + lvy * ahead,
-                      pose.heading + lomega * ahead][: self.n])  # fmt: skip
+        # Where the robot is now, not when it was measured: the last command carried it on.
+        x = np.array(self._carried(pose, now)[: self.n])
         self._update_cells(pose.x, pose.y)
         obs, events = self._observation(x, now)
         out = self.controller.step(obs, dt=dt)
@@ -595,9 +592,12 @@ class AgentNode:
         cmd = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=vx, vy=vy,
                               omega=omega)  # fmt: skip
         self._publish(self._cmd_key, cmd, now)
+        # The state as of its publication: until then the last command still drove.
+        sent = self.clock()
+        sx, sy, sheading = self._carried(pose, sent)
+        stamp = pose.stamp_ns + min(max(sent - pose.stamp_ns, 0), _HORIZON_NS)
         self._last_cmd = (vx, vy, omega)
-        heading = float(x[2]) if self.n == 3 else pose.heading
-        state = self._state(x, heading, pose.stamp_ns + ahead_ns, out, vx, vy, omega)
+        state = self._state(sx, sy, sheading, stamp, out, vx, vy, omega)
         cell = keys.cell_of(pose.x, pose.y, self.cell_size)
         key = self._state_key_cache.get(cell)
         if key is None:
@@ -608,14 +608,21 @@ class AgentNode:
             self._publish(self._event_key, event, now)
         return out
 
-    def _state(self, x: np.ndarray, heading: float, stamp_ns: int, out: ControlOutput,
+    def _carried(self, pose: MocapPose, t_ns: int) -> tuple[float, float, float]:
+        """``(x, y, heading)`` of ``pose`` carried forward to ``t_ns`` by the last command
+        (for at most :data:`PREDICTION_HORIZON_S`)."""
+        ahead = min(max(t_ns - pose.stamp_ns, 0), _HORIZON_NS) / 1e9
+        vx, vy, omega = self._last_cmd
+        return pose.x + vx * ahead, pose.y + vy * ahead, pose.heading + omega * ahead
+
+    def _state(self, x: float, y: float, heading: float, stamp_ns: int, out: ControlOutput,
                vx: float, vy: float, omega: float) -> RobotState:  # fmt: skip
-        """The state as of ``stamp_ns``: ``x`` and ``heading`` are the pose carried forward
-        to then."""
+        """The state as of ``stamp_ns``: ``x``, ``y``, ``heading`` are the pose carried
+        forward to then."""
         D = out.D if not math.isnan(out.D) else math.inf
         return RobotState(
-            robot_id=self.id, stamp_ns=stamp_ns, seq=self._seq & 0xFFFF_FFFF, x=float(x[0]),
-            y=float(x[1]), heading=heading, vx=vx, vy=vy, omega=omega,
+            robot_id=self.id, stamp_ns=stamp_ns, seq=self._seq & 0xFFFF_FFFF, x=x, y=y,
+            heading=heading, vx=vx, vy=vy, omega=omega,
             goal_error=self._error_now, risk=out.risk, D=D, theta=out.theta,
             s=tuple(float(v) for v in out.s[:3]),
             solve_time_us=min(int(out.solve_time_s * 1e6), 0xFFFF_FFFF),

@@ -18,8 +18,8 @@ Reported (``--json``): ``agents``; ``rate_hz`` achieved control rate, mean per a
 ``on_time_share`` share of scheduled cycles that started within half a period of their
 slot and ended before the next (skipped slots count as late), over all agents;
 ``state_age_ms`` ``p50`` the median of the agents' median ages of the neighbour states
-they used (stamp to use; a state is stamped with its cycle's time, its pose carried
-forward by the robot's own last command) and ``p99`` the largest of their 99th
+they used (stamp to use; a state is stamped with its publication time, its pose carried
+forward to then by the robot's own last command) and ``p99`` the largest of their 99th
 percentiles; ``pose_age_ms`` the same of the age of each agent's own motion-capture pose
 when a cycle used it (the measurement behind the states it publishes: measurement to
 use is at most ``pose_age`` plus ``state_age``);

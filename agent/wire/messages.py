@@ -243,7 +243,7 @@ class RobotState(FixedMessage):
     """One robot's state and controller diagnostics, published every control cycle.
 
     ``robot_id``; ``stamp_ns`` the time the state describes [ns] (an agent's measured pose
-    carried forward by its last command to its cycle's time); ``seq`` the robot's cycle
+    carried forward by its last command to the state's publication); ``seq`` the robot's cycle
     counter; ``x``, ``y`` position [m; world]; ``heading`` [rad; world]; ``vx``, ``vy``
     commanded velocity [m/s; world] and ``omega`` [rad/s]; ``goal_error`` norm of the
     task's control error ``|e|`` [m]; ``risk`` the Sec. IV-B level; ``D`` signed distance
