@@ -240,11 +240,15 @@ def test_unjam_run_can_use_an_external_router_and_a_fleet_name(tmp_path: Path) -
 
 def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     argv = [sys.executable, "-m", "agent.cli", "bench", "fleet", "--agents", "3", "--duration",
-            "4", "--json"]  # fmt: skip
+            "4", "--largest", "--json"]  # fmt: skip
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
                           cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    result = json.loads(proc.stdout)
+    out = json.loads(proc.stdout)
+    assert set(out) == {"runs", "largest_sustained"} and len(out["runs"]) == 1
+    result = out["runs"][0]
+    # Three agents on this machine meet the target, and no larger size was asked for.
+    assert out["largest_sustained"] in (3, None)
     assert result["agents"] == 3 and result["agents_reporting"] == 3
     assert 0 < result["rate_hz"] and 0 <= result["on_time_share"] <= 1
     assert set(result["state_age_ms"]) == {"p50", "p99"}

@@ -162,6 +162,9 @@ def register(commands: Any, bench: Any) -> None:
     fleet.add_argument("--rate", type=_positive, default=20.0)
     fleet.add_argument("--mocap-hz", type=_positive, default=25.0,
                        help="rate of the sim backend's poses [Hz]")
+    fleet.add_argument("--largest", action="store_true",
+                       help="then bisect for the largest size that meets the target (>= 99%% "
+                            "of cycles on time, p99 state age <= 100 ms)")  # fmt: skip
     fleet.add_argument("--json", action="store_true")
     fleet.set_defaults(func=_bench_fleet)
 
@@ -238,16 +241,27 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _bench_fleet(args: argparse.Namespace) -> int:
-    from .fleet_bench import bench_fleet
+    from .fleet_bench import FleetBenchResult, bench_fleet, largest_sustained
 
     _setup_logging(argparse.Namespace(log_level="WARNING"))
-    results = [bench_fleet(n, duration_s=args.duration, rate_hz=args.rate,
-                           mocap_hz=args.mocap_hz).to_json() for n in args.agents]  # fmt: skip
+
+    def measure(n: int) -> FleetBenchResult:
+        result = bench_fleet(n, duration_s=args.duration, rate_hz=args.rate,
+                             mocap_hz=args.mocap_hz)  # fmt: skip
+        if not args.json:
+            print(" ".join(f"{k}={v}" for k, v in result.to_json().items()), flush=True)
+        return result
+
+    measured = {n: measure(n) for n in args.agents}
+    largest = largest_sustained(measured, measure) if args.largest else None
+    runs = [measured[n].to_json() for n in sorted(measured)]
     if args.json:
-        print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
-    else:
-        for r in results:
-            print(" ".join(f"{k}={v}" for k, v in r.items()))
+        out: object = runs[0] if len(runs) == 1 else runs
+        if args.largest:
+            out = {"runs": runs, "largest_sustained": largest}
+        print(json.dumps(out, indent=2))
+    elif args.largest:
+        print(f"largest_sustained={largest}")
     return 0
 
 

@@ -36,6 +36,7 @@ import math
 import resource
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,10 @@ from .orchestrator import RunOptions, run_fleet
 
 AREA_PER_ROBOT_M2 = 4.0
 """Workspace area per robot [m^2]: local density stays the same as the fleet grows."""
+TARGET_ON_TIME = 0.99
+"""A fleet size is sustained when at least this share of cycles is on time ..."""
+TARGET_AGE_P99_MS = 100.0
+"""... and the worst agent's 99th-percentile neighbour-state age is at most this [ms]."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -173,6 +178,41 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
     )  # fmt: skip
 
 
+def sustained(result: FleetBenchResult) -> bool:
+    """Whether a run meets the target (:data:`TARGET_ON_TIME`, :data:`TARGET_AGE_P99_MS`)."""
+    return (result.on_time_share >= TARGET_ON_TIME
+            and result.state_age_p99_ms <= TARGET_AGE_P99_MS)  # False for NaN; fmt: skip
+
+
+def largest_sustained(measured: dict[int, FleetBenchResult],
+                      measure: Callable[[int], FleetBenchResult], *,
+                      resolution: int = 2) -> int | None:  # fmt: skip
+    """The largest fleet size sustained, bisecting with ``measure`` (one run per size).
+
+    Starts from the sizes already ``measured`` (filled in with every new run): between
+    the largest sustained one and the smallest larger one that is not, sizes are tried
+    until the two are at most ``resolution`` apart. Assumes that a size is sustained
+    when a larger one is (one run per size: a noisy machine can break that; every run is
+    reported). ``None`` when no measured size was sustained (nothing below is tried).
+    """
+    passed = [n for n, r in measured.items() if sustained(r)]
+    if not passed:
+        return None
+    low = max(passed)
+    failed = [n for n, r in measured.items() if n > low and not sustained(r)]
+    if not failed:
+        return low  # sustained at the largest size asked for: not searched beyond
+    high = min(failed)
+    while high - low > resolution:
+        mid = (low + high) // 2
+        measured[mid] = measure(mid)
+        if sustained(measured[mid]):
+            low = mid
+        else:
+            high = mid
+    return low
+
+
 def _rounded(x: float) -> float | None:
     return None if math.isnan(x) else round(x, 4)
 
@@ -200,4 +240,5 @@ def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
     }
 
 
-__all__ = ["AREA_PER_ROBOT_M2", "FleetBenchResult", "bench_fleet", "bench_scenario"]
+__all__ = ["AREA_PER_ROBOT_M2", "TARGET_AGE_P99_MS", "TARGET_ON_TIME", "FleetBenchResult",
+           "bench_fleet", "bench_scenario", "largest_sustained", "sustained"]
