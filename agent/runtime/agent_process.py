@@ -79,7 +79,7 @@ from .process_support import (
     MalformedCounter,
     cpu_seconds,
     decode_counted,
-    percentile,
+    percentiles,
     rss_mb,
     scene_of,
     serve,
@@ -701,10 +701,11 @@ class AgentNode:
         elapsed = max(now_s - stats.started_s, 1e-9)
         ages = _since(self._ages_ms, self._ages_taken - stats.ages_from)
         pose_ages = _since(self._pose_ages_ms, self._pose_ages_taken - stats.pose_ages_from)
+        age_p50, age_p99 = percentiles(ages, (50, 99))
+        pose_p50, pose_p99 = percentiles(pose_ages, (50, 99))
         values = (float(stats.cycles), float(stats.on_time), float(stats.skipped),
-                  stats.cycles / elapsed, stats.on_time_share, percentile(ages, 50),
-                  percentile(ages, 99), float(len(ages)), percentile(pose_ages, 50),
-                  percentile(pose_ages, 99), (cpu_s - stats.cpu_at_start) / elapsed,
+                  stats.cycles / elapsed, stats.on_time_share, age_p50, age_p99,
+                  float(len(ages)), pose_p50, pose_p99, (cpu_s - stats.cpu_at_start) / elapsed,
                   elapsed)  # fmt: skip
         return [(prefix + name, value) for name, value in zip(names, values, strict=True)]
 

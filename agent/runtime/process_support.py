@@ -20,6 +20,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Protocol, TypeVar
 
+import numpy as np
+
 from agent.errors import ConfigError, WireError
 from agent.wire.messages import WireMessage
 from agent.wire.scene import LogScene, SceneRobot
@@ -193,15 +195,16 @@ def cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q``-th percentile of ``values`` (linear interpolation); NaN when empty."""
-    if not values:
-        return math.nan
-    ordered = sorted(values)
-    pos = (len(ordered) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(ordered) - 1)
-    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+def percentiles(values: Sequence[float], qs: Sequence[float]) -> list[float]:
+    """The ``qs``-th percentiles of ``values`` (linear interpolation); NaN when empty.
+
+    One sort in numpy for all of them: an agent's statistics hold up to tens of
+    thousands of samples, and sorting them in Python every few seconds costs a loaded
+    agent more than a control cycle.
+    """
+    if not len(values):
+        return [math.nan] * len(qs)
+    return [float(v) for v in np.percentile(np.asarray(values, dtype=np.float64), qs)]
 
 
 __all__ = [
@@ -213,7 +216,7 @@ __all__ = [
     "decode_counted",
     "first_robots",
     "open_transport",
-    "percentile",
+    "percentiles",
     "rss_mb",
     "scene_of",
     "serve",
