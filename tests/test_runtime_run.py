@@ -270,3 +270,14 @@ def test_a_run_whose_agents_cannot_start_fails_fast_and_cleanly(tmp_path: Path) 
     assert "exited: agent-" in result.reason  # noticed an exit rather than waiting it out
     assert _processes_started_by(os.getpid()) == []
     assert result.exit_codes["recorder"] == 0 and result.exit_codes["sim-backend"] == 0
+
+
+def test_agents_of_a_partial_fleet_reach_their_steady_state(tmp_path: Path) -> None:
+    # circle20 with 3 robots running: each agent waits for those 3, not for all 20.
+    options = RunOptions(scenario="circle20", robots=3, duration_s=4.0, out_dir=tmp_path,
+                         progress=False, stop_when_done=False, record=False)  # fmt: skip
+    result = run_fleet(options)
+    assert result.clean and sorted(result.agent_metrics) == [0, 1, 2]
+    for metrics in result.agent_metrics.values():
+        assert metrics["steady_cycles"] > 0
+        assert metrics["steady_cycles"] <= metrics["cycles"]

@@ -92,6 +92,9 @@ def register(commands: Any, bench: Any) -> None:
     agent.add_argument("--seed", type=int, default=0, help="seed of the link emulation")
     agent.add_argument("--log", default=None, metavar="FILE.mcap",
                        help="also write this agent's own MCAP log")
+    agent.add_argument("--robots", type=int, default=None,
+                       help="only the first N robots of the scenario run (the fleet this "
+                            "agent waits to see before its steady-state statistics)")  # fmt: skip
     _common(agent)
     agent.set_defaults(func=_agent)
 
@@ -173,10 +176,11 @@ def _agent(args: argparse.Namespace) -> int:
     from sim_backend.scenario import load_scenario
 
     from .agent_process import AgentOptions, run_agent
+    from .process_support import first_robots
     from .transport import LinkModel
 
     _setup_logging(args)
-    scenario = load_scenario(args.scenario)
+    scenario = first_robots(load_scenario(args.scenario), args.robots)
     options = AgentOptions(robot_id=args.robot_id, fleet=args.fleet, rate_hz=args.rate,
                            comm_radius=args.comm_radius, cell_size=args.cell_size,
                            stale_after_s=args.stale_after, margin_m=args.margin,

@@ -314,7 +314,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             core = list(children)
             shaping = "on" if options.shaping else "off"
             for r in scenario.robots:
-                argv = [*base, "agent", "--id", str(r.id), "--scenario", str(path),
+                argv = [*base, "agent", "--id", str(r.id), "--scenario", str(path), *robots,
                         "--rate", f"{options.rate_hz:g}", "--shaping", shaping,
                         "--loss", f"{options.loss:g}", "--delay-ms", f"{options.delay_s * 1e3:g}",
                         "--jitter-ms", f"{options.jitter_s * 1e3:g}",
