@@ -76,10 +76,8 @@ class FleetBenchResult:
             "agents": self.agents,
             "rate_hz": _rounded(self.rate_hz),
             "on_time_share": _rounded(self.on_time_share),
-            "state_age_ms": {"p50": _rounded(self.state_age_p50_ms),
-                             "p99": _rounded(self.state_age_p99_ms)},
-            "pose_age_ms": {"p50": _rounded(self.pose_age_p50_ms),
-                            "p99": _rounded(self.pose_age_p99_ms)},
+            "state_age_ms": _p50_p99(self.state_age_p50_ms, self.state_age_p99_ms),
+            "pose_age_ms": _p50_p99(self.pose_age_p50_ms, self.pose_age_p99_ms),
             "rss_mb_per_agent": _rounded(self.rss_mb_per_agent),
             "cpu_cores": _rounded(self.cpu_cores),
             "startup_s": _rounded(self.startup_s),
@@ -169,10 +167,8 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         whole_run={
             "rate_hz": _rounded(whole["rate_hz"]),
             "on_time_share": _rounded(whole["on_time_share"]),
-            "state_age_ms": {"p50": _rounded(whole["state_age_p50_ms"]),
-                             "p99": _rounded(whole["state_age_p99_ms"])},
-            "pose_age_ms": {"p50": _rounded(whole["pose_age_p50_ms"]),
-                            "p99": _rounded(whole["pose_age_p99_ms"])},
+            "state_age_ms": _p50_p99(whole["state_age_p50_ms"], whole["state_age_p99_ms"]),
+            "pose_age_ms": _p50_p99(whole["pose_age_p50_ms"], whole["pose_age_p99_ms"]),
             "agent_cpu_cores": _rounded(whole["agent_cpu_cores"]),
         },
     )  # fmt: skip
@@ -217,6 +213,10 @@ def _rounded(x: float) -> float | None:
     return None if math.isnan(x) else round(x, 4)
 
 
+def _p50_p99(p50: float, p99: float) -> dict[str, float | None]:
+    return {"p50": _rounded(p50), "p99": _rounded(p99)}
+
+
 def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
     """The fleet's loop figures from the agents' ``prefix`` metrics (see the module doc)."""
 
@@ -226,6 +226,7 @@ def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
     scheduled = sum(c + s for c, s in zip(each("cycles"), each("skipped"), strict=True)
                     if not math.isnan(c + s))  # fmt: skip
     on_time = sum(x for x in each("on_time") if not math.isnan(x))
+
     def worst(name: str) -> float:
         return max((x for x in each(name) if not math.isnan(x)), default=math.nan)
 
