@@ -49,13 +49,17 @@ READY_TIMEOUT_S = 60.0
 PROGRESS_PERIOD_S = 0.5
 LOG_PERIOD_S = 5.0
 """Progress period [s] when stderr is not a terminal (one line each, not a live line)."""
-CHILD_ZENOH_RUNTIME = (
+FLEET_ZENOH_RUNTIME = (
     "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
     "acc: (handover: app), net: (handover: app))"
 )
-"""Zenoh's async runtime in each child (unless ``$ZENOH_RUNTIME`` says otherwise): one
-worker thread for everything. A fleet process handles a few hundred small messages a
-second, and fewer threads waking each other cut its CPU time by about a sixth."""
+"""Zenoh's async runtime in every process of a run (unless ``$ZENOH_RUNTIME`` says
+otherwise): one worker thread for everything. A fleet process handles a few hundred
+small messages a second, and fewer threads waking each other cut its CPU time by about a
+sixth. The orchestrator's embedded router too: with 45 agents it forwards ~10,000
+messages a second, and on one thread instead of Zenoh's default ones the run took ~0.09
+cores less outside the agents, with fewer late cycles (bench/RESULTS.md). Zenoh reads the
+variable when a process opens its first session; later changes have no effect."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -193,7 +197,7 @@ class _Child:
         self.name = name
         self._stderr: IO[bytes] = open(log_dir / f"{name}.log", "wb")
         env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
-        env.setdefault("ZENOH_RUNTIME", CHILD_ZENOH_RUNTIME)
+        env.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
         self.proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=self._stderr,
                                      env=env, start_new_session=True)  # fmt: skip
@@ -256,6 +260,7 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     ``stop`` ends the run early (SIGINT/SIGTERM set it when called from the main thread).
     """
     scenario, path = _scenario_for(options)
+    os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)  # before the first session
     duration = options.duration_s or scenario.world.steps * scenario.world.dt
     out_dir = options.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
