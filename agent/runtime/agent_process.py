@@ -577,7 +577,7 @@ class AgentNode:
         self._pose_ages_ms.append(max(now - pose.stamp_ns, 0) / 1e6)
         self._pose_ages_taken += 1
         # Where the robot is now, not when it was measured: the last command carried it on.
-        x = np.array(self._carried(pose, now)[: self.n])
+        x = np.array(self._carried(pose, now)[1 : 1 + self.n])
         self._update_cells(pose.x, pose.y)
         obs, events = self._observation(x, now)
         out = self.controller.step(obs, dt=dt)
@@ -593,9 +593,7 @@ class AgentNode:
                               omega=omega)  # fmt: skip
         self._publish(self._cmd_key, cmd, now)
         # The state as of its publication: until then the last command still drove.
-        sent = self.clock()
-        sx, sy, sheading = self._carried(pose, sent)
-        stamp = pose.stamp_ns + min(max(sent - pose.stamp_ns, 0), _HORIZON_NS)
+        stamp, sx, sy, sheading = self._carried(pose, self.clock())
         self._last_cmd = (vx, vy, omega)
         state = self._state(sx, sy, sheading, stamp, out, vx, vy, omega)
         cell = keys.cell_of(pose.x, pose.y, self.cell_size)
@@ -608,12 +606,15 @@ class AgentNode:
             self._publish(self._event_key, event, now)
         return out
 
-    def _carried(self, pose: MocapPose, t_ns: int) -> tuple[float, float, float]:
-        """``(x, y, heading)`` of ``pose`` carried forward to ``t_ns`` by the last command
-        (for at most :data:`PREDICTION_HORIZON_S`)."""
-        ahead = min(max(t_ns - pose.stamp_ns, 0), _HORIZON_NS) / 1e9
+    def _carried(self, pose: MocapPose, t_ns: int) -> tuple[int, float, float, float]:
+        """``(stamp_ns, x, y, heading)``: ``pose`` carried forward by the last command to
+        ``t_ns``, or to :data:`PREDICTION_HORIZON_S` after its measurement if that is
+        earlier (``stamp_ns`` says which)."""
+        ahead_ns = min(max(t_ns - pose.stamp_ns, 0), _HORIZON_NS)
+        ahead = ahead_ns / 1e9
         vx, vy, omega = self._last_cmd
-        return pose.x + vx * ahead, pose.y + vy * ahead, pose.heading + omega * ahead
+        return (pose.stamp_ns + ahead_ns, pose.x + vx * ahead, pose.y + vy * ahead,
+                pose.heading + omega * ahead)  # fmt: skip
 
     def _state(self, x: float, y: float, heading: float, stamp_ns: int, out: ControlOutput,
                vx: float, vy: float, omega: float) -> RobotState:  # fmt: skip
@@ -691,16 +692,17 @@ class AgentNode:
                 self._next_metrics_s = ended + self.options.metrics_period_s
             stop.wait(max(0.0, slot - time.monotonic()))
 
-    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float,
-                     cpu_s: float) -> list[tuple[str, float]]:  # fmt: skip
+    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float, cpu_s: float,
+                     ages: list[float],
+                     pose_ages: list[float]) -> list[tuple[str, float]]:  # fmt: skip
         names = ("cycles", "on_time", "skipped", "rate_hz", "on_time_share",
                  "state_age_p50_ms", "state_age_p99_ms", "state_samples", "pose_age_p50_ms",
                  "pose_age_p99_ms", "cpu_cores", "elapsed_s")  # fmt: skip
         if stats is None:
             return [(prefix + name, math.nan) for name in names]
         elapsed = max(now_s - stats.started_s, 1e-9)
-        ages = _since(self._ages_ms, self._ages_taken - stats.ages_from)
-        pose_ages = _since(self._pose_ages_ms, self._pose_ages_taken - stats.pose_ages_from)
+        ages = _last(ages, self._ages_taken - stats.ages_from)
+        pose_ages = _last(pose_ages, self._pose_ages_taken - stats.pose_ages_from)
         age_p50, age_p99 = percentiles(ages, (50, 99))
         pose_p50, pose_p99 = percentiles(pose_ages, (50, 99))
         values = (float(stats.cycles), float(stats.on_time), float(stats.skipped),
@@ -716,9 +718,10 @@ class AgentNode:
         ``steady_`` since it first saw the whole fleet alive (NaN until then).
         """
         now_s, cpu_s = time.monotonic(), cpu_seconds()
+        ages, pose_ages = list(self._ages_ms), list(self._pose_ages_ms)  # one copy each
         values = (
-            *self._loop_values(self.stats, "", now_s, cpu_s),
-            *self._loop_values(self.steady, "steady_", now_s, cpu_s),
+            *self._loop_values(self.stats, "", now_s, cpu_s, ages, pose_ages),
+            *self._loop_values(self.steady, "steady_", now_s, cpu_s, ages, pose_ages),
             ("states_received", float(self.states_received)),
             ("states_out_of_range", float(self.states_out_of_range)),
             ("malformed", float(self.malformed.count)),
@@ -749,10 +752,9 @@ class AgentNode:
                 self._log.close()
 
 
-def _since(samples: deque[float], taken: int) -> list[float]:
-    """The last ``taken`` of ``samples`` (all it still holds if it dropped some)."""
-    kept = list(samples)
-    return kept[len(kept) - min(max(taken, 0), len(kept)) :]
+def _last(samples: list[float], taken: int) -> list[float]:
+    """The last ``taken`` of ``samples`` (all of them if fewer are kept)."""
+    return samples[len(samples) - min(max(taken, 0), len(samples)) :]
 
 
 def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings, *,

@@ -196,8 +196,7 @@ class _Child:
     def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
         self.name = name
         self._stderr: IO[bytes] = open(log_dir / f"{name}.log", "wb")
-        env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
-        env.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
+        env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})  # ZENOH_RUNTIME: run_fleet
         self.proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=self._stderr,
                                      env=env, start_new_session=True)  # fmt: skip
