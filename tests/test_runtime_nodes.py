@@ -14,6 +14,7 @@ import pytest
 from agent.control.types import RiskLevel
 from agent.runtime.agent_process import DEFAULT_CELL_SIZE, AgentNode, AgentOptions
 from agent.runtime.backend_process import BackendNode, BackendOptions, FleetPhysics
+from agent.runtime.process_support import DurationHistogram
 from agent.runtime.recorder import Recorder
 from agent.runtime.transport import MemoryBus, MemoryTransport
 from agent.tasks import StationTour
@@ -485,7 +486,7 @@ def test_steady_state_ages_are_the_ones_taken_after_it_began(setup: Setup) -> No
     node.cycle()  # the window opens in this cycle, before its ages are taken
     values = dict(node.metrics().values)
     assert values["steady_state_samples"] == 1
-    assert values["steady_state_age_p99_ms"] == pytest.approx(5.0)
+    assert values["steady_state_age_p99_ms"] == pytest.approx(5.0, abs=DurationHistogram.BIN_MS)
     assert values["state_samples"] == 2
     assert values["state_age_p99_ms"] > 29.0
 

@@ -76,10 +76,10 @@ from sim_backend.scenario import Scenario
 from sim_backend.sensing import sensed_obstacles
 
 from .process_support import (
+    DurationHistogram,
     MalformedCounter,
     cpu_seconds,
     decode_counted,
-    percentiles,
     rss_mb,
     scene_of,
     serve,
@@ -122,8 +122,6 @@ base's watchdog stops it): its obstacle disc covers that stretch of its path."""
 _NO_NEIGHBOURS = Neighbours()
 _NO_LINKS = np.zeros((0, 2))
 _NO_LINKS.flags.writeable = False
-AGE_SAMPLES = 20_000
-"""Most recent neighbour-state ages kept for the p50/p99 statistics."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -208,9 +206,9 @@ class _Neighbour:
 class LoopStats:
     """Timing of the control loop since ``started_s``: cycles run, on time, skipped periods.
 
-    ``cpu_at_start`` the process's CPU time [s] then; ``ages_from`` and
-    ``pose_ages_from`` how many neighbour-state and own-pose ages had been taken then
-    (the window's ages are the ones after).
+    ``cpu_at_start`` the process's CPU time [s] then; ``ages_before`` and
+    ``pose_ages_before`` copies of the agent's neighbour-state and own-pose age
+    histograms then (the window's ages are the ones added after; ``None``: all of them).
     """
 
     cycles: int = 0
@@ -218,8 +216,8 @@ class LoopStats:
     skipped: int = 0
     started_s: float = 0.0
     cpu_at_start: float = 0.0
-    ages_from: int = 0
-    pose_ages_from: int = 0
+    ages_before: DurationHistogram | None = None
+    pose_ages_before: DurationHistogram | None = None
 
     @property
     def on_time_share(self) -> float:
@@ -294,12 +292,11 @@ class AgentNode:
         self._last_cycle_ns: int | None = None
         self._last_cmd = (0.0, 0.0, 0.0)
         self._last_logged_pose = -1
-        self._ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES)
-        self._ages_taken = 0
-        self._pose_ages_ms: deque[float] = deque(maxlen=AGE_SAMPLES // 4)
-        """Age of the own motion-capture pose when a cycle used it (the measurement
+        self._ages = DurationHistogram()
+        """Age [ms] of every fresh neighbour state a cycle used (stamp to use)."""
+        self._pose_ages = DurationHistogram()
+        """Age [ms] of the own motion-capture pose when a cycle used it (the measurement
         behind the state it publishes)."""
-        self._pose_ages_taken = 0
         self._next_metrics_s = 0.0
         self.stats = LoopStats()
         """The loop since :meth:`start`."""
@@ -407,8 +404,8 @@ class AgentNode:
                 self._dead[rid] = self.transport.subscribe(key, self._on_dead_pose, queued=True)
         if self.steady is None and self._alive >= self._others:
             self.steady = LoopStats(started_s=time.monotonic(), cpu_at_start=cpu_seconds(),
-                                    ages_from=self._ages_taken,
-                                    pose_ages_from=self._pose_ages_taken)  # fmt: skip
+                                    ages_before=self._ages.copy(),
+                                    pose_ages_before=self._pose_ages.copy())  # fmt: skip
 
     def _on_dead_pose(self, key: str, payload: bytes) -> None:
         pose = decode_counted(MocapPose, key, payload, self.malformed)
@@ -509,8 +506,7 @@ class AgentNode:
                                         kind=EventKind.STALE_NEIGHBOUR, value=age / 1e9,
                                         other=rid))  # fmt: skip
                 continue
-            self._ages_ms.append(age / 1e6)
-            self._ages_taken += 1
+            self._ages.add(age / 1e6)
             ids.append(rid)
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
             positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
@@ -574,8 +570,7 @@ class AgentNode:
         if self._log is not None and pose.seq != self._last_logged_pose:
             self._log.write(pose, log_time_ns=own[1])
             self._last_logged_pose = pose.seq
-        self._pose_ages_ms.append(max(now - pose.stamp_ns, 0) / 1e6)
-        self._pose_ages_taken += 1
+        self._pose_ages.add((now - pose.stamp_ns) / 1e6)
         # Where the robot is now, not when it was measured: the last command carried it on.
         x = np.array(self._carried(pose, now)[1 : 1 + self.n])
         self._update_cells(pose.x, pose.y)
@@ -692,22 +687,24 @@ class AgentNode:
                 self._next_metrics_s = ended + self.options.metrics_period_s
             stop.wait(max(0.0, slot - time.monotonic()))
 
-    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float, cpu_s: float,
-                     ages: list[float],
-                     pose_ages: list[float]) -> list[tuple[str, float]]:  # fmt: skip
+    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float,
+                     cpu_s: float) -> list[tuple[str, float]]:  # fmt: skip
         names = ("cycles", "on_time", "skipped", "rate_hz", "on_time_share",
                  "state_age_p50_ms", "state_age_p99_ms", "state_samples", "pose_age_p50_ms",
                  "pose_age_p99_ms", "cpu_cores", "elapsed_s")  # fmt: skip
         if stats is None:
             return [(prefix + name, math.nan) for name in names]
         elapsed = max(now_s - stats.started_s, 1e-9)
-        ages = _last(ages, self._ages_taken - stats.ages_from)
-        pose_ages = _last(pose_ages, self._pose_ages_taken - stats.pose_ages_from)
-        age_p50, age_p99 = percentiles(ages, (50, 99))
-        pose_p50, pose_p99 = percentiles(pose_ages, (50, 99))
+        ages, pose_ages = self._ages, self._pose_ages
+        if stats.ages_before is not None:
+            ages = ages.minus(stats.ages_before)
+        if stats.pose_ages_before is not None:
+            pose_ages = pose_ages.minus(stats.pose_ages_before)
+        age_p50, age_p99 = ages.percentiles((50, 99))
+        pose_p50, pose_p99 = pose_ages.percentiles((50, 99))
         values = (float(stats.cycles), float(stats.on_time), float(stats.skipped),
                   stats.cycles / elapsed, stats.on_time_share, age_p50, age_p99,
-                  float(len(ages)), pose_p50, pose_p99, (cpu_s - stats.cpu_at_start) / elapsed,
+                  float(ages.total), pose_p50, pose_p99, (cpu_s - stats.cpu_at_start) / elapsed,
                   elapsed)  # fmt: skip
         return [(prefix + name, value) for name, value in zip(names, values, strict=True)]
 
@@ -715,13 +712,14 @@ class AgentNode:
         """Running statistics: rate, on-time share, neighbour-state ages, CPU, memory.
 
         The loop's figures come twice: since the agent started, and with the prefix
-        ``steady_`` since it first saw the whole fleet alive (NaN until then).
+        ``steady_`` since it first saw the whole fleet alive (NaN until then). Age
+        percentiles cover the whole window, to within half a millisecond
+        (:class:`DurationHistogram`).
         """
         now_s, cpu_s = time.monotonic(), cpu_seconds()
-        ages, pose_ages = list(self._ages_ms), list(self._pose_ages_ms)  # one copy each
         values = (
-            *self._loop_values(self.stats, "", now_s, cpu_s, ages, pose_ages),
-            *self._loop_values(self.steady, "steady_", now_s, cpu_s, ages, pose_ages),
+            *self._loop_values(self.stats, "", now_s, cpu_s),
+            *self._loop_values(self.steady, "steady_", now_s, cpu_s),
             ("states_received", float(self.states_received)),
             ("states_out_of_range", float(self.states_out_of_range)),
             ("malformed", float(self.malformed.count)),
@@ -750,11 +748,6 @@ class AgentNode:
             self._handles.clear()
             if self._log is not None:
                 self._log.close()
-
-
-def _last(samples: list[float], taken: int) -> list[float]:
-    """The last ``taken`` of ``samples`` (all of them if fewer are kept)."""
-    return samples[len(samples) - min(max(taken, 0), len(samples)) :]
 
 
 def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings, *,

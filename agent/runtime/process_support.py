@@ -5,7 +5,8 @@
 - :class:`MalformedCounter` counts and logs bytes on a fleet topic that do not decode
   (the first few and then every power of two, so a flood cannot drown the log);
 - :func:`scene_of` the :class:`LogScene` of a scenario, for every MCAP writer;
-- :func:`rss_mb` and :func:`percentile` small measurement helpers.
+- :class:`DurationHistogram` running percentiles of ages and latencies in constant memory;
+- :func:`rss_mb` a small measurement helper.
 """
 
 from __future__ import annotations
@@ -195,28 +196,80 @@ def cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def percentiles(values: Sequence[float], qs: Sequence[float]) -> list[float]:
-    """The ``qs``-th percentiles of ``values`` (linear interpolation); NaN when empty.
+class DurationHistogram:
+    """Counts of durations [ms] in bins :data:`BIN_MS` wide up to :data:`LIMIT_MS`, and one
+    bin above that: running percentiles over a whole run in constant memory.
 
-    One sort in numpy for all of them: an agent's statistics hold up to tens of
-    thousands of samples, and sorting them in Python every few seconds costs a loaded
-    agent more than a control cycle.
+    :meth:`add` is one integer increment (an agent adds a few ages every cycle); the
+    percentiles come from the cumulative counts, exact to within a bin's width (numpy's
+    linear interpolation between neighbouring ranks, each placed evenly inside its bin). Above
+    the limit they interpolate up to the largest duration seen. Negative durations
+    (clocks of two hosts a little apart) count as zero. :meth:`minus` gives the
+    histogram of what was added after a :meth:`copy`, for windows inside a run.
     """
-    if not len(values):
-        return [math.nan] * len(qs)
-    return [float(v) for v in np.percentile(np.asarray(values, dtype=np.float64), qs)]
 
+    BIN_MS = 0.5
+    LIMIT_MS = 2000.0
+    _BINS = int(LIMIT_MS / BIN_MS)
+    __slots__ = ("counts", "max_ms", "total")
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(self._BINS + 1, dtype=np.int64)
+        self.total = 0
+        self.max_ms = 0.0
+
+    def add(self, ms: float) -> None:
+        if ms >= self.max_ms:
+            self.max_ms = ms
+        self.counts[min(int(ms * 2.0), self._BINS) if ms > 0 else 0] += 1  # 2.0 = 1 / BIN_MS
+        self.total += 1
+
+    def copy(self) -> DurationHistogram:
+        other = DurationHistogram()
+        other.counts[:] = self.counts
+        other.total, other.max_ms = self.total, self.max_ms
+        return other
+
+    def minus(self, earlier: DurationHistogram) -> DurationHistogram:
+        """What was added since ``earlier``, a :meth:`copy` of this histogram
+        (its largest duration is the whole histogram's, an upper bound)."""
+        other = DurationHistogram()
+        np.subtract(self.counts, earlier.counts, out=other.counts)
+        other.total, other.max_ms = self.total - earlier.total, self.max_ms
+        return other
+
+    def percentiles(self, qs: Sequence[float]) -> list[float]:
+        """The ``qs``-th percentiles [ms], NaN when empty."""
+        if self.total == 0:
+            return [math.nan] * len(qs)
+        cum = np.cumsum(self.counts)
+
+        def at(rank: int) -> float:
+            """The ``rank``-th smallest duration (0-based), placed evenly inside its bin."""
+            b = int(np.searchsorted(cum, rank, side="right"))
+            before = int(cum[b - 1]) if b else 0
+            lo = b * self.BIN_MS
+            width = self.BIN_MS if b < self._BINS else max(self.max_ms - lo, 0.0)
+            return min(lo + (rank - before + 0.5) / int(self.counts[b]) * width, self.max_ms)
+
+        out = []
+        for q in qs:
+            rank = q / 100.0 * (self.total - 1)  # numpy's linear method between neighbours
+            below = math.floor(rank)
+            low = at(below)
+            out.append(low if rank == below else low + (rank - below) * (at(below + 1) - low))
+        return out
 
 __all__ = [
     "CONNECT_TIMEOUT_S",
     "PARENT_ENV",
+    "DurationHistogram",
     "MalformedCounter",
     "Node",
     "cpu_seconds",
     "decode_counted",
     "first_robots",
     "open_transport",
-    "percentiles",
     "rss_mb",
     "scene_of",
     "serve",
