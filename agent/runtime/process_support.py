@@ -231,11 +231,15 @@ class DurationHistogram:
         return other
 
     def minus(self, earlier: DurationHistogram) -> DurationHistogram:
-        """What was added since ``earlier``, a :meth:`copy` of this histogram
-        (its largest duration is the whole histogram's, an upper bound)."""
+        """What was added since ``earlier``, a :meth:`copy` of this histogram (its
+        largest duration is known to within a bin, above the last bin as the whole
+        histogram's largest)."""
         other = DurationHistogram()
         np.subtract(self.counts, earlier.counts, out=other.counts)
-        other.total, other.max_ms = self.total - earlier.total, self.max_ms
+        other.total = self.total - earlier.total
+        filled = np.flatnonzero(other.counts)
+        top = (int(filled[-1]) + 1) * self.BIN_MS if filled.size else 0.0
+        other.max_ms = min(self.max_ms, top) if top <= self.LIMIT_MS else self.max_ms
         return other
 
     def percentiles(self, qs: Sequence[float]) -> list[float]:
@@ -245,7 +249,10 @@ class DurationHistogram:
         cum = np.cumsum(self.counts)
 
         def at(rank: int) -> float:
-            """The ``rank``-th smallest duration (0-based), placed evenly inside its bin."""
+            """The ``rank``-th smallest duration (0-based), placed evenly inside its bin
+            (the largest is known exactly)."""
+            if rank >= self.total - 1:
+                return self.max_ms
             b = int(np.searchsorted(cum, rank, side="right"))
             before = int(cum[b - 1]) if b else 0
             lo = b * self.BIN_MS
