@@ -167,6 +167,54 @@ def test_corrupted_payloads_decode_or_raise_wire_error(
             pass
 
 
+fixed_messages = st.one_of(robot_states, commands, poses)
+OFFSETS = (4, *range(12, 124, 8))
+"""Offsets of the 8-byte fields: robot id and seq, the stamp, the floats (a RobotState's
+``x`` to ``radius``; a pose's or command's three, the rest past its end)."""
+SPECIALS = (math.nan, math.inf, -math.inf, -1.0, 1e308, -0.0)
+
+
+def _agrees(cls: type[FixedMessage], data: bytes) -> None:
+    """decode accepts ``data`` exactly when valid_rows does, and then gives what the
+    keyword constructor (which checks every field) gives."""
+    row_ok = bool(cls.valid_rows(np.frombuffer(data, dtype=cls.DTYPE))[0])
+    try:
+        decoded = cls.decode(data)
+    except WireError:
+        assert not row_ok
+        return
+    assert row_ok
+    rebuilt = cls(**{f.name: getattr(decoded, f.name) for f in dataclasses.fields(cls)})
+    assert rebuilt == decoded  # (unused shape slots of a RobotState are not kept)
+
+
+@SETTINGS
+@given(fixed_messages, st.lists(st.tuples(st.sampled_from(OFFSETS), st.sampled_from(SPECIALS)),
+                                max_size=3))  # fmt: skip
+def test_decoding_accepts_exactly_what_the_constructor_and_valid_rows_accept(
+    message: FixedMessage, changes: list[tuple[int, float]]
+) -> None:
+    """The fast path of decode (no __post_init__) agrees with the keyword constructor and
+    with the vectorised check: every field overwritten with NaN, inf, huge and negative
+    values one at a time, and random combinations of such changes."""
+    cls = type(message)
+    good = message.encode()
+    for offset in OFFSETS:
+        for value in SPECIALS:
+            if offset + 8 <= len(good):
+                one = bytearray(good)
+                struct.pack_into("<d", one, offset, value)
+                _agrees(cls, bytes(one))
+    no_robot = bytearray(good)
+    struct.pack_into("<I", no_robot, 4, NO_ROBOT)  # the one robot id a message cannot carry
+    _agrees(cls, bytes(no_robot))
+    raw = bytearray(good)
+    for offset, value in changes:
+        if offset + 8 <= len(raw):
+            struct.pack_into("<d", raw, offset, value)
+    _agrees(cls, bytes(raw))
+
+
 def test_foreign_bytes_name_the_problem() -> None:
     with pytest.raises(WireError, match="magic"):
         decode(b"XX\x01\x01" + bytes(200))

@@ -219,6 +219,26 @@ def _fixed_layout(cls: type[_M]) -> type[_M]:
     return cls
 
 
+_new = object.__new__
+
+
+def _unchecked(cls: type[_M], values: Sequence[Any]) -> _M:
+    """A ``cls`` of ``values`` in field order, without ``__post_init__``: for what
+    :meth:`~FixedMessage.decode` has already checked (struct's codes fix the types and
+    ranges of the integers; decode checks the rest). Three times faster than the
+    keyword constructor, and an agent decodes a few hundred states a second."""
+    setters = _SETTERS.get(cls)
+    if setters is None:
+        setters = _SETTERS[cls] = tuple(getattr(cls, f.name).__set__ for f in fields(cls))  # type: ignore[arg-type]
+    message: _M = _new(cls)
+    for put, value in zip(setters, values, strict=True):
+        put(message, value)
+    return message
+
+
+_SETTERS: dict[type, tuple[Callable[[Any, Any], None], ...]] = {}
+
+
 def _header_ok(cls: type[FixedMessage], rows: NDArray[np.void]) -> NDArray[np.bool_]:
     ok: NDArray[np.bool_] = (
         (rows["magic"] == MAGIC) & (rows["version"] == cls.VERSION) & (rows["type"] == cls.TYPE)
@@ -382,6 +402,14 @@ class RobotState(FixedMessage):
         if ok > 1 or at_goal > 1:
             raise _fail(cls, "qp_success/at_goal byte is not 0 or 1", topic)
         s = (s0, s1, s2)[:k]
+        if (robot_id <= MAX_ROBOT_ID and radius >= 0.0 and goal_error >= 0.0 and D == D
+                and math.isfinite(x + y + heading + vx + vy + omega + theta + radius + sum(s))):
+            # Every check of __post_init__ passes (a sum is finite only if each term is;
+            # NaN fails the comparisons): the common case, built without repeating them.
+            return _unchecked(cls, (robot_id, stamp_ns, seq, x, y, heading, vx, vy, omega,
+                                    goal_error, _RISKS[risk], D, theta, s, solve_us,
+                                    cycle_us, n_rows, bool(ok), tasks, bool(at_goal),
+                                    radius))  # fmt: skip
         values = dict(
             robot_id=robot_id, stamp_ns=stamp_ns, seq=seq, x=x, y=y, heading=heading,
             vx=vx, vy=vy, omega=omega, goal_error=goal_error, risk=_RISKS[risk], D=D,
@@ -455,6 +483,8 @@ class _RobotTriple(FixedMessage):
         if len(data) != cls.SIZE:
             raise _fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
         _, _, _, robot_id, seq, stamp_ns, a, b, c = cls.STRUCT.unpack(data)
+        if robot_id <= MAX_ROBOT_ID and math.isfinite(a + b + c):  # as __post_init__ checks
+            return _unchecked(cls, (robot_id, stamp_ns, seq, a, b, c))
         f0, f1, f2 = cls.FLOATS
         values = {"robot_id": robot_id, "stamp_ns": stamp_ns, "seq": seq, f0: a, f1: b, f2: c}
         build: Callable[..., Self] = cls  # the concrete dataclass's keyword constructor
