@@ -4,21 +4,27 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
+from agent.runtime.agent_process import POSE_AGE_HISTOGRAM, STATE_AGE_HISTOGRAM
 from agent.runtime.fleet_bench import (
     TARGET_AGE_P99_MS,
     TARGET_ON_TIME,
     FleetBenchResult,
+    _loop,
     largest_sustained,
     sustained,
 )
+from agent.runtime.process_support import DurationHistogram
 
 
 def _result(agents: int, on_time: float, p99_ms: float) -> FleetBenchResult:
     return FleetBenchResult(
         agents=agents, rate_hz=20.0, on_time_share=on_time, state_age_p50_ms=30.0,
-        state_age_p99_ms=p99_ms, pose_age_p50_ms=20.0, pose_age_p99_ms=40.0,
+        state_age_p99_ms=p99_ms, state_age_worst_agent_p99_ms=p99_ms + 50,
+        pose_age_p50_ms=20.0, pose_age_p99_ms=40.0, pose_age_worst_agent_p99_ms=60.0,
+        agents_pooled=agents,
         rss_mb_per_agent=60.0, cpu_cores=1.0, startup_s=1.0, agent_cpu_cores=0.5,
         agents_reporting=agents, duration_s=20.0, window="steady", whole_run={},
     )  # fmt: skip
@@ -63,3 +69,45 @@ def test_exact_resolution_and_the_edges_of_the_search() -> None:
     assert largest_sustained(everything, Machine(100)) == 50  # not searched beyond the ask
     nothing = {n: Machine(5)(n) for n in (10, 50)}
     assert largest_sustained(nothing, Machine(5)) is None
+
+
+def _report(ages: np.ndarray, poses: np.ndarray) -> dict[str, float]:
+    """An agent's last statistics as the fleet bench reads them (steady window)."""
+    state_h, pose_h = DurationHistogram(), DurationHistogram()
+    for a in ages:
+        state_h.add(float(a))
+    for p in poses:
+        pose_h.add(float(p))
+    values = dict(state_h.to_values("steady_" + STATE_AGE_HISTOGRAM))
+    values.update(pose_h.to_values("steady_" + POSE_AGE_HISTOGRAM))
+    values["steady_state_age_p99_ms"] = float(np.percentile(ages, 99))
+    values["steady_pose_age_p99_ms"] = float(np.percentile(poses, 99))
+    return values
+
+
+def test_fleet_percentiles_pool_every_agents_ages() -> None:
+    """Nine agents with calm links and one with a slow one: the fleet's p99 is over all
+    ages (the calm majority), the worst agent's p99 is reported beside it."""
+    rng = np.random.default_rng(3)
+    calm = [rng.uniform(5, 60, 500) for _ in range(9)]
+    slow = rng.uniform(5, 60, 500) + np.where(rng.random(500) < 0.05, 150.0, 0.0)
+    poses = [rng.uniform(1, 45, 300) for _ in range(10)]
+    loop = _loop([_report(a, p) for a, p in zip([*calm, slow], poses, strict=True)], "steady_")
+    everything = np.concatenate([*calm, slow])
+    assert loop["agents_pooled"] == 10
+    w = DurationHistogram.BIN_MS
+    assert loop["state_age_p50_ms"] == pytest.approx(np.percentile(everything, 50), abs=w)
+    assert loop["state_age_p99_ms"] == pytest.approx(np.percentile(everything, 99), abs=w)
+    assert loop["state_age_worst_agent_p99_ms"] == pytest.approx(np.percentile(slow, 99))
+    assert loop["state_age_p99_ms"] < 100 < loop["state_age_worst_agent_p99_ms"]
+    assert loop["pose_age_p99_ms"] == pytest.approx(np.percentile(np.concatenate(poses), 99),
+                                                    abs=w)  # fmt: skip
+
+
+def test_an_agent_without_histograms_is_left_out_of_the_pool() -> None:
+    rng = np.random.default_rng(4)
+    reports = [_report(rng.uniform(5, 60, 100), rng.uniform(1, 45, 100)) for _ in range(2)]
+    reports.append({"steady_state_age_p99_ms": 80.0})  # its last statistics were lost
+    loop = _loop(reports, "steady_")
+    assert loop["agents_pooled"] == 2 and loop["state_age_p99_ms"] < 60.5
+    assert loop["state_age_worst_agent_p99_ms"] == 80.0

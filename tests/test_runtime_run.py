@@ -252,12 +252,19 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     assert result["agents"] == 3 and result["agents_reporting"] == 3
     assert 0 < result["rate_hz"] and 0 <= result["on_time_share"] <= 1
     assert set(result["state_age_ms"]) == {"p50", "p99"}
+    # The fleet's percentiles pool every agent's ages: the fleet's p99 is no more than the
+    # worst agent's (to within the histograms' half-millisecond bins).
+    assert result["agents_pooled"] == 3
+    ages = result["state_age_ms"]
+    assert 0 <= ages["p50"] <= ages["p99"] <= result["state_age_worst_agent_p99_ms"] + 1.0
+    assert result["pose_age_ms"]["p99"] <= result["pose_age_worst_agent_p99_ms"] + 1.0
     for name in ("rss_mb_per_agent", "cpu_cores", "startup_s"):
         assert result[name] > 0
     assert result["window"] == "steady"  # three agents all see each other come up
     whole = result["whole_run"]
     assert set(result["pose_age_ms"]) == {"p50", "p99"}
     assert set(whole) == {"rate_hz", "on_time_share", "state_age_ms", "pose_age_ms",
+                          "state_age_worst_agent_p99_ms", "pose_age_worst_agent_p99_ms",
                           "agent_cpu_cores"}  # fmt: skip
     assert 0 <= whole["on_time_share"] <= 1 and set(whole["state_age_ms"]) == {"p50", "p99"}
 

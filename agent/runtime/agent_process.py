@@ -119,6 +119,10 @@ velocity changes of that time (lossy or slow links, loaded machines)."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
+STATE_AGE_HISTOGRAM = "state_age_hist_ms"
+"""Metrics name prefix of an agent's neighbour-state age histogram (final statistics)."""
+POSE_AGE_HISTOGRAM = "pose_age_hist_ms"
+"""Metrics name prefix of an agent's own-pose age histogram (final statistics)."""
 _NO_NEIGHBOURS = Neighbours()
 _NO_LINKS = np.zeros((0, 2))
 _NO_LINKS.flags.writeable = False
@@ -687,39 +691,51 @@ class AgentNode:
                 self._next_metrics_s = ended + self.options.metrics_period_s
             stop.wait(max(0.0, slot - time.monotonic()))
 
-    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float,
-                     cpu_s: float) -> list[tuple[str, float]]:  # fmt: skip
+    def _windowed(self, stats: LoopStats) -> tuple[DurationHistogram, DurationHistogram]:
+        """The neighbour-state and own-pose ages taken in the window of ``stats``."""
+        ages, pose_ages = self._ages, self._pose_ages
+        if stats.ages_before is not None:
+            ages = ages.minus(stats.ages_before)
+        if stats.pose_ages_before is not None:
+            pose_ages = pose_ages.minus(stats.pose_ages_before)
+        return ages, pose_ages
+
+    def _loop_values(self, stats: LoopStats | None, prefix: str, now_s: float, cpu_s: float,
+                     histograms: bool) -> list[tuple[str, float]]:  # fmt: skip
         names = ("cycles", "on_time", "skipped", "rate_hz", "on_time_share",
                  "state_age_p50_ms", "state_age_p99_ms", "state_samples", "pose_age_p50_ms",
                  "pose_age_p99_ms", "cpu_cores", "elapsed_s")  # fmt: skip
         if stats is None:
             return [(prefix + name, math.nan) for name in names]
         elapsed = max(now_s - stats.started_s, 1e-9)
-        ages, pose_ages = self._ages, self._pose_ages
-        if stats.ages_before is not None:
-            ages = ages.minus(stats.ages_before)
-        if stats.pose_ages_before is not None:
-            pose_ages = pose_ages.minus(stats.pose_ages_before)
+        ages, pose_ages = self._windowed(stats)
         age_p50, age_p99 = ages.percentiles((50, 99))
         pose_p50, pose_p99 = pose_ages.percentiles((50, 99))
         values = (float(stats.cycles), float(stats.on_time), float(stats.skipped),
                   stats.cycles / elapsed, stats.on_time_share, age_p50, age_p99,
                   float(ages.total), pose_p50, pose_p99, (cpu_s - stats.cpu_at_start) / elapsed,
                   elapsed)  # fmt: skip
-        return [(prefix + name, value) for name, value in zip(names, values, strict=True)]
+        out = [(prefix + name, value) for name, value in zip(names, values, strict=True)]
+        if histograms:
+            out += ages.to_values(prefix + STATE_AGE_HISTOGRAM)
+            out += pose_ages.to_values(prefix + POSE_AGE_HISTOGRAM)
+        return out
 
-    def metrics(self) -> Metrics:
+    def metrics(self, *, histograms: bool = False) -> Metrics:
         """Running statistics: rate, on-time share, neighbour-state ages, CPU, memory.
 
         The loop's figures come twice: since the agent started, and with the prefix
         ``steady_`` since it first saw the whole fleet alive (NaN until then). Age
         percentiles cover the whole window, to within half a millisecond
-        (:class:`DurationHistogram`).
+        (:class:`DurationHistogram`). With ``histograms`` (the last statistics an agent
+        publishes) the windows' age histograms come too, under
+        :data:`STATE_AGE_HISTOGRAM` and :data:`POSE_AGE_HISTOGRAM` (prefixed likewise),
+        so that a fleet's percentiles can be taken over all of its agents' ages.
         """
         now_s, cpu_s = time.monotonic(), cpu_seconds()
         values = (
-            *self._loop_values(self.stats, "", now_s, cpu_s),
-            *self._loop_values(self.steady, "steady_", now_s, cpu_s),
+            *self._loop_values(self.stats, "", now_s, cpu_s, histograms),
+            *self._loop_values(self.steady, "steady_", now_s, cpu_s, histograms),
             ("states_received", float(self.states_received)),
             ("states_out_of_range", float(self.states_out_of_range)),
             ("malformed", float(self.malformed.count)),
@@ -728,9 +744,10 @@ class AgentNode:
         )
         return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)
 
-    def publish_metrics(self) -> None:
+    def publish_metrics(self, *, histograms: bool = False) -> None:
         now = self.clock()
-        self._publish(keys.metrics_key(self._fleet, self.id), self.metrics(), now)
+        self._publish(keys.metrics_key(self._fleet, self.id),
+                      self.metrics(histograms=histograms), now)  # fmt: skip
 
     def stop(self) -> None:
         """Final statistics and ``AGENT_STOPPED``; undeclare; close the local log."""
@@ -738,7 +755,7 @@ class AgentNode:
         try:
             self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
             self._flush_events(now)
-            self.publish_metrics()
+            self.publish_metrics(histograms=True)
         finally:
             for handle in [*self._dead.values(), *self._cells.values(),
                            *reversed(self._handles)]:  # fmt: skip
@@ -764,4 +781,5 @@ def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings
     return serve(settings, build, wrap=radio)
 
 
-__all__ = ["AgentNode", "AgentOptions", "LoopStats", "run_agent"]
+__all__ = ["POSE_AGE_HISTOGRAM", "STATE_AGE_HISTOGRAM", "AgentNode", "AgentOptions",
+           "LoopStats", "run_agent"]

@@ -17,12 +17,16 @@ The same figures since each agent's start are in ``whole_run``, start-up include
 Reported (``--json``): ``agents``; ``rate_hz`` achieved control rate, mean per agent;
 ``on_time_share`` share of scheduled cycles that started within half a period of their
 slot and ended before the next (skipped slots count as late), over all agents;
-``state_age_ms`` ``p50`` the median of the agents' median ages of the neighbour states
-they used (stamp to use; a state is stamped with its publication time, its pose carried
-forward to then by the robot's own last command) and ``p99`` the largest of their 99th
-percentiles; ``pose_age_ms`` the same of the age of each agent's own motion-capture pose
-when a cycle used it (the measurement behind the states it publishes: measurement to
-use is at most ``pose_age`` plus ``state_age``);
+``state_age_ms`` ``p50`` and ``p99`` of the ages of all the neighbour states the fleet's
+agents used (stamp to use; a state is stamped with its publication time, its pose
+carried forward to then by the robot's own last command), from the age histograms in
+the agents' last statistics (to within 0.5 ms), and ``state_age_worst_agent_p99_ms``
+the largest of the agents' own 99th percentiles (how the tail falls on the worst-placed
+robot); ``pose_age_ms`` and ``pose_age_worst_agent_p99_ms`` the same of the age of each
+agent's own motion-capture pose when a cycle used it (the measurement behind the states
+it publishes: measurement to use is at most ``pose_age`` plus ``state_age``);
+``agents_pooled`` how many agents' histograms those fleet percentiles pool (all of
+them unless an agent's last statistics were lost);
 ``rss_mb_per_agent`` mean resident memory of an agent process; ``cpu_cores`` CPU time of
 every process of the run (orchestrator with its router, backend, agents) divided by
 the run's wall time, start-up included; ``startup_s`` from the first spawn until every
@@ -41,14 +45,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .agent_process import POSE_AGE_HISTOGRAM, STATE_AGE_HISTOGRAM
 from .orchestrator import RunOptions, run_fleet
+from .process_support import DurationHistogram
 
 AREA_PER_ROBOT_M2 = 4.0
 """Workspace area per robot [m^2]: local density stays the same as the fleet grows."""
 TARGET_ON_TIME = 0.99
 """A fleet size is sustained when at least this share of cycles is on time ..."""
 TARGET_AGE_P99_MS = 100.0
-"""... and the worst agent's 99th-percentile neighbour-state age is at most this [ms]."""
+"""... and the 99th percentile of the neighbour-state ages the fleet used is at most this
+[ms] (over all agents' ages, as the on-time share is over all their cycles)."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -60,8 +67,11 @@ class FleetBenchResult:
     on_time_share: float
     state_age_p50_ms: float
     state_age_p99_ms: float
+    state_age_worst_agent_p99_ms: float
     pose_age_p50_ms: float
     pose_age_p99_ms: float
+    pose_age_worst_agent_p99_ms: float
+    agents_pooled: int
     rss_mb_per_agent: float
     cpu_cores: float
     startup_s: float
@@ -77,7 +87,10 @@ class FleetBenchResult:
             "rate_hz": _rounded(self.rate_hz),
             "on_time_share": _rounded(self.on_time_share),
             "state_age_ms": _p50_p99(self.state_age_p50_ms, self.state_age_p99_ms),
+            "state_age_worst_agent_p99_ms": _rounded(self.state_age_worst_agent_p99_ms),
             "pose_age_ms": _p50_p99(self.pose_age_p50_ms, self.pose_age_p99_ms),
+            "pose_age_worst_agent_p99_ms": _rounded(self.pose_age_worst_agent_p99_ms),
+            "agents_pooled": self.agents_pooled,
             "rss_mb_per_agent": _rounded(self.rss_mb_per_agent),
             "cpu_cores": _rounded(self.cpu_cores),
             "startup_s": _rounded(self.startup_s),
@@ -123,14 +136,6 @@ def _mean(values: list[float]) -> float:
     return sum(clean) / len(clean) if clean else math.nan
 
 
-def _median(values: list[float]) -> float:
-    clean = sorted(v for v in values if not math.isnan(v))
-    if not clean:
-        return math.nan
-    mid = len(clean) // 2
-    return clean[mid] if len(clean) % 2 else 0.5 * (clean[mid - 1] + clean[mid])
-
-
 def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
                 mocap_hz: float = 25.0) -> FleetBenchResult:  # fmt: skip
     """Run ``agents`` agent processes for ``duration_s`` and measure them."""
@@ -155,8 +160,11 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         on_time_share=loop["on_time_share"],
         state_age_p50_ms=loop["state_age_p50_ms"],
         state_age_p99_ms=loop["state_age_p99_ms"],
+        state_age_worst_agent_p99_ms=loop["state_age_worst_agent_p99_ms"],
         pose_age_p50_ms=loop["pose_age_p50_ms"],
         pose_age_p99_ms=loop["pose_age_p99_ms"],
+        pose_age_worst_agent_p99_ms=loop["pose_age_worst_agent_p99_ms"],
+        agents_pooled=int(loop["agents_pooled"]),
         rss_mb_per_agent=_mean([r.get("rss_mb", math.nan) for r in reports]),
         cpu_cores=cpu / wall if wall > 0 else math.nan,
         startup_s=result.startup_s,
@@ -168,7 +176,9 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
             "rate_hz": _rounded(whole["rate_hz"]),
             "on_time_share": _rounded(whole["on_time_share"]),
             "state_age_ms": _p50_p99(whole["state_age_p50_ms"], whole["state_age_p99_ms"]),
+            "state_age_worst_agent_p99_ms": _rounded(whole["state_age_worst_agent_p99_ms"]),
             "pose_age_ms": _p50_p99(whole["pose_age_p50_ms"], whole["pose_age_p99_ms"]),
+            "pose_age_worst_agent_p99_ms": _rounded(whole["pose_age_worst_agent_p99_ms"]),
             "agent_cpu_cores": _rounded(whole["agent_cpu_cores"]),
         },
     )  # fmt: skip
@@ -230,13 +240,26 @@ def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
     def worst(name: str) -> float:
         return max((x for x in each(name) if not math.isnan(x)), default=math.nan)
 
+    state_ages, pose_ages, pooled = DurationHistogram(), DurationHistogram(), 0
+    for r in reports:
+        ages = DurationHistogram.from_values(r, prefix + STATE_AGE_HISTOGRAM)
+        poses = DurationHistogram.from_values(r, prefix + POSE_AGE_HISTOGRAM)
+        if ages is not None and poses is not None:
+            state_ages.merge(ages)
+            pose_ages.merge(poses)
+            pooled += 1
+    age_p50, age_p99 = state_ages.percentiles((50, 99))
+    pose_p50, pose_p99 = pose_ages.percentiles((50, 99))
     return {
         "rate_hz": _mean(each("rate_hz")),
         "on_time_share": on_time / scheduled if scheduled else math.nan,
-        "state_age_p50_ms": _median(each("state_age_p50_ms")),
-        "state_age_p99_ms": worst("state_age_p99_ms"),
-        "pose_age_p50_ms": _median(each("pose_age_p50_ms")),
-        "pose_age_p99_ms": worst("pose_age_p99_ms"),
+        "state_age_p50_ms": age_p50,
+        "state_age_p99_ms": age_p99,
+        "state_age_worst_agent_p99_ms": worst("state_age_p99_ms"),
+        "pose_age_p50_ms": pose_p50,
+        "pose_age_p99_ms": pose_p99,
+        "pose_age_worst_agent_p99_ms": worst("pose_age_p99_ms"),
+        "agents_pooled": float(pooled),
         "agent_cpu_cores": sum(x for x in each("cpu_cores") if not math.isnan(x)),
     }
 

@@ -242,6 +242,34 @@ class DurationHistogram:
         other.max_ms = min(self.max_ms, top) if top <= self.LIMIT_MS else self.max_ms
         return other
 
+    def to_values(self, prefix: str) -> list[tuple[str, float]]:
+        """The histogram as ``Metrics`` values: ``prefix/<bin's lower edge in ms>`` with its
+        count, for the bins that are not empty, and ``prefix/max``."""
+        filled = np.flatnonzero(self.counts)
+        values = [(f"{prefix}/{b * self.BIN_MS:g}", float(self.counts[b])) for b in filled]
+        return [*values, (f"{prefix}/max", self.max_ms)]
+
+    @classmethod
+    def from_values(cls, values: dict[str, float], prefix: str) -> DurationHistogram | None:
+        """What :meth:`to_values` wrote under ``prefix``; ``None`` if there is none."""
+        start = prefix + "/"
+        if start + "max" not in values:
+            return None
+        h = cls()
+        h.max_ms = values[start + "max"]
+        for name, count in values.items():
+            edge = name[len(start):]
+            if name.startswith(start) and edge != "max":
+                h.counts[min(round(float(edge) / cls.BIN_MS), cls._BINS)] += int(count)
+        h.total = int(h.counts.sum())
+        return h
+
+    def merge(self, other: DurationHistogram) -> None:
+        """Add ``other``'s counts to these (the fleet's from its agents')."""
+        self.counts += other.counts
+        self.total += other.total
+        self.max_ms = max(self.max_ms, other.max_ms)
+
     def percentiles(self, qs: Sequence[float]) -> list[float]:
         """The ``qs``-th percentiles [ms], NaN when empty."""
         if self.total == 0:
