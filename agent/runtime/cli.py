@@ -167,7 +167,7 @@ def register(commands: Any, bench: Any) -> None:
                        help="rate of the sim backend's poses [Hz]")
     fleet.add_argument("--largest", action="store_true",
                        help="then bisect for the largest size that meets the target (>= 99%% "
-                            "of cycles on time, p99 state age <= 100 ms)")  # fmt: skip
+                            "of cycles on time, p99 of the fleet's state ages <= 100 ms)")
     fleet.add_argument("--json", action="store_true")
     fleet.set_defaults(func=_bench_fleet)
 
