@@ -456,9 +456,9 @@ class AgentNode:
                                                          remote=True)  # not its own states
 
     # -- control side ------------------------------------------------------------------
-    def _publish(self, key: str, message: Message, now: int) -> None:
+    def _publish(self, key: str, message: Message, now: int, *, reliable: bool = False) -> None:
         data = message.encode()
-        self.transport.publish(key, data)
+        self.transport.publish(key, data, reliable=reliable)
         if self._log is not None:
             self._log.write(message, log_time_ns=now, data=data)
 
@@ -744,10 +744,12 @@ class AgentNode:
         )
         return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)
 
-    def publish_metrics(self, *, histograms: bool = False) -> None:
+    def publish_metrics(self, *, final: bool = False) -> None:
+        """Publish :meth:`metrics`; ``final`` ones (at :meth:`stop`) carry the age
+        histograms and are sent reliably: 50 agents stopping at once send ~1 MB."""
         now = self.clock()
-        self._publish(keys.metrics_key(self._fleet, self.id),
-                      self.metrics(histograms=histograms), now)  # fmt: skip
+        self._publish(keys.metrics_key(self._fleet, self.id), self.metrics(histograms=final),
+                      now, reliable=final)  # fmt: skip
 
     def stop(self) -> None:
         """Final statistics and ``AGENT_STOPPED``; undeclare; close the local log."""
@@ -755,7 +757,7 @@ class AgentNode:
         try:
             self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
             self._flush_events(now)
-            self.publish_metrics(histograms=True)
+            self.publish_metrics(final=True)
         finally:
             for handle in [*self._dead.values(), *self._cells.values(),
                            *reversed(self._handles)]:  # fmt: skip

@@ -83,8 +83,10 @@ class Transport(ABC):
     callback_errors: int = 0
 
     @abstractmethod
-    def publish(self, key: str, payload: bytes) -> None:
-        """Send ``payload`` under concrete ``key``; never blocks on the network."""
+    def publish(self, key: str, payload: bytes, *, reliable: bool = False) -> None:
+        """Send ``payload`` under concrete ``key``; never blocks on the network, unless
+        ``reliable``: then a full link is waited on (a bounded time) rather than the
+        message dropped, for the few that must arrive, such as a process's last words."""
 
     @abstractmethod
     def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
@@ -273,10 +275,10 @@ class MemoryTransport(Transport):
         if self._closed:
             raise RuntimeError("transport is closed")
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, *, reliable: bool = False) -> None:
         if self._closed:
             return
-        self.published += 1
+        self.published += 1  # delivered at once: as reliable as can be either way
         self.bus.deliver(key, bytes(payload), self)
 
     def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
@@ -414,8 +416,8 @@ class LossyLink(Transport):
         with self._cond:
             return len(self._queue)
 
-    def publish(self, key: str, payload: bytes) -> None:
-        self.inner.publish(key, payload)
+    def publish(self, key: str, payload: bytes, *, reliable: bool = False) -> None:
+        self.inner.publish(key, payload, reliable=reliable)
 
     def declare_liveliness(self, key: str) -> Handle:
         return self.inner.declare_liveliness(key)

@@ -27,7 +27,8 @@ class ZenohTransport(Transport):
     ``session`` an open Zenoh session, closed by :meth:`close` (``owns_session=False``
     leaves it open); ``express`` sends each message at once instead of letting Zenoh
     batch them (lower latency, more CPU). Puts use congestion control ``DROP``: a
-    saturated link loses messages rather than blocking the control loop.
+    saturated link loses messages rather than blocking the control loop (``reliable``
+    ones ``BLOCK``, which Zenoh bounds by ``wait_before_close``).
     """
 
     def __init__(self, session: zenoh.Session, *, owns_session: bool = True,
@@ -63,7 +64,14 @@ class ZenohTransport(Transport):
             self._declared.append(handle)
         return handle
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, *, reliable: bool = False) -> None:
+        if reliable:  # seldom: a put of its own, congestion control BLOCK
+            with self._lock:
+                if self._closed:
+                    return
+                self.published += 1
+            self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            return
         with self._lock:
             if self._closed:
                 return
