@@ -462,9 +462,9 @@ class AgentNode:
         if self._log is not None:
             self._log.write(message, log_time_ns=now, data=data)
 
-    def _flush_events(self, now: int) -> None:
+    def _flush_events(self, now: int, *, reliable: bool = False) -> None:
         while self._pending:
-            self._publish(self._event_key, self._pending.popleft(), now)
+            self._publish(self._event_key, self._pending.popleft(), now, reliable=reliable)
 
     def _observation(self, x: np.ndarray, now: int) -> tuple[Observation, list[Event]]:
         """Neighbours within sensing range; stale or lost ones become disc obstacles."""
@@ -752,12 +752,14 @@ class AgentNode:
                       now, reliable=final)  # fmt: skip
 
     def stop(self) -> None:
-        """Final statistics and ``AGENT_STOPPED``; undeclare; close the local log."""
+        """Final statistics, then ``AGENT_STOPPED`` (whoever waits for that event has the
+        statistics before it: one session's messages arrive in order); undeclare; close
+        the local log."""
         now = self.clock()
         try:
-            self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
-            self._flush_events(now)
             self.publish_metrics(final=True)
+            self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
+            self._flush_events(now, reliable=True)
         finally:
             for handle in [*self._dead.values(), *self._cells.values(),
                            *reversed(self._handles)]:  # fmt: skip

@@ -44,6 +44,9 @@ from .zenoh_config import ZenohSettings, free_tcp_port, loopback_endpoint, open_
 
 STOP_GRACE_S = 5.0
 """How long a child gets to leave after SIGTERM before SIGKILL [s]."""
+LAST_WORDS_S = 3.0
+"""How long the agents' last statistics and ``AGENT_STOPPED`` events, sent as they left,
+may take to arrive [s] (50 agents stopping at once send ~1 MB through the router)."""
 READY_TIMEOUT_S = 60.0
 """Deadline for each start-up step on a loaded machine [s]."""
 PROGRESS_PERIOD_S = 0.5
@@ -426,7 +429,7 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
         codes[child.name] = child.wait_or_kill(deadline)
     running = {rid for rid, c in agents.items() if codes.get(c.name) == 0}
     never = threading.Event()
-    _until(lambda: running <= monitor.stopped, 1.0, never)
+    _until(lambda: running <= monitor.stopped, LAST_WORDS_S, never)
     for name in ("sim-backend", "recorder"):
         for child in children:
             if child.name == name:
