@@ -730,7 +730,8 @@ class AgentNode:
         (:class:`DurationHistogram`). With ``histograms`` (the last statistics an agent
         publishes) the windows' age histograms come too, under
         :data:`STATE_AGE_HISTOGRAM` and :data:`POSE_AGE_HISTOGRAM` (prefixed likewise),
-        so that a fleet's percentiles can be taken over all of its agents' ages.
+        so that a fleet's percentiles can be taken over all of its agents' ages, and
+        ``final`` is 1 (else 0).
         """
         now_s, cpu_s = time.monotonic(), cpu_seconds()
         values = (
@@ -741,6 +742,7 @@ class AgentNode:
             ("malformed", float(self.malformed.count)),
             ("rss_mb", rss_mb()),
             ("cpu_s", cpu_s),
+            ("final", float(histograms)),
         )
         return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)
 

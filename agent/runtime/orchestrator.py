@@ -134,6 +134,8 @@ class _Monitor:
         self.states: dict[int, RobotState] = {}
         self.alive: set[int] = set()
         self.stopped: set[int] = set()
+        self.final: set[int] = set()
+        """Agents whose last statistics (``final`` metrics) arrived."""
         self.collisions = 0
         self.received = 0
         self.metrics: dict[int, dict[str, float]] = {}
@@ -146,6 +148,12 @@ class _Monitor:
         self._robot_ids = frozenset(robot_ids)
         self.handles.append(transport.subscribe(keys.all_metrics_expr(fleet), self._on_metrics))
 
+    def said_goodbye(self, robots: set[int]) -> bool:
+        """Whether every one of ``robots`` sent both its ``AGENT_STOPPED`` event and its
+        last statistics (they come on two subscriptions, so in either order)."""
+        with self.lock:
+            return robots <= self.stopped and robots <= self.final
+
     def _on_metrics(self, key: str, payload: bytes) -> None:
         try:
             metrics = Metrics.decode(payload, topic=key)
@@ -153,8 +161,11 @@ class _Monitor:
             return
         if metrics.robot_id not in self._robot_ids:  # fleet-wide, or not of this run
             return
+        values = metrics.as_dict()
         with self.lock:
-            self.metrics[metrics.robot_id] = metrics.as_dict()
+            self.metrics[metrics.robot_id] = values
+            if values.get("final"):
+                self.final.add(metrics.robot_id)
 
     def _on_event(self, key: str, payload: bytes) -> None:
         try:
@@ -429,7 +440,7 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
         codes[child.name] = child.wait_or_kill(deadline)
     running = {rid for rid, c in agents.items() if codes.get(c.name) == 0}
     never = threading.Event()
-    _until(lambda: running <= monitor.stopped, LAST_WORDS_S, never)
+    _until(lambda: monitor.said_goodbye(running), LAST_WORDS_S, never)
     for name in ("sim-backend", "recorder"):
         for child in children:
             if child.name == name:
