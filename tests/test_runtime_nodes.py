@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import io
+import logging
 import math
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
 import pytest
 
 from agent.control.types import RiskLevel
-from agent.runtime.agent_process import DEFAULT_CELL_SIZE, AgentNode, AgentOptions
+from agent.runtime.agent_process import (
+    DEFAULT_CELL_SIZE,
+    STATE_AGE_HISTOGRAM,
+    AgentNode,
+    AgentOptions,
+)
 from agent.runtime.backend_process import BackendNode, BackendOptions, FleetPhysics
+from agent.runtime.orchestrator import read_agent_stats
 from agent.runtime.process_support import DurationHistogram
 from agent.runtime.recorder import Recorder
 from agent.runtime.transport import MemoryBus, MemoryTransport
@@ -23,6 +31,7 @@ from agent.wire.mcap_log import LogWriter, read_log
 from agent.wire.messages import (
     Event,
     EventKind,
+    Metrics,
     MocapPose,
     RobotState,
     VelocityCommand,
@@ -489,6 +498,50 @@ def test_steady_state_ages_are_the_ones_taken_after_it_began(setup: Setup) -> No
     assert values["steady_state_age_p99_ms"] == pytest.approx(5.0, abs=DurationHistogram.BIN_MS)
     assert values["state_samples"] == 2
     assert values["state_age_p99_ms"] > 29.0
+
+
+def test_an_agent_leaves_its_last_statistics_with_its_histograms(tmp_path: Path) -> None:
+    """At stop: the stats file holds the age histograms (the fleet's percentiles pool them),
+    and the last published statistics, marked final, come before AGENT_STOPPED."""
+    bus, clock = MemoryBus(), FakeClock()
+    path = tmp_path / "agent-0-stats.json"
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=0), MemoryTransport(bus),
+                     clock=clock, stats_path=str(path))  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    net = MemoryTransport(bus)
+    node.start()
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    _publish_state(net, _state(1, 0.0, 1.4, clock() - 10_000_000))
+    for _ in range(3):  # the same state used three times: 10, 20 and 30 ms old
+        node.cycle()
+        clock.advance(0.01)
+    node.stop()
+    values = read_agent_stats(path)
+    assert values is not None and values["final"] == 1.0 and values["state_samples"] == 3
+    ages = DurationHistogram.from_values(values, STATE_AGE_HISTOGRAM)
+    assert ages is not None and ages.total == 3
+    assert ages.percentiles((50,))[0] == pytest.approx(20.0, abs=DurationHistogram.BIN_MS)
+    # robots 1 and 2 never came up: no steady window, so no histogram of it
+    assert DurationHistogram.from_values(values, "steady_" + STATE_AGE_HISTOGRAM) is None
+    kinds = [type(m).__name__ if not isinstance(m, Event) else m.kind.name for m in tap.messages]
+    last_metrics = len(kinds) - 1 - kinds[::-1].index("Metrics")
+    assert kinds.index("AGENT_STOPPED") > last_metrics
+    final = [m for m in tap.of(Metrics) if m.as_dict().get("final")]
+    assert len(final) == 1 and not any("/" in name for name, _ in final[0].values)  # small
+
+
+@pytest.mark.parametrize("text", ["", '{"robot_id": 0, "values": {"a": 1', '{"values": [1]}',
+                                  '{"robot_id": 0}', '{"values": {"a": "x"}}'])  # fmt: skip
+def test_a_broken_stats_file_is_reported_and_skipped(
+    tmp_path: Path, text: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "agent-3-stats.json"
+    path.write_text(text, encoding="utf-8")
+    with caplog.at_level(logging.WARNING):
+        assert read_agent_stats(path) is None
+    assert str(path) in caplog.text
+    assert read_agent_stats(tmp_path / "absent.json") is None  # killed before writing: quiet
 
 
 def test_the_state_is_the_pose_carried_forward_to_its_publication(setup: Setup) -> None:

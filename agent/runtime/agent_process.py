@@ -41,8 +41,10 @@ Malformed bytes are counted and logged, never raised.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+import os
 import struct
 import threading
 import time
@@ -245,7 +247,8 @@ class AgentNode:
     """
 
     def __init__(self, scenario: Scenario, options: AgentOptions, transport: Transport, *,
-                 log_path: str | None = None, clock: Clock = time.time_ns) -> None:  # fmt: skip
+                 log_path: str | None = None, stats_path: str | None = None,
+                 clock: Clock = time.time_ns) -> None:  # fmt: skip
         self.options = options
         self.id = options.robot_id
         if options.shaping is not None:
@@ -310,6 +313,7 @@ class AgentNode:
         competes with the running loops for the CPU)."""
         self.last_output: ControlOutput | None = None
         self.last_observation: Observation | None = None
+        self._stats_path = stats_path
         self._log = LogWriter(log_path, source="agent", robot_id=self.id,
                               scene=scene_of(scenario)) if log_path else None  # fmt: skip
         self._fleet = options.fleet
@@ -721,17 +725,17 @@ class AgentNode:
             out += pose_ages.to_values(prefix + POSE_AGE_HISTOGRAM)
         return out
 
-    def metrics(self, *, histograms: bool = False) -> Metrics:
+    def metrics(self, *, final: bool = False, histograms: bool = False) -> Metrics:
         """Running statistics: rate, on-time share, neighbour-state ages, CPU, memory.
 
         The loop's figures come twice: since the agent started, and with the prefix
         ``steady_`` since it first saw the whole fleet alive (NaN until then). Age
         percentiles cover the whole window, to within half a millisecond
-        (:class:`DurationHistogram`). With ``histograms`` (the last statistics an agent
-        publishes) the windows' age histograms come too, under
+        (:class:`DurationHistogram`); ``final`` is 1 in an agent's last statistics. With
+        ``histograms`` the windows' age histograms come too, under
         :data:`STATE_AGE_HISTOGRAM` and :data:`POSE_AGE_HISTOGRAM` (prefixed likewise),
-        so that a fleet's percentiles can be taken over all of its agents' ages, and
-        ``final`` is 1 (else 0).
+        so that a fleet's percentiles can be taken over all of its agents' ages (a few
+        hundred values: written to the stats file, see :meth:`stop`, not sent).
         """
         now_s, cpu_s = time.monotonic(), cpu_seconds()
         values = (
@@ -742,23 +746,36 @@ class AgentNode:
             ("malformed", float(self.malformed.count)),
             ("rss_mb", rss_mb()),
             ("cpu_s", cpu_s),
-            ("final", float(histograms)),
+            ("final", float(final)),
         )
         return Metrics(stamp_ns=self.clock(), robot_id=self.id, values=values)
 
     def publish_metrics(self, *, final: bool = False) -> None:
-        """Publish :meth:`metrics`; ``final`` ones (at :meth:`stop`) carry the age
-        histograms and are sent reliably: 50 agents stopping at once send ~1 MB."""
+        """Publish :meth:`metrics`; the ``final`` ones (at :meth:`stop`) reliably."""
         now = self.clock()
-        self._publish(keys.metrics_key(self._fleet, self.id), self.metrics(histograms=final),
-                      now, reliable=final)  # fmt: skip
+        self._publish(keys.metrics_key(self._fleet, self.id), self.metrics(final=final), now,
+                      reliable=final)  # fmt: skip
+
+    def write_stats(self, path: str) -> None:
+        """The last statistics with the age histograms, as JSON ``{"robot_id", "values"}``
+        in ``path`` (written whole or not at all: to a temporary file, then renamed)."""
+        values = dict(self.metrics(final=True, histograms=True).values)
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w", encoding="utf-8") as out:
+            json.dump({"robot_id": self.id, "values": values}, out)
+        os.replace(tmp, path)
 
     def stop(self) -> None:
-        """Final statistics, then ``AGENT_STOPPED`` (whoever waits for that event has the
-        statistics before it: one session's messages arrive in order); undeclare; close
-        the local log."""
+        """Final statistics (also to the stats file, if given), then ``AGENT_STOPPED``;
+        undeclare; close the local log."""
         now = self.clock()
         try:
+            if self._stats_path is not None:
+                try:
+                    self.write_stats(self._stats_path)
+                except OSError as exc:
+                    log.error("agent %d: cannot write its statistics to %s: %s", self.id,
+                              self._stats_path, exc)  # fmt: skip
             self.publish_metrics(final=True)
             self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
             self._flush_events(now, reliable=True)
@@ -774,7 +791,8 @@ class AgentNode:
 
 
 def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings, *,
-              link: LinkModel | None = None, log_path: str | None = None) -> int:
+              link: LinkModel | None = None, log_path: str | None = None,
+              stats_path: str | None = None) -> int:  # fmt: skip
     """The ``unjam agent`` process: join the fleet, loop until SIGINT/SIGTERM, leave cleanly."""
     scenario.robot(options.robot_id)  # a robot the scenario does not have fails before joining
 
@@ -782,7 +800,7 @@ def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings
         return session if link is None else LossyLink(session, link)
 
     def build(transport: Transport) -> AgentNode:
-        return AgentNode(scenario, options, transport, log_path=log_path)
+        return AgentNode(scenario, options, transport, log_path=log_path, stats_path=stats_path)
 
     return serve(settings, build, wrap=radio)
 

@@ -92,6 +92,9 @@ def register(commands: Any, bench: Any) -> None:
     agent.add_argument("--seed", type=int, default=0, help="seed of the link emulation")
     agent.add_argument("--log", default=None, metavar="FILE.mcap",
                        help="also write this agent's own MCAP log")
+    agent.add_argument("--stats-out", default=None, metavar="FILE.json",
+                       help="write the agent's last statistics, with its age histograms, "
+                            "here when it stops (unjam run passes one per agent)")
     agent.add_argument("--robots", type=int, default=None,
                        help="only the first N robots of the scenario run (the fleet this "
                             "agent waits to see before its steady-state statistics)")  # fmt: skip
@@ -188,7 +191,8 @@ def _agent(args: argparse.Namespace) -> int:
     link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
                      seed=args.seed)  # fmt: skip
     return run_agent(scenario, options, settings_from_args(args),
-                     link=None if link.is_perfect else link, log_path=args.log)  # fmt: skip
+                     link=None if link.is_perfect else link, log_path=args.log,
+                     stats_path=args.stats_out)  # fmt: skip
 
 
 def _backend(args: argparse.Namespace) -> int:

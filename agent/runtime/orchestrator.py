@@ -19,6 +19,7 @@ Children also stop by themselves if the orchestrator dies (``UNJAM_PARENT_PID``)
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -41,6 +42,8 @@ from .process_support import PARENT_ENV, first_robots
 from .shutdown import ShutdownSignal
 from .transport import Handle, Transport
 from .zenoh_config import ZenohSettings, free_tcp_port, loopback_endpoint, open_router
+
+log = logging.getLogger(__name__)
 
 STOP_GRACE_S = 5.0
 """How long a child gets to leave after SIGTERM before SIGKILL [s]."""
@@ -103,7 +106,8 @@ class RunResult:
     (every child left by itself after SIGTERM and the backend and recorder exited with
     0), ``lost_agents`` ids of agents that died during the run, ``startup_s`` until
     every agent was alive, ``elapsed_s`` of the run proper; ``agent_metrics`` each
-    agent's last published statistics (see :meth:`AgentNode.metrics`)."""
+    agent's last statistics (see :meth:`AgentNode.metrics`): the ones it wrote to its
+    stats file as it stopped, with its age histograms, else the last it published."""
 
     metrics: RunMetrics | None
     mcap: Path
@@ -339,6 +343,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                         "--seed", str(r.id), *options.extra_agent_args, *common]  # fmt: skip
                 if options.agent_logs:
                     argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
+                argv += ["--stats-out", str(_stats_path(log_dir, r.id))]
                 agents[r.id] = _Child(f"agent-{r.id}", argv, log_dir)
             children += agents.values()
             ids = set(agents)
@@ -384,6 +389,10 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     metrics = fleet_metrics(mcap, scenario) if options.record and mcap.exists() else None
     with monitor.lock:
         agent_metrics = dict(monitor.metrics)
+    for rid in agents:  # the agents' own last words, with their age histograms, if they left
+        stats = read_agent_stats(_stats_path(log_dir, rid))
+        if stats is not None:
+            agent_metrics[rid] = stats
     return RunResult(metrics=metrics, mcap=mcap, reason=reason, clean=clean, lost_agents=lost,
                      startup_s=startup_s, elapsed_s=elapsed, exit_codes=codes,
                      agent_metrics=agent_metrics)  # fmt: skip
@@ -426,6 +435,28 @@ def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: thread
     finally:
         if show:
             print(file=sys.stderr)
+
+
+def _stats_path(log_dir: Path, robot_id: int) -> Path:
+    return log_dir / f"agent-{robot_id}-stats.json"
+
+
+def read_agent_stats(path: Path) -> dict[str, float] | None:
+    """The last statistics an agent wrote with ``--stats-out`` (see
+    ``AgentNode.write_stats``); ``None``, logged unless the file is simply absent (an
+    agent killed before it could write), if there are none to read."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        values = data["values"]
+        if not isinstance(values, dict):
+            raise TypeError("'values' is not an object")
+        return {str(name): float(value) for name, value in values.items()}
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        log.warning("agent statistics %s unreadable (%s: %s); using what the bus brought",
+                    path, type(exc).__name__, exc)  # fmt: skip
+        return None
 
 
 def _stop_all(children: list[_Child], agents: dict[int, _Child],
