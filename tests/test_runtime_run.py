@@ -258,7 +258,9 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     ages = result["state_age_ms"]
     assert 0 <= ages["p50"] <= ages["p99"] <= result["state_age_worst_agent_p99_ms"] + 1.0
     assert result["pose_age_ms"]["p99"] <= result["pose_age_worst_agent_p99_ms"] + 1.0
-    for name in ("rss_mb_per_agent", "cpu_cores", "startup_s"):
+    assert result["cpu_cores_per_agent"] == pytest.approx(result["agent_cpu_cores"] / 3,
+                                                          abs=1e-3)  # fmt: skip
+    for name in ("rss_mb_per_agent", "cpu_cores", "startup_s", "cpu_cores_per_agent"):
         assert result[name] > 0
     assert result["window"] == "steady"  # three agents all see each other come up
     whole = result["whole_run"]

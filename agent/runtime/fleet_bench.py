@@ -31,7 +31,8 @@ them unless an agent's last statistics were lost);
 every process of the run (orchestrator with its router, backend, agents) divided by
 the run's wall time, start-up included; ``startup_s`` from the first spawn until every
 agent's liveliness token was seen; ``agent_cpu_cores`` the agents' own CPU share while
-their loops ran, summed (the rest of ``cpu_cores`` is start-up, backend and router).
+their loops ran, summed (the rest of ``cpu_cores`` is start-up, backend and router),
+and ``cpu_cores_per_agent`` that per agent process.
 """
 
 from __future__ import annotations
@@ -95,6 +96,8 @@ class FleetBenchResult:
             "cpu_cores": _rounded(self.cpu_cores),
             "startup_s": _rounded(self.startup_s),
             "agent_cpu_cores": _rounded(self.agent_cpu_cores),
+            "cpu_cores_per_agent": _rounded(self.agent_cpu_cores / self.agents_reporting
+                                            if self.agents_reporting else math.nan),
             "agents_reporting": self.agents_reporting,
             "duration_s": self.duration_s,
             "window": self.window,
