@@ -82,6 +82,23 @@ def test_two_sessions_exchange_messages_through_a_router(router_port: int) -> No
         assert all(k == "unjam/t/mocap/3" for k, _ in got)
 
 
+def test_reliable_puts_arrive_whole_and_stop_with_the_session(router_port: int) -> None:
+    """A big reliable message (an agent's last words) arrives whole; once closed, a
+    transport's puts, reliable or not, are no-ops rather than errors."""
+    with client(router_port) as agent, client(router_port) as monitor:
+        got: list[bytes] = []
+        monitor.subscribe(keys.metrics_key("t", 3), lambda k, p: got.append(p))
+        big = bytes(range(256)) * 400  # 100 KB: fragmented on the wire
+        poke = lambda: agent.publish(keys.metrics_key("t", 3), big, reliable=True)  # noqa: E731
+        assert wait_for(lambda: bool(got), poke=poke)
+        assert all(p == big for p in got)
+        agent.close()
+        sent = agent.published
+        agent.publish(keys.metrics_key("t", 3), big, reliable=True)
+        agent.publish(keys.metrics_key("t", 3), big)
+        assert agent.published == sent
+
+
 def test_two_peers_connect_directly_with_scouting_off() -> None:
     port = free_tcp_port()
     listener = ZenohSettings(mode="peer", listen=(loopback_endpoint(port),))

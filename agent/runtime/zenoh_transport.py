@@ -70,7 +70,11 @@ class ZenohTransport(Transport):
                 if self._closed:
                     return
                 self.published += 1
-            self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            try:
+                self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            except zenoh.ZError:
+                if not self._closed:
+                    raise
             return
         with self._lock:
             if self._closed:
