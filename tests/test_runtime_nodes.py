@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from agent.control.types import RiskLevel
+from agent.runtime import agent_process
 from agent.runtime.agent_process import (
     DEFAULT_CELL_SIZE,
     STATE_AGE_HISTOGRAM,
@@ -529,6 +530,37 @@ def test_an_agent_leaves_its_last_statistics_with_its_histograms(tmp_path: Path)
     assert kinds.index("AGENT_STOPPED") > last_metrics
     final = [m for m in tap.of(Metrics) if m.as_dict().get("final")]
     assert len(final) == 1 and not any("/" in name for name, _ in final[0].values)  # small
+
+
+def test_an_unwritable_stats_file_is_logged_and_the_agent_still_says_goodbye(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    bus, clock = MemoryBus(), FakeClock()
+    path = tmp_path / "gone" / "agent-0-stats.json"  # its directory does not exist
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=0), MemoryTransport(bus),
+                     clock=clock, stats_path=str(path))  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    node.start()
+    with caplog.at_level(logging.ERROR):
+        node.stop()
+    assert str(path) in caplog.text and not path.parent.exists()
+    assert tap.events(EventKind.AGENT_STOPPED)
+    assert any(m.as_dict().get("final") for m in tap.of(Metrics))
+
+
+def test_a_stats_file_half_written_leaves_nothing_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=0), MemoryTransport(MemoryBus()),
+                     clock=FakeClock(), stats_path=str(tmp_path / "s.json"))  # fmt: skip
+
+    def disk_full(obj: object, out: io.TextIOBase) -> None:
+        out.write("{")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(agent_process.json, "dump", disk_full)
+    node.stop()
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("text", ["", '{"robot_id": 0, "values": {"a": 1', '{"values": [1]}',

@@ -761,9 +761,13 @@ class AgentNode:
         in ``path`` (written whole or not at all: to a temporary file, then renamed)."""
         values = dict(self.metrics(final=True, histograms=True).values)
         tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w", encoding="utf-8") as out:
-            json.dump({"robot_id": self.id, "values": values}, out)
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "w", encoding="utf-8") as out:
+                json.dump({"robot_id": self.id, "values": values}, out)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):  # the write failed half-way: leave nothing behind
+                os.unlink(tmp)
 
     def stop(self) -> None:
         """Final statistics (also to the stats file, if given), then ``AGENT_STOPPED``;
