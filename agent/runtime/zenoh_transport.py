@@ -15,10 +15,15 @@ from typing import Any
 
 import zenoh
 
+from agent.wire import keys
+
 from .transport import QUEUE_CAPACITY, Callback, Handle, LivelinessCallback, Transport
 
 PUBLISHER_CACHE = 64
 """Declared publishers kept per session (least recently used are undeclared)."""
+FLUSH_TIMEOUT_S = 1.0
+"""At most this long, closing waits for what was sent reliably to be taken in [s]."""
+
 
 
 class ZenohTransport(Transport):
@@ -44,6 +49,7 @@ class ZenohTransport(Transport):
         self._closed = False
         self.callback_errors = 0
         self.published = 0
+        self._reliable_sent = False
 
     @classmethod
     def open(cls, config: zenoh.Config, *, express: bool = False) -> ZenohTransport:
@@ -75,6 +81,7 @@ class ZenohTransport(Transport):
             except zenoh.ZError:
                 if not self._closed:
                     raise
+            self._reliable_sent = True
             return
         with self._lock:
             if self._closed:
@@ -177,6 +184,8 @@ class ZenohTransport(Transport):
             publishers = list(self._publishers.values())
             self._publishers.clear()
         try:
+            if self._reliable_sent and self._owns:
+                self._round_trip()
             for handle in reversed(declared):
                 _quietly(handle.undeclare)
             for publisher in publishers:
@@ -184,6 +193,21 @@ class ZenohTransport(Transport):
         finally:
             if self._owns:
                 self.session.close()  # type: ignore[no-untyped-call]
+
+    def _round_trip(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
+        """Wait until whoever this session talks to has what it sent (or ``timeout_s``).
+
+        A session closed right after a put can lose what is still queued on its link (a
+        fleet of 50 stopping at once lost a few agents' last words that way). A liveliness
+        query answered from the other side comes back only after everything sent before
+        it on the link, which Zenoh delivers in order, was taken in there.
+        """
+        try:
+            replies = self.session.liveliness().get(keys.ROUND_TRIP_EXPR, timeout=timeout_s)
+            for _ in replies:
+                pass  # the query ends with the other side's final reply, or the timeout
+        except zenoh.ZError:
+            pass  # no link left to wait on
 
 
 def _quietly(undeclare: Callable[[], object]) -> None:

@@ -9,6 +9,8 @@ Layout (``<fleet>`` one chunk naming the fleet, ``<id>`` a robot id in decimal):
     unjam/<fleet>/metrics/<id>            Metrics (``fleet`` likewise)
     unjam/<fleet>/run                     RunInfo
     unjam/<fleet>/alive/<id>              liveliness token of a running agent
+    unjam/_round_trip                     liveliness queried only for its round trip
+                                          (no token is ever declared there)
 
 State keys carry the cell ``(floor(x / cell_size), floor(y / cell_size))`` of the
 publisher, so an agent subscribes only to the cells that intersect its communication
@@ -30,6 +32,10 @@ PREFIX = "unjam"
 DEFAULT_FLEET = "default"
 FLEET_WIDE = "fleet"
 """The id chunk of fleet-wide events and metrics."""
+ROUND_TRIP_EXPR = f"{PREFIX}/_round_trip"
+"""A liveliness key expression that nothing declares: a session queries it before
+closing so that the answer, which comes back after everything it sent before, tells it
+that those messages were taken in (see ``ZenohTransport.close``)."""
 MAX_ROBOT_ID = 0xFFFF_FFFE
 
 Cell: TypeAlias = tuple[int, int]
@@ -266,6 +272,7 @@ __all__ = [
     "DEFAULT_FLEET",
     "FLEET_WIDE",
     "PREFIX",
+    "ROUND_TRIP_EXPR",
     "Cell",
     "KeyInfo",
     "Topic",
