@@ -48,10 +48,9 @@ log = logging.getLogger(__name__)
 STOP_GRACE_S = 5.0
 """How long a child gets to leave after SIGTERM before SIGKILL [s]."""
 LAST_WORDS_S = 1.0
-"""How long the agents' last statistics and ``AGENT_STOPPED`` events, sent as they left,
-may take to arrive [s], before the recorder is stopped. (With 50 agents stopping at once
-a few of them lose theirs to the closing session even when sent reliably; the run's
-statistics come from the agents' stats files.)"""
+"""How long the agents' last statistics and ``AGENT_STOPPED`` events, sent reliably as
+they left, may take to arrive [s], before the recorder is stopped (the run's statistics
+themselves come from the agents' stats files)."""
 READY_TIMEOUT_S = 60.0
 """Deadline for each start-up step on a loaded machine [s]."""
 PROGRESS_PERIOD_S = 0.5
