@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,10 +13,11 @@ from agent.runtime.fleet_bench import (
     TARGET_AGE_P99_MS,
     TARGET_ON_TIME,
     FleetBenchResult,
-    _loop,
     largest_sustained,
+    loop_figures,
     sustained,
 )
+from agent.runtime.orchestrator import RunResult, format_summary
 from agent.runtime.process_support import DurationHistogram
 
 
@@ -92,7 +94,8 @@ def test_fleet_percentiles_pool_every_agents_ages() -> None:
     calm = [rng.uniform(5, 60, 500) for _ in range(9)]
     slow = rng.uniform(5, 60, 500) + np.where(rng.random(500) < 0.05, 150.0, 0.0)
     poses = [rng.uniform(1, 45, 300) for _ in range(10)]
-    loop = _loop([_report(a, p) for a, p in zip([*calm, slow], poses, strict=True)], "steady_")
+    reports = [_report(a, p) for a, p in zip([*calm, slow], poses, strict=True)]
+    loop = loop_figures(reports, "steady_")
     everything = np.concatenate([*calm, slow])
     assert loop["agents_pooled"] == 10
     w = DurationHistogram.BIN_MS
@@ -108,6 +111,26 @@ def test_an_agent_without_histograms_is_left_out_of_the_pool() -> None:
     rng = np.random.default_rng(4)
     reports = [_report(rng.uniform(5, 60, 100), rng.uniform(1, 45, 100)) for _ in range(2)]
     reports.append({"steady_state_age_p99_ms": 80.0})  # its last statistics were lost
-    loop = _loop(reports, "steady_")
+    loop = loop_figures(reports, "steady_")
     assert loop["agents_pooled"] == 2 and loop["state_age_p99_ms"] < 60.5
     assert loop["state_age_worst_agent_p99_ms"] == 80.0
+
+
+def test_a_runs_summary_has_the_fleets_loop_figures(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    reports = {}
+    for rid in range(3):
+        r = _report(rng.uniform(5, 60, 200), rng.uniform(1, 45, 200))
+        r.update(steady_cycles=100.0, steady_on_time=99.0, steady_skipped=0.0)
+        reports[rid] = r
+    result = RunResult(metrics=None, mcap=tmp_path / "run.mcap", reason="duration", clean=True,
+                       lost_agents=(), startup_s=1.0, elapsed_s=5.0,
+                       agent_metrics=reports)  # fmt: skip
+    fleet = loop_figures(list(reports.values()), "steady_")
+    line = format_summary(result).splitlines()[-1]
+    assert line.startswith("agents' loops (steady state): on time 99.0%")
+    assert f"p50/p99 {fleet['state_age_p50_ms']:.0f}/{fleet['state_age_p99_ms']:.0f} ms" in line
+    assert "worst agent p99" in line
+    empty = RunResult(metrics=None, mcap=tmp_path / "run.mcap", reason="duration", clean=True,
+                      lost_agents=(), startup_s=1.0, elapsed_s=5.0)  # fmt: skip
+    assert "loops" not in format_summary(empty)

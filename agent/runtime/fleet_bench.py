@@ -155,8 +155,8 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         cpu = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN) - cpu0
     reports = list(result.agent_metrics.values())
     steady = bool(reports) and all(r.get("steady_cycles", math.nan) > 0 for r in reports)
-    loop = _loop(reports, "steady_" if steady else "")
-    whole = _loop(reports, "")
+    loop = loop_figures(reports, "steady_" if steady else "")
+    whole = loop_figures(reports, "")
     return FleetBenchResult(
         agents=agents,
         rate_hz=loop["rate_hz"],
@@ -230,8 +230,9 @@ def _p50_p99(p50: float, p99: float) -> dict[str, float | None]:
     return {"p50": _rounded(p50), "p99": _rounded(p99)}
 
 
-def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
-    """The fleet's loop figures from the agents' ``prefix`` metrics (see the module doc)."""
+def loop_figures(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
+    """The fleet's loop figures from the agents' last statistics: ``prefix`` ``""`` for
+    each agent's whole run, ``"steady_"`` for the steady state (see the module doc)."""
 
     def each(name: str) -> list[float]:
         return [r.get(prefix + name, math.nan) for r in reports]
@@ -268,4 +269,4 @@ def _loop(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
 
 
 __all__ = ["AREA_PER_ROBOT_M2", "TARGET_AGE_P99_MS", "TARGET_ON_TIME", "FleetBenchResult",
-           "bench_fleet", "bench_scenario", "largest_sustained", "sustained"]
+           "bench_fleet", "bench_scenario", "largest_sustained", "loop_figures", "sustained"]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import subprocess
 import sys
@@ -481,6 +482,27 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
     return codes
 
 
+def _loop_line(agent_metrics: dict[int, dict[str, float]]) -> str:
+    """The agents' loops in one line: on time, neighbour-state and own-pose ages, over
+    the fleet's steady state when every agent reached it ("" without statistics)."""
+    from .fleet_bench import loop_figures  # (it imports this module)
+
+    reports = list(agent_metrics.values())
+    if not reports:
+        return ""
+    steady = all(r.get("steady_cycles", math.nan) > 0 for r in reports)
+    f = loop_figures(reports, "steady_" if steady else "")
+
+    def ms(x: float) -> str:
+        return "-" if math.isnan(x) else f"{x:.0f}"
+
+    return (f"agents' loops ({'steady state' if steady else 'whole run'}): on time "
+            f"{f['on_time_share']:.1%}, neighbour-state age p50/p99 {ms(f['state_age_p50_ms'])}"
+            f"/{ms(f['state_age_p99_ms'])} ms (worst agent p99 "
+            f"{ms(f['state_age_worst_agent_p99_ms'])} ms), own pose age p50/p99 "
+            f"{ms(f['pose_age_p50_ms'])}/{ms(f['pose_age_p99_ms'])} ms")  # fmt: skip
+
+
 def format_summary(result: RunResult) -> str:
     """A few human-readable lines about a run."""
     lines = [f"run {result.reason} in {result.elapsed_s:.1f} s (start-up "
@@ -495,6 +517,9 @@ def format_summary(result: RunResult) -> str:
                      f"{m.cycle_time_us.p50:.0f}/{m.cycle_time_us.p99:.0f} us")  # fmt: skip
         share = ", ".join(f"{k} {v:.1%}" for k, v in m.risk_time_share.items())
         lines.append(f"risk time share: {share}")
+    loops = _loop_line(result.agent_metrics)
+    if loops:
+        lines.append(loops)
     if result.lost_agents:
         lines.append(f"agents lost during the run: {list(result.lost_agents)}")
     if not result.clean:
