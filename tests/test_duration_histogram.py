@@ -54,3 +54,5 @@ def test_empty_overflow_and_negative() -> None:
     p50, p100 = h.percentiles((50, 100))
     assert DurationHistogram.LIMIT_MS <= p50 <= 5000.0 and p100 == 5000.0
     assert h.total == 3
+    h.add(math.inf)  # never an age, but no reason to raise either: the last bin
+    assert h.total == 4 and h.counts[-1] == 3 and h.percentiles((100,)) == [math.inf]

@@ -221,7 +221,8 @@ class DurationHistogram:
     def add(self, ms: float) -> None:
         if ms >= self.max_ms:
             self.max_ms = ms
-        self.counts[min(int(ms * 2.0), self._BINS) if ms > 0 else 0] += 1  # 2.0 = 1 / BIN_MS
+        at = ms * 2.0  # 1 / BIN_MS
+        self.counts[self._BINS if at >= self._BINS else int(at) if at > 0 else 0] += 1
         self.total += 1
 
     def copy(self) -> DurationHistogram:
