@@ -154,8 +154,8 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         wall = time.monotonic() - t0
         cpu = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN) - cpu0
     reports = list(result.agent_metrics.values())
-    steady = bool(reports) and all(r.get("steady_cycles", math.nan) > 0 for r in reports)
-    loop = loop_figures(reports, "steady_" if steady else "")
+    window = fleet_window(reports)
+    loop = loop_figures(reports, window)
     whole = loop_figures(reports, "")
     return FleetBenchResult(
         agents=agents,
@@ -174,7 +174,7 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         agent_cpu_cores=loop["agent_cpu_cores"],
         agents_reporting=len(reports),
         duration_s=duration_s,
-        window="steady" if steady else "whole run",
+        window="steady" if window else "whole run",
         whole_run={
             "rate_hz": _rounded(whole["rate_hz"]),
             "on_time_share": _rounded(whole["on_time_share"]),
@@ -230,6 +230,13 @@ def _p50_p99(p50: float, p99: float) -> dict[str, float | None]:
     return {"p50": _rounded(p50), "p99": _rounded(p99)}
 
 
+def fleet_window(reports: list[dict[str, float]]) -> str:
+    """The metrics prefix of the window the fleet's figures cover: ``"steady_"`` when every
+    agent reached its steady state, else ``""`` (each agent's whole run)."""
+    steady = bool(reports) and all(r.get("steady_cycles", math.nan) > 0 for r in reports)
+    return "steady_" if steady else ""
+
+
 def loop_figures(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
     """The fleet's loop figures from the agents' last statistics: ``prefix`` ``""`` for
     each agent's whole run, ``"steady_"`` for the steady state (see the module doc)."""
@@ -269,4 +276,5 @@ def loop_figures(reports: list[dict[str, float]], prefix: str) -> dict[str, floa
 
 
 __all__ = ["AREA_PER_ROBOT_M2", "TARGET_AGE_P99_MS", "TARGET_ON_TIME", "FleetBenchResult",
-           "bench_fleet", "bench_scenario", "largest_sustained", "loop_figures", "sustained"]
+           "bench_fleet", "bench_scenario", "fleet_window", "largest_sustained", "loop_figures",
+           "sustained"]

@@ -485,18 +485,18 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
 def _loop_line(agent_metrics: dict[int, dict[str, float]]) -> str:
     """The agents' loops in one line: on time, neighbour-state and own-pose ages, over
     the fleet's steady state when every agent reached it ("" without statistics)."""
-    from .fleet_bench import loop_figures  # (it imports this module)
+    from .fleet_bench import fleet_window, loop_figures  # (it imports this module)
 
     reports = list(agent_metrics.values())
     if not reports:
         return ""
-    steady = all(r.get("steady_cycles", math.nan) > 0 for r in reports)
-    f = loop_figures(reports, "steady_" if steady else "")
+    window = fleet_window(reports)
+    f = loop_figures(reports, window)
 
     def ms(x: float) -> str:
         return "-" if math.isnan(x) else f"{x:.0f}"
 
-    return (f"agents' loops ({'steady state' if steady else 'whole run'}): on time "
+    return (f"agents' loops ({'steady state' if window else 'whole run'}): on time "
             f"{f['on_time_share']:.1%}, neighbour-state age p50/p99 {ms(f['state_age_p50_ms'])}"
             f"/{ms(f['state_age_p99_ms'])} ms (worst agent p99 "
             f"{ms(f['state_age_worst_agent_p99_ms'])} ms), own pose age p50/p99 "

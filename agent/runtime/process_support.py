@@ -211,6 +211,7 @@ class DurationHistogram:
     BIN_MS = 0.5
     LIMIT_MS = 2000.0
     _BINS = int(LIMIT_MS / BIN_MS)
+    _PER_MS = 1.0 / BIN_MS
     __slots__ = ("counts", "max_ms", "total")
 
     def __init__(self) -> None:
@@ -221,7 +222,7 @@ class DurationHistogram:
     def add(self, ms: float) -> None:
         if ms >= self.max_ms:
             self.max_ms = ms
-        at = ms * 2.0  # 1 / BIN_MS
+        at = ms * self._PER_MS
         self.counts[self._BINS if at >= self._BINS else int(at) if at > 0 else 0] += 1
         self.total += 1
 
@@ -261,7 +262,7 @@ class DurationHistogram:
         for name, count in values.items():
             edge = name[len(start):]
             if name.startswith(start) and edge != "max":
-                h.counts[min(round(float(edge) / cls.BIN_MS), cls._BINS)] += int(count)
+                h.counts[min(round(float(edge) * cls._PER_MS), cls._BINS)] += int(count)
         h.total = int(h.counts.sum())
         return h
 

@@ -25,7 +25,6 @@ FLUSH_TIMEOUT_S = 1.0
 """At most this long, closing waits for what was sent reliably to be taken in [s]."""
 
 
-
 class ZenohTransport(Transport):
     """Zenoh behind the narrow transport interface.
 

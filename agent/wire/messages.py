@@ -199,6 +199,8 @@ class FixedMessage(WireMessage):
     STRUCT: ClassVar[struct.Struct]
     DTYPE: ClassVar[np.dtype[np.void]]
     SIZE: ClassVar[int]
+    SETTERS: ClassVar[tuple[Callable[[Any, Any], None], ...]]
+    """Each field's slot setter, in field order (for :func:`_unchecked`)."""
 
     @classmethod
     @abstractmethod
@@ -211,11 +213,13 @@ _HEADER_LAYOUT = (("magic", "2s"), ("version", "B"), ("type", "B"))
 
 
 def _fixed_layout(cls: type[_M]) -> type[_M]:
-    """Class decorator: derive ``STRUCT``, ``DTYPE`` and ``SIZE`` from ``LAYOUT``."""
+    """Class decorator (over ``@dataclass``): derive ``STRUCT``, ``DTYPE`` and ``SIZE``
+    from ``LAYOUT``, and ``SETTERS`` from the fields."""
     cls.STRUCT = struct.Struct("<" + "".join(code for _, code in cls.LAYOUT))
     cls.DTYPE = np.dtype([(name, _NUMPY_CODES[code]) for name, code in cls.LAYOUT])
     cls.SIZE = cls.STRUCT.size
     assert cls.DTYPE.itemsize == cls.SIZE
+    cls.SETTERS = tuple(getattr(cls, f.name).__set__ for f in fields(cls))  # type: ignore[arg-type]
     return cls
 
 
@@ -227,16 +231,10 @@ def _unchecked(cls: type[_M], values: Sequence[Any]) -> _M:
     :meth:`~FixedMessage.decode` has already checked (struct's codes fix the types and
     ranges of the integers; decode checks the rest). Three times faster than the
     keyword constructor, and an agent decodes a few hundred states a second."""
-    setters = _SETTERS.get(cls)
-    if setters is None:
-        setters = _SETTERS[cls] = tuple(getattr(cls, f.name).__set__ for f in fields(cls))  # type: ignore[arg-type]
     message: _M = _new(cls)
-    for put, value in zip(setters, values, strict=True):
+    for put, value in zip(cls.SETTERS, values, strict=True):
         put(message, value)
     return message
-
-
-_SETTERS: dict[type, tuple[Callable[[Any, Any], None], ...]] = {}
 
 
 def _header_ok(cls: type[FixedMessage], rows: NDArray[np.void]) -> NDArray[np.bool_]:
