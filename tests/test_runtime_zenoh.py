@@ -18,6 +18,7 @@ import pytest
 import zenoh
 
 from agent.errors import ConfigError
+from agent.runtime.orchestrator import FLEET_LINK_CFG
 from agent.runtime.shutdown import ShutdownSignal
 from agent.runtime.transport import LinkModel, LossyLink
 from agent.runtime.zenoh_config import (
@@ -97,6 +98,32 @@ def test_reliable_puts_arrive_whole_and_stop_with_the_session(router_port: int) 
         agent.publish(keys.metrics_key("t", 3), big, reliable=True)
         agent.publish(keys.metrics_key("t", 3), big)
         assert agent.published == sent
+
+
+def test_fleet_link_settings_carry_big_messages_to_and_from_default_sessions() -> None:
+    """A run's sessions use 8 KiB batches (:data:`FLEET_LINK_CFG`); a 100 KB message is
+    fragmented and arrives whole, both ways, between such a session and one on Zenoh's
+    defaults (as on a host whose router or tools were not started by ``unjam run``)."""
+    config = ZenohSettings.client_of(cfg=FLEET_LINK_CFG).to_config()
+    assert all(setting(config, key) == int(value) for key, value in FLEET_LINK_CFG)
+    port = free_tcp_port()
+    router = open_router(port, cfg=FLEET_LINK_CFG)
+    fleet_end = ZenohSettings.client_of(loopback_endpoint(port), cfg=FLEET_LINK_CFG)
+    big = bytes(range(256)) * 400
+
+    def arrives_whole(sender: ZenohTransport, receiver: ZenohTransport, key: str) -> bool:
+        got: list[bytes] = []
+        receiver.subscribe(key, lambda k, p: got.append(p))
+        send = lambda: sender.publish(key, big, reliable=True)  # noqa: E731
+        return wait_for(lambda: bool(got), poke=send) and all(p == big for p in got)
+
+    try:
+        with ZenohTransport(open_session(fleet_end.to_config(), timeout_s=20)) as fleet, \
+                client(port) as default:  # fmt: skip
+            assert arrives_whole(default, fleet, keys.metrics_key("t", 1))
+            assert arrives_whole(fleet, default, keys.metrics_key("t", 2))
+    finally:
+        router.close()
 
 
 def test_last_words_sent_reliably_arrive_although_the_session_closes_at_once(

@@ -68,6 +68,16 @@ sixth. The orchestrator's embedded router too: with 45 agents it forwards ~10,00
 messages a second, and on one thread instead of Zenoh's default ones the run took ~0.09
 cores less outside the agents, with fewer late cycles (bench/RESULTS.md). Zenoh reads the
 variable when a process opens its first session; later changes have no effect."""
+FLEET_LINK_CFG: tuple[tuple[str, str], ...] = (
+    ("transport/link/tx/batch_size", "8192"),
+    ("transport/link/rx/buffer_size", "8192"),
+)
+"""Zenoh link settings of every session of a run (the embedded router's and the clients',
+passed to each child as ``--cfg``; a link takes the smaller batch of its two ends). A
+fleet message is a few hundred bytes, and Zenoh zeroes a fresh receive buffer of the
+batch size for each read: 64 KiB by default, 8 KiB here. With 50 agents that took the
+agents ~2% less CPU in each of eight interleaved pairs (bench/RESULTS.md). A larger
+message is fragmented into batches and still arrives whole."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -303,7 +313,8 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
          log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
     port = free_tcp_port()
-    client = ZenohSettings.client_of(*(options.connect or (loopback_endpoint(port),)))
+    client = ZenohSettings.client_of(*(options.connect or (loopback_endpoint(port),)),
+                                     cfg=FLEET_LINK_CFG)
     base = [options.python, "-m", "agent.runtime.cli"]
     common = ["--fleet", options.fleet, *client.to_args()]
     robots = ["--robots", str(len(scenario.robots))]
@@ -312,7 +323,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     reason = "interrupted"
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
-    router = None if options.connect else open_router(port)
+    router = None if options.connect else open_router(port, cfg=FLEET_LINK_CFG)
     try:
         from .zenoh_config import open_session
         from .zenoh_transport import ZenohTransport

@@ -116,9 +116,10 @@ class ZenohSettings:
         return args
 
     @classmethod
-    def client_of(cls, *endpoints: str) -> ZenohSettings:
-        """A client of the router(s) at ``endpoints``."""
-        return cls(mode="client", connect=tuple(endpoints))
+    def client_of(cls, *endpoints: str,
+                  cfg: tuple[tuple[str, str], ...] = ()) -> ZenohSettings:  # fmt: skip
+        """A client of the router(s) at ``endpoints``, with ``cfg`` overrides."""
+        return cls(mode="client", connect=tuple(endpoints), cfg=cfg)
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -171,14 +172,16 @@ def free_tcp_port(host: str = LOOPBACK) -> int:
         return int(s.getsockname()[1])
 
 
-def router_settings(port: int, host: str = LOOPBACK) -> ZenohSettings:
-    """A router listening on ``tcp/<host>:<port>``, scouting off."""
-    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host),))
+def router_settings(port: int, host: str = LOOPBACK,
+                    cfg: tuple[tuple[str, str], ...] = ()) -> ZenohSettings:  # fmt: skip
+    """A router listening on ``tcp/<host>:<port>``, scouting off, with ``cfg`` overrides."""
+    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host),), cfg=cfg)
 
 
-def open_router(port: int, host: str = LOOPBACK) -> zenoh.Session:
+def open_router(port: int, host: str = LOOPBACK,
+                cfg: tuple[tuple[str, str], ...] = ()) -> zenoh.Session:  # fmt: skip
     """A Zenoh router running inside this process; close the session to stop it."""
-    return zenoh.open(router_settings(port, host).to_config())
+    return zenoh.open(router_settings(port, host, cfg).to_config())
 
 
 def open_session(config: zenoh.Config, *, timeout_s: float = 0.0,
