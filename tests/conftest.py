@@ -1,6 +1,12 @@
 """Suite-wide settings: property tests are derandomized so every run tests the same cases.
 
 ``HYPOTHESIS_PROFILE=explore`` draws fresh examples (for hunting bugs locally).
+
+Zenoh runs on the runtime of a process that hosts a router (``ROUTER_ZENOH_RUNTIME``)
+in this process, whose tests open routers and clients, and in the processes they start
+(``unjam run`` gives its children the fleet's). Zenoh reads the setting once, when a
+process opens its first session, and ``unjam run`` sets it for itself: without this,
+the test process's runtime would depend on which test happened to open a session first.
 """
 
 from __future__ import annotations
@@ -8,6 +14,10 @@ from __future__ import annotations
 import os
 
 from hypothesis import HealthCheck, settings
+
+from agent.runtime.zenoh_config import ROUTER_ZENOH_RUNTIME
+
+os.environ.setdefault("ZENOH_RUNTIME", ROUTER_ZENOH_RUNTIME)
 
 settings.register_profile(
     "ci", derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow]

@@ -65,6 +65,20 @@ def router_port() -> Iterator[int]:
         router.close()
 
 
+@pytest.fixture
+def router_process() -> Iterator[int]:
+    """The port of an ``unjam router`` process (stopped after the test)."""
+    port = free_tcp_port()
+    argv = [sys.executable, "-m", "agent.runtime.cli", "router", "--port", str(port)]
+    router = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        yield port
+    finally:
+        router.terminate()
+        router.wait(timeout=30)
+
+
 def client(port: int) -> ZenohTransport:
     return ZenohTransport(open_session(ZenohSettings.client_of(loopback_endpoint(port)).to_config(),
                                        timeout_s=20))  # fmt: skip
@@ -127,13 +141,16 @@ def test_fleet_link_settings_carry_big_messages_to_and_from_default_sessions() -
 
 
 def test_last_words_sent_reliably_arrive_although_the_session_closes_at_once(
-    router_port: int,
+    router_process: int,
 ) -> None:
     """20 sessions at once each send one reliable 300 KB message and close straight away,
     as a fleet's agents do when stopped together, and every message arrives. (The loss
     the closing round trip prevents shows with separate processes on a loaded machine:
     50 agent processes stopped at once lost 3 agents' last words without it, none with
-    it. In one process, as here, it does not show.)"""
+    it. In one process, as here, it does not show.) The router is an ``unjam router``
+    process: on Zenoh's runtime of a fleet process (one thread for everything), it
+    would lose most of this (see ``ROUTER_ZENOH_RUNTIME``)."""
+    router_port = router_process
     with client(router_port) as monitor:
         got: set[bytes] = set()
         monitor.subscribe(keys.all_metrics_expr("t"), lambda k, p: got.add(p[:2]))

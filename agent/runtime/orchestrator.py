@@ -2,7 +2,7 @@
 
 Process layout (everything a client of one embedded router on loopback)::
 
-    orchestrator (this process: embedded Zenoh router + a monitoring session)
+    orchestrator (this process: embedded Zenoh router, monitored on its own session)
       +-- unjam record       -> <out>/<scenario>-<time>.mcap
       +-- unjam sim-backend  (wheels + motion capture)
       +-- unjam agent --id 0 ... --id N-1   (one control loop each)
@@ -42,7 +42,14 @@ from .fleet_metrics import fleet_metrics
 from .process_support import PARENT_ENV, first_robots
 from .shutdown import ShutdownSignal
 from .transport import Handle, Transport
-from .zenoh_config import ZenohSettings, free_tcp_port, loopback_endpoint, open_router
+from .zenoh_config import (
+    FLEET_ZENOH_RUNTIME,
+    ROUTER_ZENOH_RUNTIME,
+    ZenohSettings,
+    free_tcp_port,
+    loopback_endpoint,
+    open_router,
+)
 
 log = logging.getLogger(__name__)
 
@@ -57,27 +64,17 @@ READY_TIMEOUT_S = 60.0
 PROGRESS_PERIOD_S = 0.5
 LOG_PERIOD_S = 5.0
 """Progress period [s] when stderr is not a terminal (one line each, not a live line)."""
-FLEET_ZENOH_RUNTIME = (
-    "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
-    "acc: (handover: app), net: (handover: app))"
-)
-"""Zenoh's async runtime in every process of a run (unless ``$ZENOH_RUNTIME`` says
-otherwise): one worker thread for everything. A fleet process handles a few hundred
-small messages a second, and fewer threads waking each other cut its CPU time by about a
-sixth. The orchestrator's embedded router too: with 45 agents it forwards ~10,000
-messages a second, and on one thread instead of Zenoh's default ones the run took ~0.09
-cores less outside the agents, with fewer late cycles (bench/RESULTS.md). Zenoh reads the
-variable when a process opens its first session; later changes have no effect."""
 FLEET_LINK_CFG: tuple[tuple[str, str], ...] = (
     ("transport/link/tx/batch_size", "8192"),
     ("transport/link/rx/buffer_size", "8192"),
 )
-"""Zenoh link settings of every session of a run (the embedded router's and the clients',
-passed to each child as ``--cfg``; a link takes the smaller batch of its two ends). A
-fleet message is a few hundred bytes, and Zenoh zeroes a fresh receive buffer of the
-batch size for each read: 64 KiB by default, 8 KiB here. With 50 agents that took the
-agents ~2% less CPU in each of eight interleaved pairs (bench/RESULTS.md). A larger
-message is fragmented into batches and still arrives whole."""
+"""Zenoh link settings of a run's agents (``--cfg``; a link takes the smaller batch of
+its two ends). An agent receives a few hundred small messages a second, and Zenoh zeroes
+a fresh receive buffer of the batch size for each read: 64 KiB by default, 8 KiB here
+(bench/RESULTS.md). A larger message is fragmented and still arrives whole. The router,
+the backend and the recorder keep the default: a link's queue holds a few batches, and
+smaller batches would leave their busy links 8 times less room before the router has to
+wait or drop."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -223,10 +220,12 @@ class _Monitor:
 class _Child:
     """One child process, its stderr going to a file in the run directory."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path,
+                 env: dict[str, str]) -> None:  # fmt: skip
+        """``env``: added to this process's environment."""
         self.name = name
         self._stderr: IO[bytes] = open(log_dir / f"{name}.log", "wb")
-        env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})  # ZENOH_RUNTIME: run_fleet
+        env = dict(os.environ, **env)
         self.proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=self._stderr,
                                      env=env, start_new_session=True)  # fmt: skip
@@ -289,7 +288,11 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     ``stop`` ends the run early (SIGINT/SIGTERM set it when called from the main thread).
     """
     scenario, path = _scenario_for(options)
-    os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)  # before the first session
+    # Zenoh's runtime: the router's here (before this process's first session), the
+    # fleet processes' in the children, unless the user chose one for all.
+    child_env = {PARENT_ENV: str(os.getpid()),
+                 "ZENOH_RUNTIME": os.environ.get("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)}
+    os.environ.setdefault("ZENOH_RUNTIME", ROUTER_ZENOH_RUNTIME)
     duration = options.duration_s or scenario.world.steps * scenario.world.dt
     out_dir = options.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -305,30 +308,36 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     if threading.current_thread() is threading.main_thread():
         signals.install()
     try:
-        return _run(options, scenario, path, duration, mcap, log_dir, signals.event)
+        return _run(options, scenario, path, duration, mcap, log_dir, signals.event, child_env)
     finally:
         signals.restore()
 
 
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
-         log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
+         log_dir: Path, stop: threading.Event, child_env: dict[str, str]) -> RunResult:  # fmt: skip
     port = free_tcp_port()
-    client = ZenohSettings.client_of(*(options.connect or (loopback_endpoint(port),)),
-                                     cfg=FLEET_LINK_CFG)
+    endpoints = options.connect or (loopback_endpoint(port),)
+    client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
     common = ["--fleet", options.fleet, *client.to_args()]
+    agent_link = ZenohSettings.client_of(*endpoints, cfg=FLEET_LINK_CFG).to_args()
     robots = ["--robots", str(len(scenario.robots))]
     children: list[_Child] = []
     agents: dict[int, _Child] = {}
     reason = "interrupted"
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
-    router = None if options.connect else open_router(port, cfg=FLEET_LINK_CFG)
+    router = None if options.connect else open_router(port)
     try:
         from .zenoh_config import open_session
         from .zenoh_transport import ZenohTransport
 
-        transport = ZenohTransport(open_session(client.to_config(), timeout_s=10.0))
+        # The monitor subscribes on the embedded router's own session: a client of it
+        # here would share this process's one Zenoh worker thread, and a burst of
+        # reliable messages (every agent's last words at once) filling that client's
+        # link would block the router's forwarding, and with it the client's reading.
+        transport = (ZenohTransport(router, owns_session=False) if router is not None
+                     else ZenohTransport(open_session(client.to_config(), timeout_s=10.0)))
         monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots],
                            follow_states=options.progress or options.stop_when_done)
         try:
@@ -336,13 +345,13 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             if options.record:
                 children.append(_Child("recorder", [*base, "record", "--out", str(mcap),
                                                     "--scenario", str(path), *robots, *common],
-                                       log_dir))  # fmt: skip
+                                       log_dir, child_env))  # fmt: skip
                 if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
                               stop, also=children):  # fmt: skip
                     raise _Abort("the recorder did not start")
-            children.append(_Child("sim-backend", [*base, "sim-backend", "--scenario", str(path),
-                                                   "--mocap-hz", f"{options.mocap_hz:g}",
-                                                   *robots, *common], log_dir))  # fmt: skip
+            backend = [*base, "sim-backend", "--scenario", str(path), "--mocap-hz",
+                       f"{options.mocap_hz:g}", *robots, *common]  # fmt: skip
+            children.append(_Child("sim-backend", backend, log_dir, child_env))
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
                           READY_TIMEOUT_S, stop, also=children):  # fmt: skip
                 raise _Abort("the sim backend did not start")
@@ -353,11 +362,12 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                         "--rate", f"{options.rate_hz:g}", "--shaping", shaping,
                         "--loss", f"{options.loss:g}", "--delay-ms", f"{options.delay_s * 1e3:g}",
                         "--jitter-ms", f"{options.jitter_s * 1e3:g}",
-                        "--seed", str(r.id), *options.extra_agent_args, *common]  # fmt: skip
+                        "--seed", str(r.id), *options.extra_agent_args, "--fleet",
+                        options.fleet, *agent_link]  # fmt: skip
                 if options.agent_logs:
                     argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
                 argv += ["--stats-out", str(_stats_path(log_dir, r.id))]
-                agents[r.id] = _Child(f"agent-{r.id}", argv, log_dir)
+                agents[r.id] = _Child(f"agent-{r.id}", argv, log_dir, child_env)
             children += agents.values()
             ids = set(agents)
             if not _until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,

@@ -26,6 +26,30 @@ import zenoh
 
 from agent.errors import ConfigError
 
+FLEET_ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
+    "acc: (handover: app), net: (handover: app))"
+)
+"""Zenoh's async runtime in the child processes of a run (unless ``$ZENOH_RUNTIME`` says
+otherwise): one worker thread for everything. A fleet process handles a few hundred
+small messages a second, and fewer threads waking each other cut its CPU time by about a
+sixth. The orchestrator's embedded router forwards ~10,000 messages a second with 45
+agents; on one worker thread (:data:`ROUTER_ZENOH_RUNTIME`) instead of Zenoh's default
+ones the run took ~0.09 cores less outside the agents, with fewer late cycles
+(bench/RESULTS.md). Zenoh reads the variable when a process opens its first session;
+later changes have no effect."""
+ROUTER_ZENOH_RUNTIME = (
+    "(app: (worker_threads: 1), tx: (worker_threads: 1), rx: (handover: app), "
+    "acc: (handover: app), net: (handover: app))"
+)
+"""Zenoh's runtime in a process that hosts a router (``unjam run``, ``unjam router``;
+unless ``$ZENOH_RUNTIME`` says otherwise): as :data:`FLEET_ZENOH_RUNTIME`, but the link
+writers on a thread of their own. A router forwards a reliable message by waiting for
+room on the outgoing link; were the writers on the same one thread, nothing would make
+room, and forwarding would stall until Zenoh's deadline. (20 clients of such a router
+sending 300 KB each at once lost most of it, and every agent's last words to the
+orchestrator's monitor came seconds late once its link had 8 KiB batches.)"""
+
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 LOOPBACK = "127.0.0.1"
@@ -201,8 +225,10 @@ def open_session(config: zenoh.Config, *, timeout_s: float = 0.0,
 
 
 __all__ = [
+    "FLEET_ZENOH_RUNTIME",
     "LOOPBACK",
     "MODES",
+    "ROUTER_ZENOH_RUNTIME",
     "Mode",
     "ZenohSettings",
     "add_zenoh_args",
