@@ -2,11 +2,10 @@
 
 ``HYPOTHESIS_PROFILE=explore`` draws fresh examples (for hunting bugs locally).
 
-Zenoh runs on the runtime of a process that hosts a router (``ROUTER_ZENOH_RUNTIME``)
-in this process, whose tests open routers and clients, and in the processes they start
-(``unjam run`` gives its children the fleet's). Zenoh reads the setting once, when a
-process opens its first session, and ``unjam run`` sets it for itself: without this,
-the test process's runtime would depend on which test happened to open a session first.
+Zenoh runs on a fleet process's runtime (``FLEET_ZENOH_RUNTIME``) in this process and in
+the ones its tests start. Zenoh reads the setting once, when a process opens its first
+session, and ``unjam run`` sets it for itself: without this, the test process's runtime
+would depend on which test happened to open a session first.
 """
 
 from __future__ import annotations
@@ -15,9 +14,9 @@ import os
 
 from hypothesis import HealthCheck, settings
 
-from agent.runtime.zenoh_config import ROUTER_ZENOH_RUNTIME
+from agent.runtime.zenoh_config import FLEET_ZENOH_RUNTIME
 
-os.environ.setdefault("ZENOH_RUNTIME", ROUTER_ZENOH_RUNTIME)
+os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
 
 settings.register_profile(
     "ci", derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow]

@@ -103,7 +103,7 @@ def test_reliable_puts_arrive_whole_and_stop_with_the_session(router_port: int) 
     with client(router_port) as agent, client(router_port) as monitor:
         got: list[bytes] = []
         monitor.subscribe(keys.metrics_key("t", 3), lambda k, p: got.append(p))
-        big = bytes(range(256)) * 400  # 100 KB: fragmented on the wire
+        big = bytes(range(256)) * 280  # 70 KB: fragmented on the wire (64 KiB batches)
         poke = lambda: agent.publish(keys.metrics_key("t", 3), big, reliable=True)  # noqa: E731
         assert wait_for(lambda: bool(got), poke=poke)
         assert all(p == big for p in got)
@@ -114,42 +114,43 @@ def test_reliable_puts_arrive_whole_and_stop_with_the_session(router_port: int) 
         assert agent.published == sent
 
 
-def test_fleet_link_settings_carry_big_messages_to_and_from_default_sessions() -> None:
-    """A run's sessions use 8 KiB batches (:data:`FLEET_LINK_CFG`); a 100 KB message is
-    fragmented and arrives whole, both ways, between such a session and one on Zenoh's
-    defaults (as on a host whose router or tools were not started by ``unjam run``)."""
+def test_fleet_link_settings_carry_big_messages_to_and_from_default_sessions(
+    router_process: int,
+) -> None:
+    """A run's agents use 8 KiB batches (:data:`FLEET_LINK_CFG`), its router and other
+    processes Zenoh's defaults; a message bigger than a batch is fragmented and arrives
+    whole, both ways, between an agent and another process."""
     config = ZenohSettings.client_of(cfg=FLEET_LINK_CFG).to_config()
     assert all(setting(config, key) == int(value) for key, value in FLEET_LINK_CFG)
-    port = free_tcp_port()
-    router = open_router(port, cfg=FLEET_LINK_CFG)
+    port = router_process
     fleet_end = ZenohSettings.client_of(loopback_endpoint(port), cfg=FLEET_LINK_CFG)
-    big = bytes(range(256)) * 400
+    big = bytes(range(256)) * 80  # 20 KB: three 8 KiB batches
 
     def arrives_whole(sender: ZenohTransport, receiver: ZenohTransport, key: str) -> bool:
         got: list[bytes] = []
         receiver.subscribe(key, lambda k, p: got.append(p))
+        probe = lambda: sender.publish(key, b"probe")  # noqa: E731
+        assert wait_for(lambda: bool(got), poke=probe)  # the route is up
+        got.clear()
         send = lambda: sender.publish(key, big, reliable=True)  # noqa: E731
-        return wait_for(lambda: bool(got), poke=send) and all(p == big for p in got)
+        return wait_for(lambda: big in got, poke=send) and all(p in (big, b"probe") for p in got)
 
-    try:
-        with ZenohTransport(open_session(fleet_end.to_config(), timeout_s=20)) as fleet, \
-                client(port) as default:  # fmt: skip
-            assert arrives_whole(default, fleet, keys.metrics_key("t", 1))
-            assert arrives_whole(fleet, default, keys.metrics_key("t", 2))
-    finally:
-        router.close()
+    with ZenohTransport(open_session(fleet_end.to_config(), timeout_s=20)) as fleet, \
+            client(port) as default:  # fmt: skip
+        assert arrives_whole(default, fleet, keys.metrics_key("t", 1))
+        assert arrives_whole(fleet, default, keys.metrics_key("t", 2))
 
 
 def test_last_words_sent_reliably_arrive_although_the_session_closes_at_once(
     router_process: int,
 ) -> None:
-    """20 sessions at once each send one reliable 300 KB message and close straight away,
-    as a fleet's agents do when stopped together, and every message arrives. (The loss
-    the closing round trip prevents shows with separate processes on a loaded machine:
-    50 agent processes stopped at once lost 3 agents' last words without it, none with
-    it. In one process, as here, it does not show.) The router is an ``unjam router``
-    process: on Zenoh's runtime of a fleet process (one thread for everything), it
-    would lose most of this (see ``ROUTER_ZENOH_RUNTIME``)."""
+    """20 sessions at once each send one reliable 1 KB message (an agent's last statistics
+    on the bus are ~0.7 KB) and close straight away, as a fleet's agents do when stopped
+    together, and every message arrives. (The loss the closing round trip prevents shows
+    with separate processes on a loaded machine: 50 agent processes stopped at once lost
+    3 agents' last words without it, none with it. In one process, as here, it does not
+    show.) The router is an ``unjam router`` process on a fleet's Zenoh runtime, as in a
+    run. With 300 KB each, such a router loses most of it: see ``FLEET_ZENOH_RUNTIME``."""
     router_port = router_process
     with client(router_port) as monitor:
         got: set[bytes] = set()
@@ -161,7 +162,7 @@ def test_last_words_sent_reliably_arrive_although_the_session_closes_at_once(
         agents = [client(router_port) for _ in range(20)]
 
         def last_words(i: int) -> None:
-            agents[i].publish(keys.metrics_key("t", i), bytes([i, i]) + bytes(300_000),
+            agents[i].publish(keys.metrics_key("t", i), bytes([i, i]) + bytes(1000),
                               reliable=True)  # fmt: skip
             agents[i].close()
 

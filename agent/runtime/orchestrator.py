@@ -44,7 +44,6 @@ from .shutdown import ShutdownSignal
 from .transport import Handle, Transport
 from .zenoh_config import (
     FLEET_ZENOH_RUNTIME,
-    ROUTER_ZENOH_RUNTIME,
     ZenohSettings,
     free_tcp_port,
     loopback_endpoint,
@@ -288,11 +287,8 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     ``stop`` ends the run early (SIGINT/SIGTERM set it when called from the main thread).
     """
     scenario, path = _scenario_for(options)
-    # Zenoh's runtime: the router's here (before this process's first session), the
-    # fleet processes' in the children, unless the user chose one for all.
-    child_env = {PARENT_ENV: str(os.getpid()),
-                 "ZENOH_RUNTIME": os.environ.get("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)}
-    os.environ.setdefault("ZENOH_RUNTIME", ROUTER_ZENOH_RUNTIME)
+    os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)  # before the first session
+    child_env = {PARENT_ENV: str(os.getpid())}
     duration = options.duration_s or scenario.world.steps * scenario.world.dt
     out_dir = options.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -332,10 +328,10 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         from .zenoh_config import open_session
         from .zenoh_transport import ZenohTransport
 
-        # The monitor subscribes on the embedded router's own session: a client of it
-        # here would share this process's one Zenoh worker thread, and a burst of
-        # reliable messages (every agent's last words at once) filling that client's
-        # link would block the router's forwarding, and with it the client's reading.
+        # The monitor subscribes on the embedded router's own session. A client of it
+        # here would share this process's one Zenoh thread (FLEET_ZENOH_RUNTIME), and
+        # with every agent's last words at once filling that client's link, the router
+        # waited for room that only the same thread could make: they came seconds late.
         transport = (ZenohTransport(router, owns_session=False) if router is not None
                      else ZenohTransport(open_session(client.to_config(), timeout_s=10.0)))
         monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots],

@@ -8,12 +8,10 @@ processes, where a full peer mesh grows with N^2. Multicast scouting stays off u
 
 from __future__ import annotations
 
-import os
-
 import zenoh
 
 from .shutdown import ShutdownSignal
-from .zenoh_config import ROUTER_ZENOH_RUNTIME, ZenohSettings, loopback_endpoint
+from .zenoh_config import ZenohSettings, loopback_endpoint
 
 DEFAULT_PORT = 7447
 
@@ -27,9 +25,7 @@ def router_settings_of(settings: ZenohSettings, port: int = DEFAULT_PORT) -> Zen
 
 
 def run_router(settings: ZenohSettings) -> int:
-    """Run a router with ``settings`` until SIGINT/SIGTERM, then close it (on
-    :data:`ROUTER_ZENOH_RUNTIME` unless ``$ZENOH_RUNTIME`` is set)."""
-    os.environ.setdefault("ZENOH_RUNTIME", ROUTER_ZENOH_RUNTIME)  # before the session
+    """Run a router with ``settings`` until SIGINT/SIGTERM, then close it."""
     with ShutdownSignal() as stop:
         session: zenoh.Session = zenoh.open(settings.to_config())
         try:

@@ -30,26 +30,18 @@ FLEET_ZENOH_RUNTIME = (
     "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
     "acc: (handover: app), net: (handover: app))"
 )
-"""Zenoh's async runtime in the child processes of a run (unless ``$ZENOH_RUNTIME`` says
+"""Zenoh's async runtime in every process of a run (unless ``$ZENOH_RUNTIME`` says
 otherwise): one worker thread for everything. A fleet process handles a few hundred
 small messages a second, and fewer threads waking each other cut its CPU time by about a
-sixth. The orchestrator's embedded router forwards ~10,000 messages a second with 45
-agents; on one worker thread (:data:`ROUTER_ZENOH_RUNTIME`) instead of Zenoh's default
-ones the run took ~0.09 cores less outside the agents, with fewer late cycles
-(bench/RESULTS.md). Zenoh reads the variable when a process opens its first session;
+sixth. The orchestrator's embedded router too: with 45 agents it forwards ~10,000
+messages a second, and on one thread instead of Zenoh's default ones the run took ~0.09
+cores less outside the agents, with fewer late cycles; with the link writers on a
+second thread, late cycles came back (bench/RESULTS.md). The price: a router forwards a
+reliable message by waiting for room on the outgoing link, and on one thread nothing
+makes room meanwhile, so a reliable burst larger than a link's queue (a few 64 KiB
+batches) stalls it until Zenoh's deadline. A fleet's reliable messages (events, last
+statistics) are small. Zenoh reads the variable when a process opens its first session;
 later changes have no effect."""
-ROUTER_ZENOH_RUNTIME = (
-    "(app: (worker_threads: 1), tx: (worker_threads: 1), rx: (handover: app), "
-    "acc: (handover: app), net: (handover: app))"
-)
-"""Zenoh's runtime in a process that hosts a router (``unjam run``, ``unjam router``;
-unless ``$ZENOH_RUNTIME`` says otherwise): as :data:`FLEET_ZENOH_RUNTIME`, but the link
-writers on a thread of their own. A router forwards a reliable message by waiting for
-room on the outgoing link; were the writers on the same one thread, nothing would make
-room, and forwarding would stall until Zenoh's deadline. (20 clients of such a router
-sending 300 KB each at once lost most of it, and every agent's last words to the
-orchestrator's monitor came seconds late once its link had 8 KiB batches.)"""
-
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 LOOPBACK = "127.0.0.1"
@@ -228,7 +220,6 @@ __all__ = [
     "FLEET_ZENOH_RUNTIME",
     "LOOPBACK",
     "MODES",
-    "ROUTER_ZENOH_RUNTIME",
     "Mode",
     "ZenohSettings",
     "add_zenoh_args",
