@@ -219,12 +219,10 @@ class _Monitor:
 class _Child:
     """One child process, its stderr going to a file in the run directory."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_dir: Path,
-                 env: dict[str, str]) -> None:  # fmt: skip
-        """``env``: added to this process's environment."""
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
         self.name = name
         self._stderr: IO[bytes] = open(log_dir / f"{name}.log", "wb")
-        env = dict(os.environ, **env)
+        env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})  # ZENOH_RUNTIME: run_fleet
         self.proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL, stderr=self._stderr,
                                      env=env, start_new_session=True)  # fmt: skip
@@ -288,7 +286,6 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     """
     scenario, path = _scenario_for(options)
     os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)  # before the first session
-    child_env = {PARENT_ENV: str(os.getpid())}
     duration = options.duration_s or scenario.world.steps * scenario.world.dt
     out_dir = options.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -304,13 +301,13 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     if threading.current_thread() is threading.main_thread():
         signals.install()
     try:
-        return _run(options, scenario, path, duration, mcap, log_dir, signals.event, child_env)
+        return _run(options, scenario, path, duration, mcap, log_dir, signals.event)
     finally:
         signals.restore()
 
 
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
-         log_dir: Path, stop: threading.Event, child_env: dict[str, str]) -> RunResult:  # fmt: skip
+         log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
     port = free_tcp_port()
     endpoints = options.connect or (loopback_endpoint(port),)
     client = ZenohSettings.client_of(*endpoints)
@@ -341,13 +338,13 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             if options.record:
                 children.append(_Child("recorder", [*base, "record", "--out", str(mcap),
                                                     "--scenario", str(path), *robots, *common],
-                                       log_dir, child_env))  # fmt: skip
+                                       log_dir))  # fmt: skip
                 if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
                               stop, also=children):  # fmt: skip
                     raise _Abort("the recorder did not start")
             backend = [*base, "sim-backend", "--scenario", str(path), "--mocap-hz",
                        f"{options.mocap_hz:g}", *robots, *common]  # fmt: skip
-            children.append(_Child("sim-backend", backend, log_dir, child_env))
+            children.append(_Child("sim-backend", backend, log_dir))
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
                           READY_TIMEOUT_S, stop, also=children):  # fmt: skip
                 raise _Abort("the sim backend did not start")
@@ -363,7 +360,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 if options.agent_logs:
                     argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
                 argv += ["--stats-out", str(_stats_path(log_dir, r.id))]
-                agents[r.id] = _Child(f"agent-{r.id}", argv, log_dir, child_env)
+                agents[r.id] = _Child(f"agent-{r.id}", argv, log_dir)
             children += agents.values()
             ids = set(agents)
             if not _until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,

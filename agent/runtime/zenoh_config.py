@@ -42,6 +42,7 @@ makes room meanwhile, so a reliable burst larger than a link's queue (a few 64 K
 batches) stalls it until Zenoh's deadline. A fleet's reliable messages (events, last
 statistics) are small. Zenoh reads the variable when a process opens its first session;
 later changes have no effect."""
+
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 LOOPBACK = "127.0.0.1"
@@ -188,16 +189,14 @@ def free_tcp_port(host: str = LOOPBACK) -> int:
         return int(s.getsockname()[1])
 
 
-def router_settings(port: int, host: str = LOOPBACK,
-                    cfg: tuple[tuple[str, str], ...] = ()) -> ZenohSettings:  # fmt: skip
-    """A router listening on ``tcp/<host>:<port>``, scouting off, with ``cfg`` overrides."""
-    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host),), cfg=cfg)
+def router_settings(port: int, host: str = LOOPBACK) -> ZenohSettings:
+    """A router listening on ``tcp/<host>:<port>``, scouting off."""
+    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host),))
 
 
-def open_router(port: int, host: str = LOOPBACK,
-                cfg: tuple[tuple[str, str], ...] = ()) -> zenoh.Session:  # fmt: skip
+def open_router(port: int, host: str = LOOPBACK) -> zenoh.Session:
     """A Zenoh router running inside this process; close the session to stop it."""
-    return zenoh.open(router_settings(port, host, cfg).to_config())
+    return zenoh.open(router_settings(port, host).to_config())
 
 
 def open_session(config: zenoh.Config, *, timeout_s: float = 0.0,
