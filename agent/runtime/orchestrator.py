@@ -313,7 +313,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
     common = ["--fleet", options.fleet, *client.to_args()]
-    agent_link = ZenohSettings.client_of(*endpoints, cfg=FLEET_LINK_CFG).to_args()
+    agent_common = ["--fleet", options.fleet,
+                    *ZenohSettings.client_of(*endpoints, cfg=FLEET_LINK_CFG).to_args()]
     robots = ["--robots", str(len(scenario.robots))]
     children: list[_Child] = []
     agents: dict[int, _Child] = {}
@@ -355,8 +356,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                         "--rate", f"{options.rate_hz:g}", "--shaping", shaping,
                         "--loss", f"{options.loss:g}", "--delay-ms", f"{options.delay_s * 1e3:g}",
                         "--jitter-ms", f"{options.jitter_s * 1e3:g}",
-                        "--seed", str(r.id), *options.extra_agent_args, "--fleet",
-                        options.fleet, *agent_link]  # fmt: skip
+                        "--seed", str(r.id), *options.extra_agent_args,
+                        *agent_common]  # fmt: skip
                 if options.agent_logs:
                     argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
                 argv += ["--stats-out", str(_stats_path(log_dir, r.id))]
