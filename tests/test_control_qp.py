@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -98,3 +99,51 @@ def test_resolve_with_a_new_clf_row_equals_a_fresh_solve() -> None:
         assert a.success == b.success
         if a.success:
             assert np.allclose(a.u, b.u, atol=1e-4)
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_closed_form_cycles_give_what_piqp_gives(m: int) -> None:
+    """The CLF-only closed form answers only where it is the optimum of eq. (6): over a
+    run of random problems (nominal input on and off, so that the solver's linear cost
+    goes stale while PIQP is skipped) it agrees with PIQP solving every one. ``m = 3``:
+    a robot with heading control, its turn rate boxed."""
+    rng = np.random.default_rng(7)
+    box = (0.7,) * m
+    qp = ClfMcbfQp(m=m, p=5.0, v_max=0.8, u_max=box)
+    piqp_only = ClfMcbfQp(m=m, p=5.0, v_max=0.8, u_max=box, closed_form=False)
+    ran: list[int] = []
+    run = qp._run
+    qp._run = lambda M, t0: ran.append(M) or run(M, t0)  # type: ignore[method-assign]
+    answered = 0
+    for i in range(400):
+        M = int(rng.integers(0, 5))
+        LgV = rng.normal(size=m) * rng.choice([0.05, 1.0, 3.0])
+        gamma = float(abs(rng.normal()) * rng.choice([0.01, 0.3, 3.0]))
+        Lgh = rng.normal(size=(M, m))
+        rhs = rng.normal(size=M) + rng.choice([0.0, 2.0])
+        u_bar = rng.normal(size=m) * 0.3 if i % 4 < 2 else None
+        before = len(ran)
+        a = qp.solve(LgV, gamma, Lgh, rhs, u_bar)
+        b = piqp_only.solve(LgV, gamma, Lgh, rhs, u_bar)
+        closed = len(ran) == before
+        answered += closed
+        assert a.success == b.success
+        if closed:  # KKT of (6a)-(6b): u - u_bar + lambda a = 0, p delta = lambda, lambda (.) = 0
+            ub = np.zeros(m) if u_bar is None else u_bar
+            assert np.allclose(a.u - ub + a.lambda_clf * LgV, 0.0, atol=1e-12)
+            assert np.isclose(5.0 * a.delta, a.lambda_clf, atol=1e-12)
+            assert a.lambda_clf >= 0.0
+            assert abs(a.lambda_clf * (LgV @ a.u + gamma - a.delta)) < 1e-12
+        if a.success:  # PIQP's answer is within its tolerance of it (0.1 mm/s)
+            assert np.allclose(a.u, b.u, atol=1e-4)
+            assert np.isclose(a.delta, b.delta, atol=1e-4)
+            assert np.isclose(a.lambda_clf, b.lambda_clf, rtol=1e-3, atol=1e-4)
+            assert np.array_equal(a.active, b.active)
+            assert np.allclose(a.lambda_cbf, b.lambda_cbf, atol=1e-4)
+        if i % 5 == 0:  # a second solve of the cycle with a new CLF row (Algorithm 1)
+            LgV2 = rng.normal(size=m)
+            a2, b2 = qp.resolve_clf(LgV2, 0.5), piqp_only.resolve_clf(LgV2, 0.5)
+            assert a2.success == b2.success
+            if a2.success:
+                assert np.allclose(a2.u, b2.u, atol=1e-5)
+    assert 50 < answered < 350  # both paths were taken, many times

@@ -11,6 +11,12 @@ The solver object is kept between cycles: the number of inequality rows is padde
 capacity (unused rows read ``0 <= 1``) so that PIQP's ``update`` applies; the capacity
 grows, and the solver is set up again, only when a cycle needs more rows. The result is a
 value; a failed solve is reported, never raised.
+
+Before PIQP runs, the QP of (6a)-(6b) alone, which has a closed form, is solved: when its
+solution satisfies every other row (6c, the speed polygon, the input box) with a margin,
+it is the optimum of eq. (6) too (the KKT conditions hold with zero multipliers on those
+rows), and PIQP is not needed: about half the cycles of the fleet benchmark's robots, a
+quarter of circle20's (measured). Otherwise PIQP solves the whole problem.
 """
 
 from __future__ import annotations
@@ -64,10 +70,13 @@ class ClfMcbfQp:
         polygon_sides: int = 16,
         active_tol: float = 1e-3,
         capacity: int = 8,
+        closed_form: bool = True,
     ) -> None:
         self.m = m
         self.p = p
         self.active_tol = active_tol
+        self.closed_form = closed_form
+        """Whether :meth:`_clf_only` may answer before PIQP (``False``: PIQP every time)."""
         self._P = np.asfortranarray(np.diag(np.r_[np.ones(m), p]))
         if v_max is not None:
             ang = 2.0 * math.pi * np.arange(polygon_sides) / polygon_sides
@@ -75,8 +84,13 @@ class ClfMcbfQp:
             speed[:, 0] = np.cos(ang)
             speed[:, 1] = np.sin(ang)
             self._speed_G = speed
-            self._speed_h = np.full(polygon_sides, v_max * math.cos(math.pi / polygon_sides))
+            apothem = v_max * math.cos(math.pi / polygon_sides)
+            self._speed_h = np.full(polygon_sides, apothem)
+            inner = max(apothem - active_tol * max(1.0, apothem), 0.0)
+            self._speed_r2: float | None = inner * inner
+            """Squared radius of the disc in which every polygon row keeps its slack."""
         else:
+            self._speed_r2 = None
             self._speed_G = np.zeros((0, m + 1))
             self._speed_h = np.zeros(0)
         lo = np.full(m + 1, -_BIG)
@@ -88,11 +102,16 @@ class ClfMcbfQp:
             lo[:m] = -hi[:m]
         self._x_l = lo
         self._x_u = hi
+        self._box = tuple(zip(lo[:m].tolist(), hi[:m].tolist(), strict=True)) if u_max else ()
+        """The input box ``(lo, hi)`` per input, empty without one."""
         self._capacity = 0
         self._solver: piqp.DenseSolver | None = None
         self._fixed = 1 + self._speed_G.shape[0]
         self._rows_used = 0
-        self._c_set = False
+        self._u_bar: FloatArray | None = None
+        """This cycle's nominal input (``None``: zero); the linear cost is ``c = -u_bar``."""
+        self._solver_c_zero = True
+        """Whether the solver holds a zero linear cost."""
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -101,7 +120,7 @@ class ClfMcbfQp:
         cap = max(rows, 2 * self._capacity, 8)
         self._capacity = cap
         self._rows_used = 0
-        self._c_set = False
+        self._solver_c_zero = True
         self._G = np.zeros((self._fixed + cap, self.m + 1), order="F")
         self._h = np.ones(self._fixed + cap)
         self._G[1 : self._fixed] = self._speed_G
@@ -148,15 +167,10 @@ class ClfMcbfQp:
                 check += float(np.sum(u_bar))
             if not math.isfinite(check):
                 return self._failed("non-finite constraint data", M, t0)
-            c = None
-            if u_bar is not None or self._c_set:
-                c = np.zeros(self.m + 1)
-                if u_bar is not None:
-                    c[: self.m] = -u_bar
-                self._c_set = u_bar is not None
+            self._u_bar = None if u_bar is None else np.asarray(u_bar, dtype=float)
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
-        return self._run(c, M, t0)
+        return self._clf_only(M, t0) or self._run(M, t0)
 
     def resolve_clf(self, LgV: FloatArray, LfV_plus_gamma: float) -> QpResult:
         """Solve again with a new CLF row (6b) and this cycle's CBF rows and ``u_bar``
@@ -167,15 +181,61 @@ class ClfMcbfQp:
             return self._failed("non-finite constraint data", M, t0)
         self._G[0, : self.m] = LgV
         self._h[0] = -LfV_plus_gamma
-        return self._run(None, M, t0)
+        return self._clf_only(M, t0) or self._run(M, t0)
 
-    def _run(self, c: FloatArray | None, M: int, t0: float) -> QpResult:
-        """Solve what the rows hold (``c``: also a new linear cost)."""
+    def _clf_only(self, M: int, t0: float) -> QpResult | None:
+        """The optimum of eq. (6) when no row but the CLF's (6b) binds, else ``None``.
+
+        Without the other rows, (6a)-(6b) with ``a = L_g V``, ``b = L_f V + gamma(V)``
+        has the closed form ``u = u_bar - lambda a``, ``delta = lambda / p``, with
+        ``lambda = max(0, a.u_bar + b) / (|a|^2 + 1/p)`` (stationarity and
+        complementarity). When that point leaves every other row and the input box a
+        slack above the activity tolerance of :meth:`_run`, it satisfies the KKT
+        conditions of the whole problem with zero multipliers on those rows, so it is its
+        optimum (the problem is strictly convex), and PIQP, which would return the same
+        point within its tolerance, is not run.
+        """
+        if not self.closed_form:
+            return None
+        G, h, m, f = self._G, self._h, self.m, self._fixed
+        # in floats: a few rows of two or three entries cost less than array calls
+        a = G[0, :m].tolist()
+        u_bar = [0.0] * m if self._u_bar is None else self._u_bar.tolist()
+        q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - float(h[0])
+        lam = 0.0
+        u = u_bar
+        if q > 0.0:
+            lam = q / (sum(ai * ai for ai in a) + 1.0 / self.p)
+            u = [ui - lam * ai for ai, ui in zip(a, u_bar, strict=True)]
+        tol = self.active_tol
+        # the speed polygon: a disc inside it, its rows' slack short of the tolerance
+        if self._speed_r2 is not None and u[0] * u[0] + u[1] * u[1] >= self._speed_r2:
+            return None
+        for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
+            if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+                return None
+        if M:
+            for row, hr in zip(G[f : f + M, :m].tolist(), h[f : f + M].tolist(), strict=True):
+                slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
+                if slack <= tol * max(1.0, abs(hr)):
+                    return None
+        return QpResult(u=np.array(u), delta=lam / self.p, success=True, status="solved",
+                        lambda_clf=lam, lambda_cbf=np.zeros(M), active=np.zeros(M, dtype=bool),
+                        solve_time_s=time.perf_counter() - t0)  # fmt: skip
+
+    def _run(self, M: int, t0: float) -> QpResult:
+        """Solve what the rows hold with PIQP, with this cycle's linear cost."""
         assert self._solver is not None
         G, h, f = self._G, self._h, self._fixed
         try:
-            if c is not None:
+            if self._u_bar is not None:
+                c = np.zeros(self.m + 1)
+                c[: self.m] = -self._u_bar
                 self._solver.update(c=c, G=G, h_u=h)
+                self._solver_c_zero = False
+            elif not self._solver_c_zero:
+                self._solver.update(c=np.zeros(self.m + 1), G=G, h_u=h)
+                self._solver_c_zero = True
             else:
                 self._solver.update(G=G, h_u=h)
             status = self._solver.solve()
