@@ -41,7 +41,8 @@ _NO_ACTIVE.flags.writeable = False
 class QpResult:
     """Outcome of one solve: ``u`` [m] (zeros when not ``success``), CLF slack ``delta``,
     ``lambda_clf`` and ``lambda_cbf`` [M] KKT multipliers of (6b)/(6c) (eq. 9),
-    ``active`` [M] which CBF rows hold with equality, ``status`` text and PIQP time."""
+    ``active`` [M] which CBF rows hold with equality, ``status`` text, and the time of
+    the solve (PIQP's, or the closed form's when it answered)."""
 
     u: FloatArray
     delta: float

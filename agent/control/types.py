@@ -162,8 +162,8 @@ class ControlOutput:
     region (negative inside, eqs. 35 and 40; ``inf`` when no safety force is near);
     ``Q`` [k, k] and ``s`` [k] the CLF shape ``P = Q diag(s) Q^T`` used for the command;
     ``active`` indices of the active CBF rows; ``n_constraints`` CBF rows in the QP;
-    ``solve_time_s`` PIQP time, ``cycle_time_s`` the whole step (rows built, QP,
-    detection, shaping).
+    ``solve_time_s`` the QP's time (PIQP, or its closed form when no row but the CLF's
+    binds), ``cycle_time_s`` the whole step (rows built, QP, detection, shaping).
     """
 
     u: FloatArray
