@@ -147,3 +147,10 @@ def test_closed_form_cycles_give_what_piqp_gives(m: int) -> None:
             if a2.success:
                 assert np.allclose(a2.u, b2.u, atol=1e-5)
     assert 50 < answered < 350  # both paths were taken, many times
+
+
+def test_a_nominal_input_of_the_wrong_size_is_a_failed_solve() -> None:
+    qp = ClfMcbfQp(m=2, p=5.0, v_max=1.0)
+    res = qp.solve(np.array([1.0, 0.0]), 0.5, np.zeros((0, 2)), np.zeros(0), np.zeros(3))
+    assert not res.success and "u_bar" in res.status and np.all(res.u == 0.0)
+    assert qp.solve(np.array([1.0, 0.0]), 0.5, np.zeros((0, 2)), np.zeros(0)).success

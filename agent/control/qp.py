@@ -169,6 +169,9 @@ class ClfMcbfQp:
             if not math.isfinite(check):
                 return self._failed("non-finite constraint data", M, t0)
             self._u_bar = None if u_bar is None else np.asarray(u_bar, dtype=float)
+            if self._u_bar is not None and self._u_bar.shape != (self.m,):
+                return self._failed(f"u_bar has shape {self._u_bar.shape}, want ({self.m},)",
+                                    M, t0)  # fmt: skip
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
         return self._clf_only(M, t0) or self._run(M, t0)
