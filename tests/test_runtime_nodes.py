@@ -142,6 +142,37 @@ def test_neighbour_within_range_is_a_robot_and_a_stale_one_an_obstacle(setup: Se
     assert node.last_observation.neighbours.ids.tolist() == [1]
 
 
+def test_a_state_that_arrives_late_is_stale_by_its_stamp(setup: Setup) -> None:
+    """A state held up on the way (a loaded router) is as old as its stamp says, however
+    recently it arrived: past ``stale_after_s`` it makes an obstacle, as silence does, and
+    it is reported once however many such states follow."""
+    node, net, tap, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    for k in range(3):
+        clock.advance(0.05)
+        _publish_state(net, _state(1, 0.0, 1.4, clock() - int(0.8 * SECOND)))  # sent 0.8 s ago
+        _pose(net, clock, 0.0, 2.0, seq=2 + k)
+        node.cycle()
+        obs = node.last_observation
+        assert obs is not None and obs.neighbours.count == 0
+        assert obs.obstacles.circles.tolist() == [[0.0, 1.4, pytest.approx(0.21)]]
+    assert [e.other for e in tap.events(EventKind.STALE_NEIGHBOUR)] == [1]
+    values = dict(node.metrics(histograms=True).values)
+    ages = DurationHistogram.from_values(values, STATE_AGE_HISTOGRAM)
+    assert ages is not None and ages.total == 3 and ages.max_ms >= 800.0  # used: counted
+    _publish_state(net, _state(1, 0.0, 1.3, clock()))  # on time again: a robot again
+    node.cycle()
+    assert node.last_observation is not None
+    assert node.last_observation.neighbours.ids.tolist() == [1]
+    clock.advance(1.0)  # a newer state than that one, but again 0.7 s on the way
+    _publish_state(net, _state(1, 0.0, 1.3, clock() - int(0.7 * SECOND)))
+    _pose(net, clock, 0.0, 2.0, seq=9)
+    node.cycle()
+    assert node.last_observation is not None and node.last_observation.neighbours.count == 0
+    assert [e.other for e in tap.events(EventKind.STALE_NEIGHBOUR)] == [1, 1]
+
+
 def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     node, net, _, clock = setup
     _pose(net, clock, 0.0, 2.0)

@@ -22,7 +22,8 @@ over a range-limited radio: the agent subscribes to the state keys of the spatia
 that intersect its communication disc (re-subscribing as it moves; never to its own
 states), drops states from beyond the exact communication radius, and may pass
 everything through a seeded :class:`LossyLink`.
-A neighbour whose latest state is older than ``stale_after_s``, or whose liveliness
+A neighbour whose latest state is older than ``stale_after_s`` (by its stamp: one held
+up on the way is as stale as one never followed by another), or whose liveliness
 token went away, is kept as a stationary obstacle at its last known position (a disc
 covering the stretch it may have drifted on its last command), unless it fell silent
 at the very edge of the radio range (it left the range, and would be heard again on
@@ -143,7 +144,9 @@ class AgentOptions:
     arrive only to be dropped, at the price of more subscriptions); ``None``: half the
     default radio range, at least :data:`DEFAULT_CELL_SIZE` (both defaults depend only
     on fleet-wide values, so every agent of a scenario agrees on them);
-    ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle;
+    ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle
+    (by its stamp, so a state held up on the way counts too, or by how long nothing newer
+    has arrived);
     ``pose_timeout_s`` age of the own pose after which the robot is stopped;
     ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
     ``margin_m`` [m] added to every neighbour's radius, for what latency leaves
@@ -368,7 +371,7 @@ class AgentNode:
                 self._neighbours[rid] = _Neighbour(state, now, distance)
             elif state.stamp_ns >= known.state.stamp_ns:  # UDP-like: drop what is overtaken
                 known.state, known.received_ns, known.distance = state, now, distance
-                known.lost = known.stale_reported = False
+                known.lost = False
 
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
@@ -504,7 +507,9 @@ class AgentNode:
             reach = cfg.sensing_radius + self.spec.radius + st.radius
             if math.hypot(st.x - px, st.y - py) > reach:
                 continue
-            if silent:  # a disc over where it may have drifted on its last command
+            if age > stale_ns and not silent:  # heard just now, but sent that long ago
+                self._ages.add(age / 1e6)  # (delayed on the way): used, as an obstacle
+            if silent or age > stale_ns:  # a disc over where it may have drifted
                 drift = min(max(age, 0), drift_ns) / 1e9
                 dx, dy = 0.5 * st.vx * drift, 0.5 * st.vy * drift
                 extra.append((st.x + dx, st.y + dy, st.radius + margin + math.hypot(dx, dy)))
@@ -514,6 +519,7 @@ class AgentNode:
                                         kind=EventKind.STALE_NEIGHBOUR, value=age / 1e9,
                                         other=rid))  # fmt: skip
                 continue
+            nb.stale_reported = False
             self._ages.add(age / 1e6)
             ids.append(rid)
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
