@@ -147,7 +147,8 @@ class AgentOptions:
     ``stale_after_s`` age after which a neighbour's state makes it a stationary obstacle
     (by its stamp, so a state held up on the way counts too, or by how long nothing newer
     has arrived);
-    ``pose_timeout_s`` age of the own pose after which the robot is stopped;
+    ``pose_timeout_s`` age of the own pose after which the robot is stopped (the longer of
+    its age by its stamp and the time since it arrived);
     ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
     ``margin_m`` [m] added to every neighbour's radius, for what latency leaves
     uncompensated (the batch runner has none, its sensing being instantaneous);
@@ -266,9 +267,12 @@ class AgentNode:
         self.clock = clock
         self._obstacles = scenario.obstacles()
         self.comm_radius, self.cell_size = radio_range(scenario, options)
+        self._pose_timeout_ns = int(options.pose_timeout_s * 1e9)
         self.malformed = MalformedCounter(f"agent {self.id}")
         self.states_received = 0
         self.states_out_of_range = 0
+        self.pose_stops = 0
+        """Cycles that stopped the robot for want of a pose newer than ``pose_timeout_s``."""
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
         self._departed: dict[int, _Neighbour] = {}
@@ -574,7 +578,9 @@ class AgentNode:
         if self._last_cycle_ns is not None:
             dt = min(max((now - self._last_cycle_ns) / 1e9, 1e-3), 5 * self.options.period_s)
         self._last_cycle_ns = now
-        if own is None or now - own[1] > int(self.options.pose_timeout_s * 1e9):
+        # the pose's age by its stamp: one held up on the way is as old as one not renewed
+        if own is None or now - min(own[1], own[0].stamp_ns) > self._pose_timeout_ns:
+            self.pose_stops += own is not None
             self._seq += 1
             stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
             self._publish(self._cmd_key, stop, now)
@@ -749,6 +755,7 @@ class AgentNode:
             *self._loop_values(self.steady, "steady_", now_s, cpu_s, histograms),
             ("states_received", float(self.states_received)),
             ("states_out_of_range", float(self.states_out_of_range)),
+            ("pose_stops", float(self.pose_stops)),
             ("malformed", float(self.malformed.count)),
             ("rss_mb", rss_mb()),
             ("cpu_s", cpu_s),
