@@ -82,7 +82,8 @@ def register(commands: Any, bench: Any) -> None:
                        help="side of the spatial cells of state keys [m], fleet-wide "
                        "(default: half the default radio range, at least 1)")
     agent.add_argument("--stale-after", type=_positive, default=0.5,
-                       help="age [s] after which a neighbour counts as a stationary obstacle")
+                       help="age [s] of a neighbour's state (by its stamp) after which it "
+                       "counts as a stationary obstacle")
     agent.add_argument("--margin", type=float, default=0.01,
                        help="added to each neighbour's radius for latency [m]")
     agent.add_argument("--loss", type=_fraction, default=0.0,
