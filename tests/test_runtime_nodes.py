@@ -190,6 +190,21 @@ def test_a_pose_that_arrives_late_stops_the_robot(setup: Setup) -> None:
     assert node.cycle() is not None
 
 
+def test_a_state_from_a_clock_ahead_is_logged_once(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    with caplog.at_level(logging.WARNING, logger=agent_process.__name__):
+        for k in range(3):
+            _publish_state(net, _state(1, 0.0, 1.4, clock() + SECOND + k))
+        _publish_state(net, _state(2, 0.0, 1.0, clock() + int(0.05 * SECOND)))  # within
+        node.cycle()
+    warned = [r.getMessage() for r in caplog.records if "ahead of this clock" in r.message]
+    assert len(warned) == 1 and "robot 1" in warned[0] and "1.00 s" in warned[0]
+
+
 def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     node, net, _, clock = setup
     _pose(net, clock, 0.0, 2.0)

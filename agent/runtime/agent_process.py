@@ -122,6 +122,9 @@ velocity changes of that time (lossy or slow links, loaded machines)."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
+CLOCK_AHEAD_WARN_S = 0.1
+"""[s] A neighbour's state stamped this far ahead of the agent's clock is logged, once per
+robot: the hosts' clocks disagree (a state can only be older than the clock)."""
 STATE_AGE_HISTOGRAM = "state_age_hist_ms"
 """Metrics name prefix of an agent's neighbour-state age histogram (final statistics)."""
 POSE_AGE_HISTOGRAM = "pose_age_hist_ms"
@@ -272,6 +275,7 @@ class AgentNode:
         self.states_received = 0
         self.states_out_of_range = 0
         self.pose_stops = 0
+        self._clock_warned: set[int] = set()
         """Cycles that stopped the robot for want of a pose newer than ``pose_timeout_s``."""
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
@@ -368,6 +372,12 @@ class AgentNode:
         if rid == self.id:
             return
         now = self.clock()
+        ahead_s = (state.stamp_ns - now) / 1e9
+        if ahead_s > CLOCK_AHEAD_WARN_S and rid not in self._clock_warned:
+            self._clock_warned.add(rid)
+            log.warning("agent %d: robot %d's state is stamped %.2f s ahead of this clock; "
+                        "states and poses are judged stale by their stamps, so keep the "
+                        "hosts' clocks in sync (NTP or PTP)", self.id, rid, ahead_s)  # fmt: skip
         with self._lock:
             known = self._neighbours.get(rid)
             if known is None:
