@@ -275,8 +275,9 @@ class AgentNode:
         self.states_received = 0
         self.states_out_of_range = 0
         self.pose_stops = 0
-        self._clock_warned: set[int] = set()
         """Cycles that stopped the robot for want of a pose newer than ``pose_timeout_s``."""
+        self._clock_warned: set[int] = set()
+        """Robots whose states came stamped ahead of this clock (logged once each)."""
         self._pose: tuple[MocapPose, int] | None = None
         self._neighbours: dict[int, _Neighbour] = {}
         self._departed: dict[int, _Neighbour] = {}
