@@ -28,7 +28,8 @@ def _result(agents: int, on_time: float, p99_ms: float) -> FleetBenchResult:
         pose_age_p50_ms=20.0, pose_age_p99_ms=40.0, pose_age_worst_agent_p99_ms=60.0,
         agents_pooled=agents,
         rss_mb_per_agent=60.0, cpu_cores=1.0, startup_s=1.0, agent_cpu_cores=0.5,
-        agents_reporting=agents, duration_s=20.0, window="steady", whole_run={},
+        agents_reporting=agents, pose_stops=0, duration_s=20.0, window="steady",
+        whole_run={},
     )  # fmt: skip
 
 

@@ -263,6 +263,7 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     for name in ("rss_mb_per_agent", "cpu_cores", "startup_s", "cpu_cores_per_agent"):
         assert result[name] > 0
     assert result["window"] == "steady"  # three agents all see each other come up
+    assert isinstance(result["pose_stops"], int) and result["pose_stops"] >= 0
     whole = result["whole_run"]
     assert set(result["pose_age_ms"]) == {"p50", "p99"}
     assert set(whole) == {"rate_hz", "on_time_share", "state_age_ms", "pose_age_ms",

@@ -32,7 +32,10 @@ every process of the run (orchestrator with its router, backend, agents) divided
 the run's wall time, start-up included; ``startup_s`` from the first spawn until every
 agent's liveliness token was seen; ``agent_cpu_cores`` the agents' own CPU share while
 their loops ran, summed (the rest of ``cpu_cores`` is start-up, backend and router),
-and ``cpu_cores_per_agent`` that per agent process.
+and ``cpu_cores_per_agent`` that per agent process; ``pose_stops`` how many cycles, over
+all agents and their whole runs, stopped their robot because its own pose was older than
+the pose timeout (they run no controller, so a fleet that falls far behind can look on
+time while it stands still).
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ class FleetBenchResult:
     startup_s: float
     agent_cpu_cores: float
     agents_reporting: int
+    pose_stops: int
     duration_s: float
     window: str
     whole_run: dict[str, Any]
@@ -99,6 +103,7 @@ class FleetBenchResult:
             "cpu_cores_per_agent": _rounded(self.agent_cpu_cores / self.agents_reporting
                                             if self.agents_reporting else math.nan),
             "agents_reporting": self.agents_reporting,
+            "pose_stops": self.pose_stops,
             "duration_s": self.duration_s,
             "window": self.window,
             "whole_run": self.whole_run,
@@ -173,6 +178,7 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         startup_s=result.startup_s,
         agent_cpu_cores=loop["agent_cpu_cores"],
         agents_reporting=len(reports),
+        pose_stops=int(sum(r.get("pose_stops", 0.0) for r in reports)),
         duration_s=duration_s,
         window="steady" if window else "whole run",
         whole_run={
