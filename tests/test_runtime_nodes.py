@@ -173,19 +173,25 @@ def test_a_state_that_arrives_late_is_stale_by_its_stamp(setup: Setup) -> None:
     assert [e.other for e in tap.events(EventKind.STALE_NEIGHBOUR)] == [1, 1]
 
 
-def test_a_pose_that_arrives_late_stops_the_robot(setup: Setup) -> None:
+def test_a_pose_that_arrives_late_stops_the_robot(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
     """The own pose is as old as its stamp says: one held up on the way for longer than
-    ``pose_timeout_s`` stops the robot, however recently it arrived."""
+    ``pose_timeout_s`` stops the robot, however recently it arrived (and says so, once)."""
     node, net, tap, clock = setup
     _pose(net, clock, 0.0, 2.0)
     assert node.cycle() is not None
     late = MocapPose(robot_id=0, stamp_ns=clock() - int(0.7 * SECOND), seq=2, x=0.0, y=2.0)
     clock.advance(0.05)
     net.publish(keys.mocap_key(FLEET, 0), late.encode())
-    assert node.cycle() is None
+    with caplog.at_level(logging.WARNING, logger=agent_process.__name__):
+        assert node.cycle() is None
+        assert node.cycle() is None
     cmd = tap.of(VelocityCommand)[-1]
     assert (cmd.vx, cmd.vy, cmd.omega) == (0.0, 0.0, 0.0)
-    assert dict(node.metrics().values)["pose_stops"] == 1.0
+    assert dict(node.metrics().values)["pose_stops"] == 2.0
+    warned = [r.getMessage() for r in caplog.records if "pose is" in r.message]
+    assert len(warned) == 1 and "0.75 s old" in warned[0]
     _pose(net, clock, 0.0, 2.0, seq=3)  # on time again
     assert node.cycle() is not None
 

@@ -591,7 +591,13 @@ class AgentNode:
         self._last_cycle_ns = now
         # the pose's age by its stamp: one held up on the way is as old as one not renewed
         if own is None or now - min(own[1], own[0].stamp_ns) > self._pose_timeout_ns:
-            self.pose_stops += own is not None
+            if own is not None:
+                self.pose_stops += 1
+                if self.pose_stops == 1:
+                    log.warning("agent %d: stopping, its pose is %.2f s old by its stamp "
+                                "(held up on the way, or this host's clock is ahead of the "
+                                "backend's); counted as pose_stops", self.id,
+                                (now - own[0].stamp_ns) / 1e9)  # fmt: skip
             self._seq += 1
             stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
             self._publish(self._cmd_key, stop, now)
