@@ -18,10 +18,10 @@ import pytest
 import zenoh
 
 from agent.errors import ConfigError
-from agent.runtime.orchestrator import FLEET_LINK_CFG
 from agent.runtime.shutdown import ShutdownSignal
 from agent.runtime.transport import LinkModel, LossyLink
 from agent.runtime.zenoh_config import (
+    FLEET_LINK_CFG,
     ZenohSettings,
     add_zenoh_args,
     free_tcp_port,

@@ -522,9 +522,10 @@ class AgentNode:
             reach = cfg.sensing_radius + self.spec.radius + st.radius
             if math.hypot(st.x - px, st.y - py) > reach:
                 continue
-            if age > stale_ns and not silent:  # heard just now, but sent that long ago
+            held_up = not silent and age > stale_ns  # heard just now, but sent that long ago
+            if held_up:
                 self._ages.add(age / 1e6)  # (delayed on the way): used, as an obstacle
-            if silent or age > stale_ns:  # a disc over where it may have drifted
+            if silent or held_up:  # a disc over where it may have drifted
                 drift = min(max(age, 0), drift_ns) / 1e9
                 dx, dy = 0.5 * st.vx * drift, 0.5 * st.vy * drift
                 extra.append((st.x + dx, st.y + dy, st.radius + margin + math.hypot(dx, dy)))

@@ -43,6 +43,7 @@ from .process_support import PARENT_ENV, first_robots
 from .shutdown import ShutdownSignal
 from .transport import Handle, Transport
 from .zenoh_config import (
+    FLEET_LINK_CFG,
     FLEET_ZENOH_RUNTIME,
     ZenohSettings,
     free_tcp_port,
@@ -63,17 +64,6 @@ READY_TIMEOUT_S = 60.0
 PROGRESS_PERIOD_S = 0.5
 LOG_PERIOD_S = 5.0
 """Progress period [s] when stderr is not a terminal (one line each, not a live line)."""
-FLEET_LINK_CFG: tuple[tuple[str, str], ...] = (
-    ("transport/link/tx/batch_size", "8192"),
-    ("transport/link/rx/buffer_size", "8192"),
-)
-"""Zenoh link settings of a run's agents (``--cfg``; a link takes the smaller batch of
-its two ends). An agent receives a few hundred small messages a second, and Zenoh zeroes
-a fresh receive buffer of the batch size for each read: 64 KiB by default, 8 KiB here
-(bench/RESULTS.md). A larger message is fragmented and still arrives whole. The router,
-the backend and the recorder keep the default: a link's queue holds a few batches, and
-smaller batches would leave their busy links 8 times less room before the router has to
-wait or drop."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

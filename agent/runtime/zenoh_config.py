@@ -43,6 +43,18 @@ batches) stalls it until Zenoh's deadline. A fleet's reliable messages (events, 
 statistics) are small. Zenoh reads the variable when a process opens its first session;
 later changes have no effect."""
 
+FLEET_LINK_CFG: tuple[tuple[str, str], ...] = (
+    ("transport/link/tx/batch_size", "8192"),
+    ("transport/link/rx/buffer_size", "8192"),
+)
+"""Zenoh link settings of a run's agents (``--cfg``; a link takes the smaller batch of
+its two ends). An agent receives a few hundred small messages a second, and Zenoh zeroes
+a fresh receive buffer of the batch size for each read: 64 KiB by default, 8 KiB here
+(bench/RESULTS.md). A larger message is fragmented and still arrives whole. The router,
+the backend and the recorder keep the default: a link's queue holds a few batches, and
+smaller batches would leave their busy links 8 times less room before the router has to
+wait or drop."""
+
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 LOOPBACK = "127.0.0.1"
@@ -216,6 +228,7 @@ def open_session(config: zenoh.Config, *, timeout_s: float = 0.0,
 
 
 __all__ = [
+    "FLEET_LINK_CFG",
     "FLEET_ZENOH_RUNTIME",
     "LOOPBACK",
     "MODES",
