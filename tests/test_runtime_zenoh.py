@@ -22,6 +22,7 @@ from agent.runtime.shutdown import ShutdownSignal
 from agent.runtime.transport import LinkModel, LossyLink
 from agent.runtime.zenoh_config import (
     FLEET_LINK_CFG,
+    SHM_KEY,
     ZenohSettings,
     add_zenoh_args,
     free_tcp_port,
@@ -119,14 +120,16 @@ def test_fleet_link_settings_carry_big_messages_to_and_from_default_sessions(
 ) -> None:
     """A run's agents use 8 KiB batches (:data:`FLEET_LINK_CFG`), its router and other
     processes Zenoh's defaults; a message bigger than a batch is fragmented and arrives
-    whole, both ways, between an agent and another process."""
+    whole, both ways, between an agent and another process. Toward an agent it is 12 KB
+    (two batches): the router's one thread holds at most its queue of two batches toward
+    a link (see FLEET_LINK_CFG); an agent is never sent more than a few hundred bytes."""
     config = ZenohSettings.client_of(cfg=FLEET_LINK_CFG).to_config()
     assert all(setting(config, key) == int(value) for key, value in FLEET_LINK_CFG)
     port = router_process
     fleet_end = ZenohSettings.client_of(loopback_endpoint(port), cfg=FLEET_LINK_CFG)
-    big = bytes(range(256)) * 80  # 20 KB: three 8 KiB batches
 
-    def arrives_whole(sender: ZenohTransport, receiver: ZenohTransport, key: str) -> bool:
+    def arrives_whole(sender: ZenohTransport, receiver: ZenohTransport, key: str,
+                      big: bytes) -> bool:  # fmt: skip
         got: list[bytes] = []
         receiver.subscribe(key, lambda k, p: got.append(p))
         probe = lambda: sender.publish(key, b"probe")  # noqa: E731
@@ -137,8 +140,10 @@ def test_fleet_link_settings_carry_big_messages_to_and_from_default_sessions(
 
     with ZenohTransport(open_session(fleet_end.to_config(), timeout_s=20)) as fleet, \
             client(port) as default:  # fmt: skip
-        assert arrives_whole(default, fleet, keys.metrics_key("t", 1))
-        assert arrives_whole(fleet, default, keys.metrics_key("t", 2))
+        two_batches = bytes(range(256)) * 48  # 12 KB
+        assert arrives_whole(default, fleet, keys.metrics_key("t", 1), two_batches)
+        three_batches = bytes(range(256)) * 80  # 20 KB
+        assert arrives_whole(fleet, default, keys.metrics_key("t", 2), three_batches)
 
 
 def test_last_words_sent_reliably_arrive_although_the_session_closes_at_once(
@@ -343,6 +348,16 @@ def test_config_file_is_applied_then_flags_win(tmp_path: Path) -> None:
     config = zenoh_config_from_args(parse("--config", str(path), "--mode", "peer"))
     assert setting(config, "mode") == "peer"
     assert setting(config, "connect/endpoints") == ["tcp/1.2.3.4:7447"]
+
+
+def test_shared_memory_is_off_unless_a_config_file_or_cfg_says_otherwise(
+    tmp_path: Path,
+) -> None:
+    assert setting(zenoh_config_from_args(parse()), SHM_KEY) is False
+    assert setting(zenoh_config_from_args(parse("--cfg", f"{SHM_KEY}:true")), SHM_KEY) is True
+    path = tmp_path / "zenoh.json5"
+    path.write_text(json.dumps({"transport": {"shared_memory": {"enabled": True}}}))
+    assert setting(zenoh_config_from_args(parse("--config", str(path))), SHM_KEY) is True
 
 
 def test_open_session_waits_for_a_router_that_starts_late() -> None:

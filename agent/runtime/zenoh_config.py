@@ -9,7 +9,9 @@ Every program adds the same flags with :func:`add_zenoh_args`::
 'transport/unicast/max_links:2'``) and is applied last, so it wins. Multicast scouting is
 off unless ``--scout`` is given (or ``--cfg scouting/multicast/enabled:true``): processes
 find each other through the endpoints they are told about, a router on loopback by
-default, so nothing is broadcast onto the host's network.
+default, so nothing is broadcast onto the host's network. Zenoh's shared-memory
+transport is off unless a ``--config`` file is given or ``--cfg`` turns it on
+(:data:`SHM_KEY`).
 """
 
 from __future__ import annotations
@@ -53,7 +55,19 @@ a fresh receive buffer of the batch size for each read: 64 KiB by default, 8 KiB
 (bench/RESULTS.md). A larger message is fragmented and still arrives whole. The router,
 the backend and the recorder keep the default: a link's queue holds a few batches, and
 smaller batches would leave their busy links 8 times less room before the router has to
-wait or drop."""
+wait or drop. A router on one thread (:data:`FLEET_ZENOH_RUNTIME`) holds at most a link's
+queue, two batches, of one reliable message toward it: a bigger one (measured: 16.3 KB
+toward an agent passed, 20 KB stalled; toward a default link 60 KB passed, 100 KB
+stalled) stops the router until Zenoh's ``wait_before_close`` (5 s). Nothing in a fleet
+sends an agent more than a few hundred bytes, nor anything else more than a few KB."""
+
+SHM_KEY = "transport/shared_memory/enabled"
+"""Zenoh's shared-memory transport, off unless a ``--config`` file or ``--cfg`` turns it
+on. unjam's payloads are a few hundred bytes copied into each put, so shared memory
+carries nothing of theirs, and its background tasks wake the Zenoh thread of every
+process about twenty times a second: an idle client made 164 system calls in 4 s with
+it, 28 without. In two interleaved pairs at 50 agents, the agents' Zenoh threads took
+7% less CPU without it and the router 7% less (bench/RESULTS.md)."""
 
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
@@ -113,6 +127,8 @@ class ZenohSettings:
             config = zenoh.Config()
         scouting = "true" if self.scout else "false"
         settings: list[tuple[str, str, str]] = [("--scout", "scouting/multicast/enabled", scouting)]
+        if self.config_file is None:
+            settings.append(("shared memory off (no --config)", SHM_KEY, "false"))
         if self.mode is not None:
             settings.append(("--mode", "mode", json.dumps(self.mode)))
         if self.connect:
@@ -232,6 +248,7 @@ __all__ = [
     "FLEET_ZENOH_RUNTIME",
     "LOOPBACK",
     "MODES",
+    "SHM_KEY",
     "Mode",
     "ZenohSettings",
     "add_zenoh_args",
