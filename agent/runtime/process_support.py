@@ -212,10 +212,13 @@ class DurationHistogram:
     LIMIT_MS = 2000.0
     _BINS = int(LIMIT_MS / BIN_MS)
     _PER_MS = 1.0 / BIN_MS
-    __slots__ = ("counts", "max_ms", "total")
+    __slots__ = ("_bins", "counts", "max_ms", "total")
 
     def __init__(self) -> None:
         self.counts = np.zeros(self._BINS + 1, dtype=np.int64)
+        self._bins = self.counts.data
+        """The counts' buffer: :meth:`add` increments a plain int there (a numpy scalar
+        round trip costs several times as much in a cycle that runs with cold caches)."""
         self.total = 0
         self.max_ms = 0.0
 
@@ -223,7 +226,7 @@ class DurationHistogram:
         if ms >= self.max_ms:
             self.max_ms = ms
         at = ms * self._PER_MS
-        self.counts[self._BINS if at >= self._BINS else int(at) if at > 0 else 0] += 1
+        self._bins[self._BINS if at >= self._BINS else int(at) if at > 0 else 0] += 1
         self.total += 1
 
     def copy(self) -> DurationHistogram:
