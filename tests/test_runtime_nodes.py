@@ -285,6 +285,38 @@ def test_backend_integrates_commands_and_stops_a_robot_whose_commands_stop() -> 
     backend.stop()
 
 
+def test_backend_stops_a_robot_whose_command_arrives_fresh_but_was_stamped_long_ago(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Commands held up on the way (an overloaded router) are judged by their stamps: the
+    wheels stop, ``WATCHDOG_STOP`` carries the age, and the log says why, once."""
+    bus = MemoryBus()
+    wall = [time.time_ns()]
+    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=0.3),
+                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    backend.start()
+    t0, send = wall[0], MemoryTransport(bus)
+
+    def command(seq: int, stamp_ns: int) -> list[float]:
+        cmd = VelocityCommand(robot_id=0, stamp_ns=stamp_ns, seq=seq, vx=0.0, vy=-0.5)
+        send.publish(keys.cmd_key(FLEET, 0), cmd.encode())
+        backend.apply_commands()
+        return list(backend.physics.commands[0].tolist())
+
+    assert command(1, t0) == [0.0, -0.5, 0.0]
+    wall[0] = t0 + 2_000_000_000  # the next ones arrive now, sent 1.95 s and 1.9 s ago
+    with caplog.at_level(logging.WARNING):
+        assert command(2, t0 + 50_000_000) == [0.0, 0.0, 0.0]
+        assert command(3, t0 + 100_000_000) == [0.0, 0.0, 0.0]
+    stops = tap.events(EventKind.WATCHDOG_STOP)
+    assert [e.robot_id for e in stops] == [0] and stops[0].value == pytest.approx(1.95)
+    assert sum("old by its stamp" in r.getMessage() for r in caplog.records) == 1
+    wall[0] += 10_000_000
+    assert command(4, wall[0]) == [0.0, -0.5, 0.0]  # on time again: it drives
+    backend.stop()
+
+
 def test_backend_reports_a_collision_once_when_it_begins() -> None:
     physics = FleetPhysics(load_scenario("swap3"))
     assert physics.new_collisions() == []

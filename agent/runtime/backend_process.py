@@ -4,10 +4,11 @@ It stands in for the wheels and the motion capture of a real fleet: every robot'
 model from :mod:`sim_backend.models` (input limits, first-order tracking lag, seeded
 velocity noise) is integrated at a fixed physics rate from the latest
 ``VelocityCommand`` received for it, and each robot's ``MocapPose`` is published at
-the mocap rate. A robot whose latest command is older than the watchdog timeout is
-stopped (commanded zero), as real wheels would be, and a ``WATCHDOG_STOP`` event says
-so. Overlaps between bodies, or with obstacles, deeper than :data:`COLLISION_TOL_M`
-are reported as ``COLLISION`` events when they begin.
+the mocap rate. A robot whose latest command is older than the watchdog timeout, by
+the time since it arrived or since its stamp, is stopped (commanded zero), as real
+wheels would be, and a ``WATCHDOG_STOP`` event says so. Overlaps between bodies, or
+with obstacles, deeper than :data:`COLLISION_TOL_M` are reported as ``COLLISION``
+events when they begin.
 
 Commands are in the world frame (``VelocityCommand``); for the holonomic base the
 backend turns them into the body frame with the robot's true heading.
@@ -173,6 +174,7 @@ class BackendNode:
         self._latest: list[VelocityCommand | None] = [None] * n
         self._received = [0] * n
         self._stopped = [True] * n
+        self._late_warned: set[int] = set()
         self._handles: list[Handle] = []
         self._frame = 0
         self.collisions = 0
@@ -209,21 +211,38 @@ class BackendNode:
 
     def apply_commands(self) -> None:
         """Take the commands that arrived (``Transport.poll``) and hold each robot's
-        latest; zero it when older than the watchdog."""
+        latest; zero it when older than the watchdog.
+
+        A command's age is the longer of the time since it arrived and the time since
+        its stamp: one held up on the way (an overloaded router can hold messages for
+        seconds) was computed from where the robot was back then, and is stale however
+        recently it arrived. ``WATCHDOG_STOP`` carries that age [s].
+        """
         self.transport.poll()
         now = time.monotonic_ns()
+        wall = self.clock()
         limit = int(self.options.watchdog_s * 1e9)
         for i, cmd in enumerate(self._latest):
-            fresh = cmd is not None and now - self._received[i] <= limit
-            if fresh and cmd is not None:
+            age = now - self._received[i]
+            if cmd is not None and wall - cmd.stamp_ns > age:
+                if wall - cmd.stamp_ns > limit >= age:  # stale only by its stamp
+                    self._warn_late(self.physics.ids[i], wall - cmd.stamp_ns)
+                age = wall - cmd.stamp_ns
+            if cmd is not None and age <= limit:
                 self.physics.commands[i] = (cmd.vx, cmd.vy, cmd.omega)
                 self._stopped[i] = False
             else:
                 self.physics.commands[i] = 0.0
                 if not self._stopped[i]:
                     self._stopped[i] = True
-                    self._event(self.physics.ids[i], EventKind.WATCHDOG_STOP,
-                                value=(now - self._received[i]) / 1e9)  # fmt: skip
+                    self._event(self.physics.ids[i], EventKind.WATCHDOG_STOP, value=age / 1e9)
+
+    def _warn_late(self, rid: int, age_ns: int) -> None:
+        if rid not in self._late_warned:  # once per robot
+            self._late_warned.add(rid)
+            log.warning("sim-backend: robot %d's command is %.2f s old by its stamp (held up "
+                        "on the way, or that host's clock is behind this one's): stopping it",
+                        rid, age_ns / 1e9)  # fmt: skip
 
     def report_collisions(self) -> None:
         ids = self.physics.ids

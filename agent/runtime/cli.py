@@ -110,7 +110,8 @@ def register(commands: Any, bench: Any) -> None:
     backend.add_argument("--physics-hz", type=_positive, default=100.0)
     backend.add_argument("--mocap-hz", type=_positive, default=50.0)
     backend.add_argument("--watchdog", type=_positive, default=0.3,
-                         help="command age [s] after which a robot is stopped")
+                         help="command age [s], since it arrived or since its stamp, after "
+                              "which a robot is stopped")
     _common(backend)
     backend.set_defaults(func=_backend)
 
