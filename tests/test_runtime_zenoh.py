@@ -360,6 +360,29 @@ def test_shared_memory_is_off_unless_a_config_file_or_cfg_says_otherwise(
     assert setting(zenoh_config_from_args(parse("--config", str(path))), SHM_KEY) is True
 
 
+def test_a_fleet_command_started_on_its_own_runs_zenoh_on_one_thread(router_port: int) -> None:
+    """``unjam sim-backend`` (like ``agent`` and ``record``) started without
+    ``$ZENOH_RUNTIME`` takes the fleet's one-thread runtime, as in ``unjam run``: no
+    link threads of Zenoh's default runtime (``rx-*``, ``tx-*``, ``net-*``)."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    argv = [sys.executable, "-m", "agent.runtime.cli", "sim-backend", "--scenario", "swap3",
+            "--mode", "client", "--connect", loopback_endpoint(router_port)]  # fmt: skip
+    with client(router_port) as watcher:
+        poses: list[bytes] = []
+        watcher.subscribe(keys.mocap_key(keys.DEFAULT_FLEET, 0), lambda k, p: poses.append(p))
+        backend = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)  # fmt: skip
+        try:
+            assert wait_for(lambda: bool(poses), timeout_s=60)  # its session is up and linked
+            task = Path(f"/proc/{backend.pid}/task")
+            names = [(t / "comm").read_text().strip() for t in task.iterdir()]
+        finally:
+            backend.terminate()
+            backend.wait(timeout=30)
+    assert "app-0" in names
+    assert not [n for n in names if n.startswith(("rx-", "tx-", "net-", "acc-"))], names
+
+
 def test_open_session_waits_for_a_router_that_starts_late() -> None:
     port = free_tcp_port()
     config = ZenohSettings.client_of(loopback_endpoint(port)).to_config()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,7 +24,7 @@ from typing import Any
 from agent.errors import UnjamError
 from agent.wire import keys
 
-from .zenoh_config import add_zenoh_args, settings_from_args
+from .zenoh_config import FLEET_ZENOH_RUNTIME, add_zenoh_args, settings_from_args
 
 DEFAULT_SCENARIO = "swap3"
 
@@ -177,6 +178,14 @@ def register(commands: Any, bench: Any) -> None:
     fleet.set_defaults(func=_bench_fleet)
 
 
+def _fleet_runtime() -> None:
+    """Zenoh on one thread in this process (:data:`FLEET_ZENOH_RUNTIME`) unless
+    ``$ZENOH_RUNTIME`` says otherwise: an agent, the backend or a recorder started on its
+    own runs as it does in ``unjam run``, which tests and measures that runtime. Not for
+    ``unjam router``, whose default threads forward big reliable messages without stalling."""
+    os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
+
+
 def _agent(args: argparse.Namespace) -> int:
     from sim_backend.scenario import load_scenario
 
@@ -185,6 +194,7 @@ def _agent(args: argparse.Namespace) -> int:
     from .transport import LinkModel
 
     _setup_logging(args)
+    _fleet_runtime()
     scenario = first_robots(load_scenario(args.scenario), args.robots)
     options = AgentOptions(robot_id=args.robot_id, fleet=args.fleet, rate_hz=args.rate,
                            comm_radius=args.comm_radius, cell_size=args.cell_size,
@@ -204,6 +214,7 @@ def _backend(args: argparse.Namespace) -> int:
     from .process_support import first_robots
 
     _setup_logging(args)
+    _fleet_runtime()
     options = BackendOptions(fleet=args.fleet, physics_hz=args.physics_hz,
                              mocap_hz=args.mocap_hz, watchdog_s=args.watchdog)  # fmt: skip
     scenario = first_robots(load_scenario(args.scenario), args.robots)
@@ -214,6 +225,7 @@ def _record(args: argparse.Namespace) -> int:
     from .recorder import run_recorder
 
     _setup_logging(args)
+    _fleet_runtime()
     scene = None
     if args.scenario is not None:
         from sim_backend.scenario import load_scenario

@@ -32,8 +32,10 @@ FLEET_ZENOH_RUNTIME = (
     "(app: (worker_threads: 1), tx: (handover: app), rx: (handover: app), "
     "acc: (handover: app), net: (handover: app))"
 )
-"""Zenoh's async runtime in every process of a run (unless ``$ZENOH_RUNTIME`` says
-otherwise): one worker thread for everything. A fleet process handles a few hundred
+"""Zenoh's async runtime in every process of a run, and of ``unjam agent``,
+``sim-backend`` and ``record`` started on their own (unless ``$ZENOH_RUNTIME`` says
+otherwise): one worker thread for everything. ``unjam router`` keeps Zenoh's default
+threads. A fleet process handles a few hundred
 small messages a second, and fewer threads waking each other cut its CPU time by about a
 sixth. The orchestrator's embedded router too: with 45 agents it forwards ~10,000
 messages a second, and on one thread instead of Zenoh's default ones the run took ~0.09
