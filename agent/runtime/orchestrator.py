@@ -302,9 +302,12 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     endpoints = options.connect or (loopback_endpoint(port),)
     client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
-    common = ["--fleet", options.fleet, *client.to_args()]
-    agent_common = ["--fleet", options.fleet,
-                    *ZenohSettings.client_of(*endpoints, cfg=FLEET_LINK_CFG).to_args()]
+
+    def fleet_args(cfg: tuple[tuple[str, str], ...] = ()) -> list[str]:
+        return ["--fleet", options.fleet, *ZenohSettings.client_of(*endpoints, cfg=cfg).to_args()]
+
+    common = fleet_args()
+    agent_common = fleet_args(FLEET_LINK_CFG)  # the agents' links take small batches
     robots = ["--robots", str(len(scenario.robots))]
     children: list[_Child] = []
     agents: dict[int, _Child] = {}
