@@ -30,6 +30,12 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 
 
+def probe(run: dict[str, Any]) -> str:
+    """The machine's speed before the run, when the version reports it."""
+    step = run.get("controller_step_cpu_us") or {}
+    return f", controller p50 {step['p50']:.0f} us before" if step.get("p50") else ""
+
+
 def checkout(spec: str, scratch: Path) -> Path:
     """A directory holding version ``spec``: a directory as given, or a git worktree."""
     path = (REPO / spec).resolve() if not os.path.isabs(spec) else Path(spec)
@@ -90,7 +96,8 @@ def main() -> None:
                         print(f"pair {pair + 1} {arm}: on time {r['on_time_share']:.4f}, "
                               f"state age p50/p99 {r['state_age_ms']['p50']:.0f}/"
                               f"{r['state_age_ms']['p99']:.0f} ms, agents' CPU "
-                              f"{r['agent_cpu_cores']:.3f} cores", flush=True)  # fmt: skip
+                              f"{r['agent_cpu_cores']:.3f} cores{probe(r)}",
+                              flush=True)  # fmt: skip
         finally:
             for tree in scratch.iterdir():
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",

@@ -35,7 +35,11 @@ their loops ran, summed (the rest of ``cpu_cores`` is start-up, backend and rout
 and ``cpu_cores_per_agent`` that per agent process; ``pose_stops`` how many cycles, over
 all agents and their whole runs, stopped their robot because its own pose was older than
 the pose timeout (they run no controller, so a fleet that falls far behind can look on
-time while it stands still).
+time while it stands still); ``controller_step_cpu_us`` ``p50`` and ``p99`` of the
+controller's CPU time per step in one trial of the Table II protocol, taken in this
+process just before the fleet starts (:func:`sim_backend.timing.controller_step_times`,
+~1.5 s): how fast this machine ran at the time, which on a shared VM moves the fleet's
+figures more than most changes do.
 """
 
 from __future__ import annotations
@@ -85,6 +89,7 @@ class FleetBenchResult:
     duration_s: float
     window: str
     whole_run: dict[str, Any]
+    controller_step_cpu_us: dict[str, float | None]
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -104,6 +109,7 @@ class FleetBenchResult:
                                             if self.agents_reporting else math.nan),
             "agents_reporting": self.agents_reporting,
             "pose_stops": self.pose_stops,
+            "controller_step_cpu_us": self.controller_step_cpu_us,
             "duration_s": self.duration_s,
             "window": self.window,
             "whole_run": self.whole_run,
@@ -145,8 +151,14 @@ def _mean(values: list[float]) -> float:
 
 
 def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
-                mocap_hz: float = 25.0) -> FleetBenchResult:  # fmt: skip
-    """Run ``agents`` agent processes for ``duration_s`` and measure them."""
+                mocap_hz: float = 25.0, probe: bool = True) -> FleetBenchResult:  # fmt: skip
+    """Run ``agents`` agent processes for ``duration_s`` and measure them; with ``probe``,
+    time the controller first (``controller_step_cpu_us``; ``None`` values without)."""
+    step_us: dict[str, float | None] = {"p50": None, "p99": None}
+    if probe:
+        from sim_backend.timing import controller_step_times
+
+        step_us = {k: _rounded(v) for k, v in controller_step_times(1)["cpu_us"].items()}
     with tempfile.TemporaryDirectory(prefix="unjam-bench-") as tmp:
         path = Path(tmp) / f"fleet-bench-{agents}.toml"
         path.write_text(bench_scenario(agents), encoding="utf-8")
@@ -190,6 +202,7 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
             "pose_age_worst_agent_p99_ms": _rounded(whole["pose_age_worst_agent_p99_ms"]),
             "agent_cpu_cores": _rounded(whole["agent_cpu_cores"]),
         },
+        controller_step_cpu_us=step_us,
     )  # fmt: skip
 
 
