@@ -56,7 +56,8 @@ def _unjam_run(tmp: Path, *args: str) -> tuple[dict[str, object], int]:
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, err.decode()[-3000:]
-    assert _processes_started_by(proc.pid) == []
+    left = _processes_started_by(proc.pid)
+    assert left == [], [Path(f"/proc/{p}/cmdline").read_bytes() for p in left]
     return json.loads(out), proc.pid
 
 
@@ -84,10 +85,10 @@ def test_swap3_with_shaping_completes_and_writes_a_readable_log(tmp_path: Path) 
 
 def test_swap3_without_shaping_does_not_complete(tmp_path: Path) -> None:
     result, _ = _unjam_run(tmp_path, "swap3", "--shaping", "off", "--duration", "12")
-    assert result["reason"] == "duration" and result["success"] is False
-    assert result["clean"] is True and result["robots_at_goal"] == 0
+    assert result["reason"] == "duration" and result["success"] is False, result
+    assert result["clean"] is True and result["robots_at_goal"] == 0, result
     share = result["risk_time_share"]
-    assert isinstance(share, dict) and share["weak_deadlock"] > 0.5
+    assert isinstance(share, dict) and share["weak_deadlock"] > 0.5, result
 
 
 def _wait(condition: Callable[[], bool], what: str, thread: threading.Thread,

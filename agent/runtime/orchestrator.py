@@ -1,6 +1,7 @@
 """``unjam run [SCENARIO]``: a whole fleet as separate processes on this machine.
 
-Process layout (everything a client of one embedded router on loopback)::
+Process layout (everything a client of one embedded router on this host, through a Unix
+socket where there are Unix sockets, :func:`~agent.runtime.zenoh_config.unix_endpoint`)::
 
     orchestrator (this process: embedded Zenoh router, monitored on its own session)
       +-- unjam record       -> <out>/<scenario>-<time>.mcap
@@ -49,6 +50,7 @@ from .zenoh_config import (
     free_tcp_port,
     loopback_endpoint,
     open_router,
+    unix_endpoint,
 )
 
 log = logging.getLogger(__name__)
@@ -299,7 +301,8 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
          log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
     port = free_tcp_port()
-    endpoints = options.connect or (loopback_endpoint(port),)
+    local = None if options.connect else unix_endpoint(port)  # the run's own processes
+    endpoints = options.connect or ((local,) if local else (loopback_endpoint(port),))
     client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
 
@@ -314,7 +317,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     reason = "interrupted"
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
-    router = None if options.connect else open_router(port)
+    router = None if options.connect else open_router(port, also=(local,) if local else ())
     try:
         from .zenoh_config import open_session
         from .zenoh_transport import ZenohTransport
