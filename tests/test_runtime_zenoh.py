@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
@@ -404,6 +405,16 @@ def test_a_local_router_serves_its_unix_socket_and_tcp_and_removes_the_socket() 
     finally:
         router.close()
     assert not path.exists()
+
+
+def test_a_temporary_directory_too_deep_for_a_socket_address_keeps_a_run_on_tcp(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    deep = tmp_path / ("d" * 120)
+    deep.mkdir()
+    monkeypatch.setenv("TMPDIR", str(deep))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() reads $TMPDIR again
+    assert unix_endpoint(free_tcp_port()) is None
 
 
 def test_open_session_waits_for_a_router_that_starts_late() -> None:

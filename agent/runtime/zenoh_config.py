@@ -234,9 +234,15 @@ def open_router(port: int, host: str = LOOPBACK, *, also: tuple[str, ...] = ()) 
     return zenoh.open(router_settings(port, host, also=also).to_config())
 
 
+UNIX_PATH_MAX = 100
+"""Longest socket path used [bytes]: ``sun_path`` holds 108 on Linux, 104 on macOS."""
+
+
 def unix_endpoint(port: int) -> str | None:
     """A Unix-socket endpoint, for the processes of one host, named after the router's TCP
-    ``port`` and this process (``None`` where there are no Unix sockets).
+    ``port`` and this process, with no file left at its path; ``None`` where there are no
+    Unix sockets or ``$TMPDIR`` makes the path longer than a socket address holds (then
+    the run keeps to TCP loopback).
 
     The processes of a local run reach their router this way: a message between two
     processes of one host then skips the TCP stack and its acknowledgements. In three
@@ -247,6 +253,8 @@ def unix_endpoint(port: int) -> str | None:
     if not hasattr(socket, "AF_UNIX"):
         return None
     path = Path(tempfile.gettempdir()) / f"unjam-{os.getpid()}-{port}.sock"
+    if len(os.fsencode(path)) > UNIX_PATH_MAX:
+        return None
     path.unlink(missing_ok=True)  # left by a killed run with the same pid: never in use
     return f"unixsock-stream/{path}"
 
