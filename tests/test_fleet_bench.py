@@ -1,12 +1,8 @@
-"""The fleet benchmark: its target, its search for the largest sustained size, its
-fleet-wide figures, and the command end to end on a small fleet."""
+"""The fleet benchmark's target and its search for the largest sustained size (no processes)."""
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +19,6 @@ from agent.runtime.fleet_bench import (
 )
 from agent.runtime.orchestrator import RunResult, format_summary
 from agent.runtime.process_support import DurationHistogram
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _result(agents: int, on_time: float, p99_ms: float) -> FleetBenchResult:
@@ -142,23 +136,3 @@ def test_a_runs_summary_has_the_fleets_loop_figures(tmp_path: Path) -> None:
                       lost_agents=(), startup_s=1.0, elapsed_s=5.0)  # fmt: skip
     assert "loops" not in format_summary(empty)
 
-
-def test_the_bench_command_prints_the_fields_the_issue_names() -> None:
-    """``unjam bench fleet --agents N --json`` end to end, on a small fleet: real agent
-    processes, the embedded router, the backend. Its object carries the fields other tools
-    read (issue #3), with values a working fleet gives."""
-    argv = [sys.executable, "-m", "agent.runtime.cli", "bench", "fleet", "--agents", "3",
-            "--duration", "4", "--json"]  # fmt: skip
-    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    result = json.loads(done.stdout)
-    assert result["agents"] == 3 and result["agents_reporting"] == 3
-    assert 15.0 < result["rate_hz"] < 25.0
-    assert 0.0 <= result["on_time_share"] <= 1.0
-    ages = result["state_age_ms"]
-    assert 0.0 <= ages["p50"] <= ages["p99"] < 2000.0
-    assert result["rss_mb_per_agent"] > 10.0
-    assert 0.0 < result["cpu_cores"] <= 2.5 and result["startup_s"] > 0.0
-    step = result["controller_step_cpu_us"]
-    assert 0.0 < step["p50"] <= step["p99"]
-    assert result["window"] == "steady" and result["pose_stops"] >= 0

@@ -251,18 +251,22 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     # Three agents on this machine meet the target, and no larger size was asked for.
     assert out["largest_sustained"] in (3, None)
     assert result["agents"] == 3 and result["agents_reporting"] == 3
-    assert 0 < result["rate_hz"] and 0 <= result["on_time_share"] <= 1
+    assert 15.0 < result["rate_hz"] < 25.0 and 0 <= result["on_time_share"] <= 1
     assert set(result["state_age_ms"]) == {"p50", "p99"}
     # The fleet's percentiles pool every agent's ages: the fleet's p99 is no more than the
     # worst agent's (to within the histograms' half-millisecond bins).
     assert result["agents_pooled"] == 3
     ages = result["state_age_ms"]
     assert 0 <= ages["p50"] <= ages["p99"] <= result["state_age_worst_agent_p99_ms"] + 1.0
+    assert ages["p99"] < 2000.0
     assert result["pose_age_ms"]["p99"] <= result["pose_age_worst_agent_p99_ms"] + 1.0
     assert result["cpu_cores_per_agent"] == pytest.approx(result["agent_cpu_cores"] / 3,
                                                           abs=1e-3)  # fmt: skip
     for name in ("rss_mb_per_agent", "cpu_cores", "startup_s", "cpu_cores_per_agent"):
         assert result[name] > 0
+    assert result["rss_mb_per_agent"] > 10.0 and result["cpu_cores"] <= 2.5
+    step = result["controller_step_cpu_us"]  # the machine's speed before the run
+    assert 0.0 < step["p50"] <= step["p99"]
     assert result["window"] == "steady"  # three agents all see each other come up
     assert isinstance(result["pose_stops"], int) and result["pose_stops"] >= 0
     whole = result["whole_run"]

@@ -125,6 +125,8 @@ base's watchdog stops it): its obstacle disc covers that stretch of its path."""
 CLOCK_AHEAD_WARN_S = 0.1
 """[s] A neighbour's state stamped this far ahead of the agent's clock is logged, once per
 robot: the hosts' clocks disagree (a state can only be older than the clock)."""
+_CLOCK_AHEAD_WARN_NS = int(CLOCK_AHEAD_WARN_S * 1e9)
+_DRIFT_NS = int(STALE_DRIFT_S * 1e9)
 STATE_AGE_HISTOGRAM = "state_age_hist_ms"
 """Metrics name prefix of an agent's neighbour-state age histogram (final statistics)."""
 POSE_AGE_HISTOGRAM = "pose_age_hist_ms"
@@ -271,6 +273,7 @@ class AgentNode:
         self._obstacles = scenario.obstacles()
         self.comm_radius, self.cell_size = radio_range(scenario, options)
         self._pose_timeout_ns = int(options.pose_timeout_s * 1e9)
+        self._stale_ns = int(options.stale_after_s * 1e9)
         self.malformed = MalformedCounter(f"agent {self.id}")
         self.states_received = 0
         self.states_out_of_range = 0
@@ -373,12 +376,12 @@ class AgentNode:
         if rid == self.id:
             return
         now = self.clock()
-        ahead_s = (state.stamp_ns - now) / 1e9
-        if ahead_s > CLOCK_AHEAD_WARN_S and rid not in self._clock_warned:
+        if state.stamp_ns - now > _CLOCK_AHEAD_WARN_NS and rid not in self._clock_warned:
             self._clock_warned.add(rid)
             log.warning("agent %d: robot %d's state is stamped %.2f s ahead of this clock; "
                         "states and poses are judged stale by their stamps, so keep the "
-                        "hosts' clocks in sync (NTP or PTP)", self.id, rid, ahead_s)  # fmt: skip
+                        "hosts' clocks in sync (NTP or PTP)", self.id, rid,
+                        (state.stamp_ns - now) / 1e9)  # fmt: skip
         with self._lock:
             known = self._neighbours.get(rid)
             if known is None:
@@ -492,9 +495,8 @@ class AgentNode:
         """Neighbours within sensing range; stale or lost ones become disc obstacles."""
         cfg = self.config
         px, py = float(x[0]), float(x[1])
-        stale_ns = int(self.options.stale_after_s * 1e9)
+        stale_ns = self._stale_ns
         horizon_ns = _HORIZON_NS
-        drift_ns = int(STALE_DRIFT_S * 1e9)
         margin = self.options.margin_m
         uncertain_speed = UNCERTAIN_SPEED_SHARE * self.config.v_max
         ids, positions, radii, headings, margins = [], [], [], [], []
@@ -526,7 +528,7 @@ class AgentNode:
             if held_up:
                 self._ages.add(age / 1e6)  # (delayed on the way): used, as an obstacle
             if silent or held_up:  # a disc over where it may have drifted
-                drift = min(max(age, 0), drift_ns) / 1e9
+                drift = min(max(age, 0), _DRIFT_NS) / 1e9
                 dx, dy = 0.5 * st.vx * drift, 0.5 * st.vy * drift
                 extra.append((st.x + dx, st.y + dy, st.radius + margin + math.hypot(dx, dy)))
                 if not nb.stale_reported:

@@ -224,10 +224,11 @@ class BackendNode:
         limit = int(self.options.watchdog_s * 1e9)
         for i, cmd in enumerate(self._latest):
             age = now - self._received[i]
-            if cmd is not None and wall - cmd.stamp_ns > age:
-                if wall - cmd.stamp_ns > limit >= age:  # stale only by its stamp
-                    self._warn_late(self.physics.ids[i], wall - cmd.stamp_ns)
-                age = wall - cmd.stamp_ns
+            if cmd is not None:
+                stamped = wall - cmd.stamp_ns
+                if stamped > limit >= age:  # stale only by its stamp
+                    self._warn_late(self.physics.ids[i], stamped)
+                age = max(age, stamped)
             if cmd is not None and age <= limit:
                 self.physics.commands[i] = (cmd.vx, cmd.vy, cmd.omega)
                 self._stopped[i] = False

@@ -151,14 +151,13 @@ def _mean(values: list[float]) -> float:
 
 
 def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
-                mocap_hz: float = 25.0, probe: bool = True) -> FleetBenchResult:  # fmt: skip
-    """Run ``agents`` agent processes for ``duration_s`` and measure them; with ``probe``,
-    time the controller first (``controller_step_cpu_us``; ``None`` values without)."""
-    step_us: dict[str, float | None] = {"p50": None, "p99": None}
-    if probe:
-        from sim_backend.timing import controller_step_times
+                mocap_hz: float = 25.0) -> FleetBenchResult:  # fmt: skip
+    """Time the controller (``controller_step_cpu_us``), then run ``agents`` agent
+    processes for ``duration_s`` and measure them."""
+    from sim_backend.timing import controller_step_times
 
-        step_us = {k: _rounded(v) for k, v in controller_step_times(1)["cpu_us"].items()}
+    step = controller_step_times(1)["cpu_us"]
+    step_us = _p50_p99(step["p50"], step["p99"])
     with tempfile.TemporaryDirectory(prefix="unjam-bench-") as tmp:
         path = Path(tmp) / f"fleet-bench-{agents}.toml"
         path.write_text(bench_scenario(agents), encoding="utf-8")
