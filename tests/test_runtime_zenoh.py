@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import textwrap
 import threading
 import time
@@ -31,7 +30,6 @@ from agent.runtime.zenoh_config import (
     open_router,
     open_session,
     settings_from_args,
-    unix_endpoint,
     zenoh_config_from_args,
 )
 from agent.runtime.zenoh_transport import ZenohTransport
@@ -383,38 +381,6 @@ def test_a_fleet_command_started_on_its_own_runs_zenoh_on_one_thread(router_port
             backend.wait(timeout=30)
     assert "app-0" in names
     assert not [n for n in names if n.startswith(("rx-", "tx-", "net-", "acc-"))], names
-
-
-def test_a_local_router_serves_its_unix_socket_and_tcp_and_removes_the_socket() -> None:
-    """A run's processes reach its router through a Unix socket, anything else over TCP
-    loopback; the socket file goes with the router."""
-    port = free_tcp_port()
-    local = unix_endpoint(port)
-    assert local is not None and local.startswith("unixsock-stream/")
-    path = Path(local.removeprefix("unixsock-stream/"))
-    router = open_router(port, also=(local,))
-    try:
-        assert path.exists()
-        near = ZenohTransport(open_session(ZenohSettings.client_of(local).to_config(),
-                                           timeout_s=20))  # fmt: skip
-        with near, client(port) as far:
-            got: list[bytes] = []
-            far.subscribe(keys.mocap_key("t", 1), lambda k, p: got.append(p))
-            assert wait_for(lambda: bool(got), poke=lambda: near.publish(
-                keys.mocap_key("t", 1), b"over the socket"))  # fmt: skip
-    finally:
-        router.close()
-    assert not path.exists()
-
-
-def test_a_temporary_directory_too_deep_for_a_socket_address_keeps_a_run_on_tcp(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    deep = tmp_path / ("d" * 120)
-    deep.mkdir()
-    monkeypatch.setenv("TMPDIR", str(deep))
-    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() reads $TMPDIR again
-    assert unix_endpoint(free_tcp_port()) is None
 
 
 def test_open_session_waits_for_a_router_that_starts_late() -> None:

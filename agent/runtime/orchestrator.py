@@ -1,7 +1,6 @@
 """``unjam run [SCENARIO]``: a whole fleet as separate processes on this machine.
 
-Process layout (everything a client of one embedded router on this host, through a Unix
-socket where there are Unix sockets, :func:`~agent.runtime.zenoh_config.unix_endpoint`)::
+Process layout (everything a client of one embedded router on loopback)::
 
     orchestrator (this process: embedded Zenoh router, monitored on its own session)
       +-- unjam record       -> <out>/<scenario>-<time>.mcap
@@ -50,7 +49,6 @@ from .zenoh_config import (
     free_tcp_port,
     loopback_endpoint,
     open_router,
-    unix_endpoint,
 )
 
 log = logging.getLogger(__name__)
@@ -301,8 +299,7 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
          log_dir: Path, stop: threading.Event) -> RunResult:  # fmt: skip
     port = free_tcp_port()
-    local = None if options.connect else unix_endpoint(port)  # the run's own processes
-    endpoints = options.connect or ((local,) if local else (loopback_endpoint(port),))
+    endpoints = options.connect or (loopback_endpoint(port),)
     client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
 
@@ -317,7 +314,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     reason = "interrupted"
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
-    router = None if options.connect else open_router(port, also=(local,) if local else ())
+    router = None if options.connect else open_router(port)
     try:
         from .zenoh_config import open_session
         from .zenoh_transport import ZenohTransport

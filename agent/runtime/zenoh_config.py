@@ -18,13 +18,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import socket
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal, cast
 
 import zenoh
@@ -222,41 +219,14 @@ def free_tcp_port(host: str = LOOPBACK) -> int:
         return int(s.getsockname()[1])
 
 
-def router_settings(port: int, host: str = LOOPBACK, *,
-                    also: tuple[str, ...] = ()) -> ZenohSettings:  # fmt: skip
-    """A router listening on ``tcp/<host>:<port>`` (and on the endpoints ``also``),
-    scouting off."""
-    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host), *also))
+def router_settings(port: int, host: str = LOOPBACK) -> ZenohSettings:
+    """A router listening on ``tcp/<host>:<port>``, scouting off."""
+    return ZenohSettings(mode="router", listen=(loopback_endpoint(port, host),))
 
 
-def open_router(port: int, host: str = LOOPBACK, *, also: tuple[str, ...] = ()) -> zenoh.Session:
+def open_router(port: int, host: str = LOOPBACK) -> zenoh.Session:
     """A Zenoh router running inside this process; close the session to stop it."""
-    return zenoh.open(router_settings(port, host, also=also).to_config())
-
-
-UNIX_PATH_MAX = 100
-"""Longest socket path used [bytes]: ``sun_path`` holds 108 on Linux, 104 on macOS."""
-
-
-def unix_endpoint(port: int) -> str | None:
-    """A Unix-socket endpoint, for the processes of one host, named after the router's TCP
-    ``port`` and this process, with no file left at its path; ``None`` where there are no
-    Unix sockets or ``$TMPDIR`` makes the path longer than a socket address holds (then
-    the run keeps to TCP loopback).
-
-    The processes of a local run reach their router this way: a message between two
-    processes of one host then skips the TCP stack and its acknowledgements. In three
-    interleaved pairs at 50 agents, the agents' Zenoh threads and the router took 4-5%
-    less CPU than over TCP loopback (bench/RESULTS.md). Zenoh removes the socket file
-    when the router closes.
-    """
-    if not hasattr(socket, "AF_UNIX"):
-        return None
-    path = Path(tempfile.gettempdir()) / f"unjam-{os.getpid()}-{port}.sock"
-    if len(os.fsencode(path)) > UNIX_PATH_MAX:
-        return None
-    path.unlink(missing_ok=True)  # left by a killed run with the same pid: never in use
-    return f"unixsock-stream/{path}"
+    return zenoh.open(router_settings(port, host).to_config())
 
 
 def open_session(config: zenoh.Config, *, timeout_s: float = 0.0,
@@ -290,6 +260,5 @@ __all__ = [
     "open_session",
     "router_settings",
     "settings_from_args",
-    "unix_endpoint",
     "zenoh_config_from_args",
 ]
