@@ -154,3 +154,17 @@ def test_a_nominal_input_of_the_wrong_size_is_a_failed_solve() -> None:
     res = qp.solve(np.array([1.0, 0.0]), 0.5, np.zeros((0, 2)), np.zeros(0), np.zeros(3))
     assert not res.success and "u_bar" in res.status and np.all(res.u == 0.0)
     assert qp.solve(np.array([1.0, 0.0]), 0.5, np.zeros((0, 2)), np.zeros(0)).success
+
+
+@pytest.mark.parametrize("sides", [4, 16])
+def test_speed_bound_is_the_configured_polygon(sides: int) -> None:
+    """||u|| <= v_max as the inscribed regular polygon of ``speed_limit_polygon`` sides,
+    one face normal along +x: the full speed on a vertex, the apothem across a face."""
+    ctrl = Controller(ControllerConfig(speed_limit_polygon=sides))
+    x = np.zeros(2)
+    along_face = ctrl.step(Observation(x=x, e=np.array([-5.0, 0.0]))).u
+    ctrl = Controller(ControllerConfig(speed_limit_polygon=sides))
+    vertex = np.array([np.cos(np.pi / sides), np.sin(np.pi / sides)])
+    on_vertex = ctrl.step(Observation(x=x, e=-5.0 * vertex)).u
+    assert np.linalg.norm(along_face) == pytest.approx(np.cos(np.pi / sides), abs=1e-4)
+    assert np.linalg.norm(on_vertex) == pytest.approx(1.0, abs=1e-4)

@@ -62,6 +62,56 @@ def test_lemma_1_escape_from_any_weak_deadlock(
     assert not cone.in_cone(A, P_of(Q, s) @ e)
 
 
+def _escape_prm(zeta: float) -> EscapeParams:
+    return EscapeParams(D0=1.5, mu=1.1, zeta=zeta, overshoot=math.radians(20),
+                        max_angle=max_shape_angle(0.05, 20.0), s_min=0.05, s_max=20.0)
+
+
+def test_reference_direction_falls_back_when_its_turn_cannot_escape() -> None:
+    """A weak deadlock with a nominal input (q1 != 0): the only candidate turning q2 the
+    way zeta = +1 prefers (eq. 39) is pushed beyond the shape's reach by eq. 37, so the
+    module turns the other way rather than staying in the deadlock."""
+    A = np.array([[0.347, 0.227], [-0.74, 0.078], [-0.748, 1.231]])
+    e, q1 = np.array([-0.106, 1.534]), np.array([0.262, 0.542])
+    q2 = np.array([-0.335, 2.108])
+    det = detect(q2 + q1, q1, A, e)
+    assert det.risk == RiskLevel.WEAK_DEADLOCK
+    for zeta in (1.0, 0.0, -1.0):
+        new = escape(det, e, _escape_prm(zeta))
+        assert new is not None, zeta
+        assert not cone.in_cone(A, P_of(*new) @ e - q1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(a0=st.floats(-math.pi, math.pi), width=st.floats(0.0, 2.8),
+       inner=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=3),
+       scales=st.lists(st.floats(0.3, 2.0), min_size=5, max_size=5),
+       e=st.tuples(st.floats(-4, 4), st.floats(-4, 4)),
+       q1=st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6)),
+       theta=st.floats(-1.0, 1.0), log_s=st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)))
+def test_reference_direction_only_orders_the_escapes(
+    a0: float, width: float, inner: list[float], scales: list[float],
+    e: tuple[float, float], q1: tuple[float, float], theta: float,
+    log_s: tuple[float, float],
+) -> None:
+    """With any shape and nominal input, zeta = +-1 escapes whenever zeta = 0 does (eq. 39
+    says which way to prefer, not to give up), and every escape leaves the cone."""
+    angles = [a0, a0 + width] + [a0 + t * width for t in inner]
+    A = np.array([_unit(a) * k for a, k in zip(angles, scales, strict=False)])
+    e_, q1_ = np.array(e), np.array(q1)
+    assume(np.linalg.norm(e_) > 1e-3)
+    P = P_of(np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]]),
+             np.exp(np.array(log_s)))
+    det = detect(P @ e_, q1_, A, e_)
+    assume(det.risk == RiskLevel.WEAK_DEADLOCK)
+    found = {z: escape(det, e_, _escape_prm(z)) for z in (0.0, 1.0, -1.0)}
+    for new in found.values():
+        if new is not None:
+            assert not cone.in_cone(A, P_of(*new) @ e_ - q1_)
+    if found[0.0] is not None:
+        assert found[1.0] is not None and found[-1.0] is not None
+
+
 def test_degenerate_case_of_appendix_a_is_handled_without_nans() -> None:
     """Cone(grad_H) = the half-space whose normal is e: no escape exists (Fig. 22 a)."""
     e = np.array([1.0, 0.0])

@@ -72,7 +72,9 @@ class ControllerConfig:
     boundary an escape turns ``q2``;
     ``detect_min_error`` [m] below which the robot counts as arrived (no detection);
     ``R_c`` communication radius of connectivity CBFs (eq. 49b) [m]; ``v_max`` [m/s]
-    speed bound in the QP; ``u_max`` optional per-input box bounds; ``dt`` [s] the
+    speed bound in the QP, as the regular polygon of ``speed_limit_polygon`` sides
+    inscribed in its circle (QP rows are linear); ``u_max`` optional per-input box
+    bounds; ``dt`` [s] the
     default control period used to integrate the shape dynamics (eq. 31).
     """
 
@@ -104,7 +106,7 @@ class ControllerConfig:
     body: RobotBody = field(default_factory=RobotBody)
     v_max: float = 1.0
     u_max: tuple[float, ...] | None = None
-    speed_limit_polygon: int = 8
+    speed_limit_polygon: int = 16
     dt: float = 0.1
 
     def __post_init__(self) -> None:

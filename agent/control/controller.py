@@ -63,6 +63,7 @@ class Controller:
             m=n,
             p=config.p,
             v_max=config.v_max,
+            polygon_sides=config.speed_limit_polygon,
             u_max=config.u_max,
             active_tol=config.active_tol,
         )

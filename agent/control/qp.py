@@ -264,6 +264,12 @@ class ClfMcbfQp:
                         solve_time_s=elapsed)  # fmt: skip
 
     def _failed(self, why: str, M: int, t0: float, elapsed: float | None = None) -> QpResult:
+        """A safe stop that says why. With no solution ``u*`` there is no active set, so
+        every row is reported active: detection then takes every constraint within its
+        lookahead ``rho`` (eq. 24 without the activity test). That is the cautious
+        reading: a robot stopped among near constraints is reported as the deadlock it
+        most likely is (with shaping off, PIQP runs out of iterations on ~1-6% of the
+        cycles of deadlocked circle20 fleets), not as completely free."""
         return QpResult(
             u=np.zeros(self.m),
             delta=0.0,

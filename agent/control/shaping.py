@@ -381,10 +381,13 @@ def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[
     For every boundary generator with ``grad_h_c^T e >= 0`` (Algorithm 1, line 5):
     ``delta_d = P q2 - q2`` (35), ``q2_c = P q2 + D0 n(delta_d)`` (36), amplified by
     ``max(-mu q1^T e / q2_c^T e, 1)`` into the feasible half-space (37); with a reference
-    direction ``zeta`` (2-D) only candidates turning ``q2`` that way are kept (39);
-    ordered by ``||q2 - q2_c||`` (38). ``D0`` is capped at ``tan(overshoot) ||P q2||``
-    so a short ``q2`` is not turned through a half-turn, and halved while the candidate
-    lies beyond the shape's reach (:func:`max_shape_angle`).
+    direction ``zeta`` (2-D) the candidates turning ``q2`` that way come first (39) and
+    the others after them, so that :func:`escape` turns the other way only when no shape
+    turning the preferred way leaves the cone (with a nominal input, eq. 37 can push a
+    candidate beyond the shape's reach); each group ordered by ``||q2 - q2_c||`` (38).
+    ``D0`` is capped at ``tan(overshoot) ||P q2||`` so a short ``q2`` is not turned
+    through a half-turn, and halved while the candidate lies beyond the shape's reach
+    (:func:`max_shape_angle`).
     """
     A, q1, q2 = det.grad_H, det.q1, det.q2
     k = q2.shape[0]
@@ -415,10 +418,9 @@ def escape_candidates(det: Detection, e: FloatArray, prm: EscapeParams) -> list[
         a = float(q2c @ e)
         q2c = max(-prm.mu * float(q1 @ e) / a, 1.0) * q2c
         cands.append(q2c)
-    if prm.zeta != 0.0 and k == 2 and cands:
-        turn = [c for c in cands if np.sign(q2[0] * c[1] - q2[1] * c[0]) == np.sign(prm.zeta)]
-        cands = turn or cands
     cands.sort(key=lambda c: float(np.linalg.norm(q2 - c)))
+    if prm.zeta != 0.0 and k == 2:  # stable sort: the preferred turn first, in (38) order
+        cands.sort(key=lambda c: np.sign(q2[0] * c[1] - q2[1] * c[0]) != np.sign(prm.zeta))
     return cands
 
 
@@ -475,11 +477,10 @@ def _escape_candidates_2d(det: Detection, e: FloatArray, prm: EscapeParams) -> l
                 cands.append((f * x0, f * x1))
                 break
             D0 *= 0.5
-    if prm.zeta != 0.0 and cands:
-        sz = _sign(prm.zeta)
-        turn = [c for c in cands if _sign(q20 * c[1] - q21 * c[0]) == sz]
-        cands = turn or cands
     cands.sort(key=lambda c: math.sqrt((q20 - c[0]) ** 2 + (q21 - c[1]) ** 2))
+    if prm.zeta != 0.0:
+        sz = _sign(prm.zeta)
+        cands.sort(key=lambda c: _sign(q20 * c[1] - q21 * c[0]) != sz)
     return cands
 
 
