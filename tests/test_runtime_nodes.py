@@ -211,6 +211,29 @@ def test_a_state_from_a_clock_ahead_is_logged_once(
     assert len(warned) == 1 and "robot 1" in warned[0] and "1.00 s" in warned[0]
 
 
+def test_a_state_stamped_in_the_future_does_not_hide_the_ones_after_it(setup: Setup) -> None:
+    """Older states than the latest are dropped (overtaken on the way), but not behind one
+    stamped ahead of the clock (a clock stepped back, a forged stamp): the robot's real
+    states keep coming through, and it stays where they say."""
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    _publish_state(net, _state(1, 0.0, 1.3, clock()))
+    node.cycle()
+    _publish_state(net, _state(1, 0.0, 1.2, clock() - int(0.01 * SECOND)))  # overtaken
+    node.cycle()
+    assert node.last_observation is not None
+    assert node.last_observation.neighbours.positions[0].tolist() == [0.0, 1.3]
+    _publish_state(net, _state(1, -1.0, 2.0, clock() + 3600 * SECOND))  # from the future
+    for k in range(3):
+        clock.advance(0.05)
+        _pose(net, clock, 0.0, 2.0, seq=2 + k)
+        _publish_state(net, _state(1, 0.0, 1.3 - 0.01 * k, clock()))
+        node.cycle()
+        obs = node.last_observation
+        assert obs is not None and obs.neighbours.ids.tolist() == [1]
+        assert obs.neighbours.positions[0].tolist() == pytest.approx([0.0, 1.3 - 0.01 * k])
+
+
 def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     node, net, _, clock = setup
     _pose(net, clock, 0.0, 2.0)
@@ -314,6 +337,37 @@ def test_backend_stops_a_robot_whose_command_arrives_fresh_but_was_stamped_long_
     assert sum("old by its stamp" in r.getMessage() for r in caplog.records) == 1
     wall[0] += 10_000_000
     assert command(4, wall[0]) == [0.0, -0.5, 0.0]  # on time again: it drives
+    backend.stop()
+
+
+def test_backend_command_stamped_in_the_future_does_not_freeze_the_wheels(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """One command stamped an hour ahead (a clock stepped back, a forged stamp) is applied
+    and logged, but the robot's next real commands still drive it; a command overtaken by
+    a believable one is still dropped."""
+    bus = MemoryBus()
+    wall = [time.time_ns()]
+    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=0.3),
+                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
+    backend.start()
+    send = MemoryTransport(bus)
+
+    def command(seq: int, stamp_ns: int, vy: float) -> list[float]:
+        cmd = VelocityCommand(robot_id=0, stamp_ns=stamp_ns, seq=seq, vx=0.0, vy=vy)
+        send.publish(keys.cmd_key(FLEET, 0), cmd.encode())
+        backend.apply_commands()
+        return list(backend.physics.commands[0].tolist())
+
+    assert command(1, wall[0], -0.5) == [0.0, -0.5, 0.0]
+    assert command(2, wall[0] - 10_000_000, -0.1) == [0.0, -0.5, 0.0]  # overtaken: dropped
+    with caplog.at_level(logging.WARNING):
+        assert command(3, wall[0] + 3600 * SECOND, 0.0) == [0.0, 0.0, 0.0]
+        wall[0] += 50_000_000
+        assert command(4, wall[0], -0.4) == [0.0, -0.4, 0.0]
+        wall[0] += 50_000_000
+        assert command(5, wall[0], -0.3) == [0.0, -0.3, 0.0]
+    assert sum("ahead of this clock" in r.getMessage() for r in caplog.records) == 1
     backend.stop()
 
 

@@ -79,10 +79,12 @@ from sim_backend.scenario import Scenario
 from sim_backend.sensing import sensed_obstacles
 
 from .process_support import (
+    CLOCK_AHEAD_NS,
     DurationHistogram,
     MalformedCounter,
     cpu_seconds,
     decode_counted,
+    overtaken,
     rss_mb,
     scene_of,
     serve,
@@ -122,10 +124,6 @@ velocity changes of that time (lossy or slow links, loaded machines)."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
-CLOCK_AHEAD_WARN_S = 0.1
-"""[s] A neighbour's state stamped this far ahead of the agent's clock is logged, once per
-robot: the hosts' clocks disagree (a state can only be older than the clock)."""
-_CLOCK_AHEAD_WARN_NS = int(CLOCK_AHEAD_WARN_S * 1e9)
 _DRIFT_NS = int(STALE_DRIFT_S * 1e9)
 STATE_AGE_HISTOGRAM = "state_age_hist_ms"
 """Metrics name prefix of an agent's neighbour-state age histogram (final statistics)."""
@@ -376,7 +374,7 @@ class AgentNode:
         if rid == self.id:
             return
         now = self.clock()
-        if state.stamp_ns - now > _CLOCK_AHEAD_WARN_NS and rid not in self._clock_warned:
+        if state.stamp_ns - now > CLOCK_AHEAD_NS and rid not in self._clock_warned:
             self._clock_warned.add(rid)
             log.warning("agent %d: robot %d's state is stamped %.2f s ahead of this clock; "
                         "states and poses are judged stale by their stamps, so keep the "
@@ -387,7 +385,8 @@ class AgentNode:
             if known is None:
                 self._departed.pop(rid, None)
                 self._neighbours[rid] = _Neighbour(state, now, distance)
-            elif state.stamp_ns >= known.state.stamp_ns:  # UDP-like: drop what is overtaken
+            elif not overtaken(state.stamp_ns, known.state.stamp_ns,
+                               known.state.stamp_ns - known.received_ns):  # fmt: skip
                 known.state, known.received_ns, known.distance = state, now, distance
                 known.lost = False
 

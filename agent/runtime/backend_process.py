@@ -36,7 +36,7 @@ from sim_backend import geometry
 from sim_backend.models import Model, ModelState
 from sim_backend.scenario import Scenario
 
-from .process_support import MalformedCounter, decode_counted, serve
+from .process_support import CLOCK_AHEAD_NS, MalformedCounter, decode_counted, overtaken, serve
 from .transport import Handle, Transport
 from .zenoh_config import ZenohSettings
 
@@ -173,8 +173,11 @@ class BackendNode:
         n = len(self.physics.ids)
         self._latest: list[VelocityCommand | None] = [None] * n
         self._received = [0] * n
+        self._ahead = [0] * n
+        """How far [ns] each latest command's stamp was ahead of this clock when it came."""
         self._stopped = [True] * n
         self._late_warned: set[int] = set()
+        self._ahead_warned: set[int] = set()
         self._handles: list[Handle] = []
         self._frame = 0
         self.collisions = 0
@@ -196,10 +199,18 @@ class BackendNode:
         i = self.physics.index.get(cmd.robot_id)
         if i is None:
             return
+        wall = self.clock()
+        ahead = cmd.stamp_ns - wall
+        if ahead > CLOCK_AHEAD_NS and cmd.robot_id not in self._ahead_warned:
+            self._ahead_warned.add(cmd.robot_id)
+            log.warning("sim-backend: robot %d's command is stamped %.2f s ahead of this "
+                        "clock; keep the hosts' clocks in sync (NTP or PTP)", cmd.robot_id,
+                        ahead / 1e9)  # fmt: skip
         latest = self._latest[i]
-        if latest is None or cmd.stamp_ns >= latest.stamp_ns:
+        if latest is None or not overtaken(cmd.stamp_ns, latest.stamp_ns, self._ahead[i]):
             self._latest[i] = cmd
             self._received[i] = time.monotonic_ns()
+            self._ahead[i] = ahead
 
     def _event(self, robot: int, kind: EventKind, *, value: float = 0.0,
                other: int | None = None, detail: str = "") -> None:  # fmt: skip

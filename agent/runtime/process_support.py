@@ -143,6 +143,25 @@ def serve(settings: ZenohSettings, build: Callable[[Transport], Node], *,
     return 0
 
 
+CLOCK_AHEAD_S = 0.1
+"""[s] A message stamped further ahead of the receiver's clock than this comes from a
+clock that disagrees (a message can only be older than the clock): the receiver logs it
+once per robot and does not trust its stamp to order what follows (:func:`overtaken`)."""
+CLOCK_AHEAD_NS = int(CLOCK_AHEAD_S * 1e9)
+
+
+def overtaken(stamp_ns: int, latest_stamp_ns: int, latest_ahead_ns: int) -> bool:
+    """Whether a message stamped ``stamp_ns`` is overtaken by the latest one held, stamped
+    ``latest_stamp_ns`` and ``latest_ahead_ns`` ahead of the receiver's clock when it came.
+
+    UDP-like: what a newer message overtook on the way is dropped. But a latest stamp
+    from the future (a sender's clock that was ahead and then stepped back, a forged or
+    corrupt stamp) never holds back what follows, or one such message would freeze a
+    robot's wheels or hide a neighbour for as long as its stamp is ahead.
+    """
+    return stamp_ns < latest_stamp_ns and latest_ahead_ns <= CLOCK_AHEAD_NS
+
+
 def decode_counted(cls: type[_M], key: str, payload: bytes,
                    counter: MalformedCounter) -> _M | None:  # fmt: skip
     """``cls.decode(payload)``, or ``None`` after counting and logging why it failed."""
