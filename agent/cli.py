@@ -31,9 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        parser = build_parser()  # imports numpy and more: Ctrl-C can come during them
+        args = parser.parse_args(argv)
         code: int = args.func(args)
     except UnjamError as exc:
         print(f"unjam: error: {exc}", file=sys.stderr)

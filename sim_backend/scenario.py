@@ -358,7 +358,8 @@ def resolve(name_or_path: str | Path) -> Path:
             raise ConfigError(field="scenario", problem=f"no shipped scenario "
                               f"{str(name_or_path)!r} (known: {known}) and no such file")
     if not p.is_file():
-        raise ConfigError(field="scenario", problem="no such file", path=str(p))
+        problem = "is a directory, not a TOML file" if p.is_dir() else "no such file"
+        raise ConfigError(field="scenario", problem=problem, path=str(p))
     return p
 
 

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
 from agent.cli import build_parser
 from agent.errors import ConfigError
 from agent.runtime.agent_process import AgentOptions
+from agent.runtime.orchestrator import RunOptions, RunResult, format_summary
 from agent.runtime.process_support import first_robots
+from agent.runtime.zenoh_config import ZenohSettings, zenoh_problem
 from sim_backend.scenario import load_scenario
 
 
@@ -63,3 +68,61 @@ def test_the_radio_range_follows_the_fleets_sensing_reach() -> None:
     assert comm == pytest.approx(11.0) and cell == pytest.approx(5.5)
     with pytest.raises(ConfigError, match="comm_radius"):
         radio_range(load_scenario("swap3"), AgentOptions(robot_id=0, comm_radius=1.5))
+
+
+def _unjam(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "agent.cli", *argv], capture_output=True,
+                          text=True, timeout=timeout)  # fmt: skip
+
+
+def test_bad_run_options_and_out_dirs_are_errors_not_tracebacks(tmp_path: Path) -> None:
+    in_the_way = tmp_path / "a-file"
+    in_the_way.write_text("")
+    for argv, says in (
+        (["--delay-ms", "-5"], "--delay-ms: '-5' must be >= 0"),
+        (["--jitter-ms", "-1"], "--jitter-ms: '-1' must be >= 0"),
+        (["--out", str(in_the_way)], "--out: cannot make the run's directory"),
+        ([str(tmp_path)], "is a directory, not a TOML file"),
+    ):
+        result = _unjam("run", *argv)
+        assert result.returncode == 2, (argv, result.stderr)
+        assert says in result.stderr and "Traceback" not in result.stderr, result.stderr
+    with pytest.raises(ConfigError, match="--delay-ms"):
+        RunOptions(delay_s=-0.005)
+    with pytest.raises(ConfigError, match="--loss"):
+        RunOptions(loss=1.0)
+
+
+def test_endpoints_with_a_bad_port_are_refused_before_zenoh_waits_on_them() -> None:
+    for bad in ("tcp/127.0.0.1:99999", "tcp/127.0.0.1", "udp/[::1]:x"):
+        with pytest.raises(ConfigError, match="with a port from 0 to 65535"):
+            ZenohSettings(connect=(bad,))
+    ZenohSettings(connect=("tcp/[::1]:7447", "tcp/10.0.0.2:7447#iface=eth0"),
+                  listen=("unixsock-stream//tmp/z.sock",))  # fmt: skip
+
+
+def test_zenoh_errors_reach_the_user_without_rust_source_paths() -> None:
+    raw = ('Can not create a new TCP listener bound to tcp/127.0.0.1:1: [127.0.0.1:1: '
+           'Address already in use (os error 98) at /root/.cargo/git/zenoh/io/tcp.rs:61.]')
+    assert zenoh_problem(Exception(raw)) == ("Can not create a new TCP listener bound to "
+        "tcp/127.0.0.1:1: [127.0.0.1:1: Address already in use (os error 98)]")  # fmt: skip
+    assert zenoh_problem(Exception('Str("unknown key") at /x/config.rs:86.')) == "unknown key"
+
+
+def test_a_router_whose_port_is_taken_says_so(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = _unjam("router", "--listen", f"tcp/127.0.0.1:{port}")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert "Address already in use" in result.stderr and ".rs:" not in result.stderr
+
+
+def test_a_run_that_failed_to_start_exits_non_zero() -> None:
+    failed = RunResult(metrics=None, mcap=Path("nowhere.mcap"), reason="failed: no agents",
+                       clean=True, lost_agents=(), startup_s=0.0, elapsed_s=0.0)  # fmt: skip
+    assert not failed.ok
+    assert replace(failed, reason="duration").ok  # ran, task not done: still a good run
+    assert not replace(failed, reason="completed", clean=False).ok
+    assert "log none written" in format_summary(failed)

@@ -121,6 +121,19 @@ def test_agent_stops_until_it_has_a_pose_then_publishes_command_and_state(setup:
     assert tap.events(EventKind.AGENT_STARTED)
 
 
+def test_an_agent_without_a_pose_says_where_it_waits_for_one_once(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    node, _, _, _ = setup
+    with caplog.at_level(logging.WARNING, logger=agent_process.__name__):
+        node.cycle()  # just started: quiet
+        node.stats.started_s -= agent_process.NO_POSE_WARN_S + 1.0  # as if started long ago
+        node.cycle()
+        node.cycle()
+    warned = [r.getMessage() for r in caplog.records if "no motion-capture pose" in r.message]
+    assert len(warned) == 1 and keys.mocap_key(FLEET, 0) in warned[0]
+
+
 def test_neighbour_within_range_is_a_robot_and_a_stale_one_an_obstacle(setup: Setup) -> None:
     node, net, tap, clock = setup
     _pose(net, clock, 0.0, 2.0)

@@ -121,6 +121,8 @@ UNCERTAIN_SPEED_SHARE = 0.5
 """A neighbour's state older than one control period also grows its disc, by this share
 of the speed bound per second of extra age: the carried-forward position misses the
 velocity changes of that time (lossy or slow links, loaded machines)."""
+NO_POSE_WARN_S = 5.0
+"""[s] An agent that has had no pose of its own this long after it started says so, once."""
 STALE_DRIFT_S = 0.5
 """[s] How long a silent neighbour may have kept moving on its last command (until a
 base's watchdog stops it): its obstacle disc covers that stretch of its path."""
@@ -280,6 +282,7 @@ class AgentNode:
         self._clock_warned: set[int] = set()
         """Robots whose states came stamped ahead of this clock (logged once each)."""
         self._pose: tuple[MocapPose, int] | None = None
+        self._no_pose_warned = False
         self._neighbours: dict[int, _Neighbour] = {}
         self._departed: dict[int, _Neighbour] = {}
         """Neighbours taken to have left the radio range, kept in case they turn out dead."""
@@ -593,6 +596,13 @@ class AgentNode:
         self._last_cycle_ns = now
         # the pose's age by its stamp: one held up on the way is as old as one not renewed
         if own is None or now - min(own[1], own[0].stamp_ns) > self._pose_timeout_ns:
+            if own is None and not self._no_pose_warned and (
+                    time.monotonic() - self.stats.started_s > NO_POSE_WARN_S):  # fmt: skip
+                self._no_pose_warned = True
+                log.warning("agent %d: no motion-capture pose on %s after %.0f s; is the "
+                            "sim backend (or the mocap bridge) running on this fleet and "
+                            "network?", self.id, keys.mocap_key(self._fleet, self.id),
+                            NO_POSE_WARN_S)  # fmt: skip
             if own is not None:
                 self.pose_stops += 1
                 if self.pose_stops == 1:

@@ -39,6 +39,22 @@ def _positive(text: str) -> float:
     return value
 
 
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def _port(text: str) -> int:
+    if not (text.isdecimal() and 0 < int(text) <= 65535):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port from 1 to 65535")
+    return int(text)
+
+
 def _fraction(text: str) -> float:
     try:
         value = float(text)
@@ -89,8 +105,10 @@ def register(commands: Any, bench: Any) -> None:
                        help="added to each neighbour's radius for latency [m]")
     agent.add_argument("--loss", type=_fraction, default=0.0,
                        help="share of received messages dropped (seeded)")
-    agent.add_argument("--delay-ms", type=float, default=0.0, help="extra receive latency [ms]")
-    agent.add_argument("--jitter-ms", type=float, default=0.0, help="latency spread [ms]")
+    agent.add_argument("--delay-ms", type=_non_negative, default=0.0,
+                       help="extra receive latency [ms]")
+    agent.add_argument("--jitter-ms", type=_non_negative, default=0.0,
+                       help="latency spread [ms]")
     agent.add_argument("--seed", type=int, default=0, help="seed of the link emulation")
     agent.add_argument("--log", default=None, metavar="FILE.mcap",
                        help="also write this agent's own MCAP log")
@@ -108,8 +126,11 @@ def register(commands: Any, bench: Any) -> None:
     backend.add_argument("--scenario", required=True, help="shipped name or TOML path")
     backend.add_argument("--robots", type=int, default=None,
                          help="simulate only the first N robots of the scenario")
-    backend.add_argument("--physics-hz", type=_positive, default=100.0)
-    backend.add_argument("--mocap-hz", type=_positive, default=50.0)
+    backend.add_argument("--physics-hz", type=_positive, default=100.0,
+                         help="integration rate of the robots' models [Hz] (default: 100)")
+    backend.add_argument("--mocap-hz", type=_positive, default=50.0,
+                         help="rate of the motion-capture poses it publishes [Hz] "
+                         "(default: 50)")
     backend.add_argument("--watchdog", type=_positive, default=0.3,
                          help="command age [s], since it arrived or since its stamp, after "
                               "which a robot is stopped")
@@ -124,8 +145,14 @@ def register(commands: Any, bench: Any) -> None:
     _common(record)
     record.set_defaults(func=_record)
 
-    router = commands.add_parser("router", help="run a Zenoh router (no separate binary)")
-    router.add_argument("--port", type=int, default=7447,
+    router = commands.add_parser(
+        "router", help="run a Zenoh router (no separate binary)",
+        description="Run a Zenoh router in this process until SIGINT/SIGTERM. Fleet "
+        "processes on other hosts join it as clients (--mode client --connect "
+        "tcp/<this host>:<port>); give --listen tcp/0.0.0.0:7447 to accept them, since "
+        "without --listen it listens on loopback only.",
+    )
+    router.add_argument("--port", type=_port, default=7447,
                         help="loopback port to listen on when no --listen is given")
     _common(router)
     router.set_defaults(func=_router)
@@ -149,8 +176,10 @@ def register(commands: Any, bench: Any) -> None:
     run.add_argument("--rate", type=_positive, default=20.0, help="agents' control rate [Hz]")
     run.add_argument("--loss", type=_fraction, default=0.0,
                      help="emulated share of messages each agent loses")
-    run.add_argument("--delay-ms", type=float, default=0.0, help="emulated latency [ms]")
-    run.add_argument("--jitter-ms", type=float, default=0.0, help="emulated latency spread [ms]")
+    run.add_argument("--delay-ms", type=_non_negative, default=0.0,
+                     help="emulated latency [ms]")
+    run.add_argument("--jitter-ms", type=_non_negative, default=0.0,
+                     help="emulated latency spread [ms]")
     run.add_argument("--mocap-hz", type=_positive, default=50.0,
                      help="rate of the sim backend's poses [Hz]")
     run.add_argument("--agent-logs", action="store_true", help="agents write their own MCAP")
@@ -259,7 +288,7 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(result.to_json(), indent=2))
     else:
         print(format_summary(result))
-    return 0 if result.clean else 1
+    return 0 if result.ok else 1
 
 
 def _bench_fleet(args: argparse.Namespace) -> int:

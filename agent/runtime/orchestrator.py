@@ -22,6 +22,7 @@ import json
 import logging
 import math
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -95,6 +96,14 @@ class RunOptions:
             raise ConfigError(field="--robots", problem=f"{self.robots} must be >= 1")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ConfigError(field="--duration", problem="must be > 0")
+        if not 0.0 <= self.loss < 1.0:
+            raise ConfigError(field="--loss", problem=f"{self.loss!r} must be in [0, 1)")
+        for name, value in (("--delay-ms", self.delay_s), ("--jitter-ms", self.jitter_s)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ConfigError(field=name, problem=f"{value * 1e3!r} must be >= 0 [ms]")
+        for name, value in (("--rate", self.rate_hz), ("--mocap-hz", self.mocap_hz)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(field=name, problem=f"{value!r} must be > 0 [Hz]")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -116,6 +125,12 @@ class RunResult:
     elapsed_s: float
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     agent_metrics: dict[int, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """The run ran and stopped cleanly (whether or not its task completed): what
+        ``unjam run``'s exit status says."""
+        return self.clean and not self.reason.startswith("failed")
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = self.metrics.to_json() if self.metrics is not None else {
@@ -278,14 +293,19 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)  # before the first session
     duration = options.duration_s or scenario.world.steps * scenario.world.dt
     out_dir = options.out_dir
-    out_dir.mkdir(parents=True, exist_ok=True)
     name = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    for k in range(2, 1000):  # two runs started in the same second get their own names
-        if not (out_dir / f"{name}.mcap").exists() and not (out_dir / f"{name}-logs").exists():
-            break
-        name = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
-    log_dir = out_dir / f"{name}-logs"
-    log_dir.mkdir()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for k in range(2, 1000):  # two runs started in the same second get their own names
+            if not ((out_dir / f"{name}.mcap").exists()
+                    or (out_dir / f"{name}-logs").exists()):  # fmt: skip
+                break
+            name = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+        log_dir = out_dir / f"{name}-logs"
+        log_dir.mkdir()
+    except OSError as exc:  # a file in the way, no permission, a read-only disk
+        raise ConfigError(field="--out", problem=f"cannot make the run's directory: "
+                          f"{exc.strerror or exc}", path=str(exc.filename or out_dir)) from None
     mcap = out_dir / f"{name}.mcap"
     signals = ShutdownSignal(event=stop)
     if threading.current_thread() is threading.main_thread():
@@ -392,9 +412,13 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 child.proc.wait()
         if router is not None:
             router.close()  # type: ignore[no-untyped-call]
-    lost = tuple(sorted(rid for rid, c in agents.items() if codes.get(c.name) not in (0, None)
-                        and not c.killed))  # fmt: skip
-    core_ok = all(codes.get(c.name) == 0 for c in children if not c.name.startswith("agent-"))
+    # A child that SIGTERM ended by its default action got it before it could install its
+    # handler, still starting (Ctrl-C during the start-up): stopped as asked, not lost.
+    stopped = (0, -signal.SIGTERM)
+    lost = tuple(sorted(rid for rid, c in agents.items() if codes.get(c.name) not in
+                        (*stopped, None) and not c.killed))  # fmt: skip
+    core_ok = all(codes.get(c.name) in stopped for c in children
+                  if not c.name.startswith("agent-"))  # fmt: skip
     clean = core_ok and not any(c.killed for c in children)
     metrics = fleet_metrics(mcap, scenario) if options.record and mcap.exists() else None
     with monitor.lock:
@@ -513,8 +537,11 @@ def _loop_line(agent_metrics: dict[int, dict[str, float]]) -> str:
 
 def format_summary(result: RunResult) -> str:
     """A few human-readable lines about a run."""
-    lines = [f"run {result.reason} in {result.elapsed_s:.1f} s (start-up "
-             f"{result.startup_s:.1f} s); log {result.mcap}"]  # fmt: skip
+    how = {"completed": "completed", "duration": "reached its duration",
+           "interrupted": "interrupted"}.get(result.reason, result.reason)
+    log_ = str(result.mcap) if result.mcap.exists() else "none written"
+    lines = [f"run {how} after {result.elapsed_s:.1f} s (start-up "
+             f"{result.startup_s:.1f} s); log {log_}"]  # fmt: skip
     m = result.metrics
     if m is not None:
         done = "-" if m.completion_time_s is None else f"{m.completion_time_s:.2f} s"

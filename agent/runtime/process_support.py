@@ -31,7 +31,7 @@ from sim_backend.scenario import Scenario
 
 from .shutdown import ShutdownSignal
 from .transport import Transport
-from .zenoh_config import ZenohSettings
+from .zenoh_config import ZenohSettings, zenoh_problem
 
 log = logging.getLogger(__name__)
 _M = TypeVar("_M", bound=WireMessage)
@@ -57,7 +57,7 @@ def open_transport(settings: ZenohSettings, stop: threading.Event | None = None,
             return ZenohTransport(zenoh.open(settings.to_config()))
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
-                problem = f"no Zenoh session after {timeout_s:g} s: {exc}"
+                problem = f"no Zenoh session after {timeout_s:g} s: {zenoh_problem(exc)}"
                 raise ConfigError(field="--connect/--listen/--mode", problem=problem) from None
             if stop is not None:
                 stop.wait(0.2)

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import zenoh
 
+from agent.errors import ConfigError
+
 from .shutdown import ShutdownSignal
-from .zenoh_config import ZenohSettings, loopback_endpoint
+from .zenoh_config import ZenohSettings, loopback_endpoint, zenoh_problem
 
 DEFAULT_PORT = 7447
 
@@ -27,7 +29,11 @@ def router_settings_of(settings: ZenohSettings, port: int = DEFAULT_PORT) -> Zen
 def run_router(settings: ZenohSettings) -> int:
     """Run a router with ``settings`` until SIGINT/SIGTERM, then close it."""
     with ShutdownSignal() as stop:
-        session: zenoh.Session = zenoh.open(settings.to_config())
+        try:
+            session: zenoh.Session = zenoh.open(settings.to_config())
+        except zenoh.ZError as exc:  # a port in use, an address not of this host
+            raise ConfigError(field="--listen/--connect/--port",
+                              problem=f"no router: {zenoh_problem(exc)}") from None  # fmt: skip
         try:
             while not stop.wait(0.5):
                 pass

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import socket
 import time
 from collections.abc import Sequence
@@ -76,11 +77,27 @@ MODES: tuple[Mode, ...] = ("peer", "client", "router")
 LOOPBACK = "127.0.0.1"
 
 
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+"""Endpoint protocols whose address is ``<host>:<port>``."""
+
+
 def _endpoint(value: str, flag: str) -> str:
     proto, sep, address = value.partition("/")
     if not (sep and proto and address):
         raise ConfigError(field=flag, problem=f"{value!r} is not <protocol>/<address>")
+    if proto in _IP_PROTOCOLS:  # a bad port would leave a peer waiting silently for ever
+        host, colon, port = address.split("#")[0].split("?")[0].rpartition(":")
+        if not (colon and host and port.isdecimal() and int(port) <= 65535):
+            raise ConfigError(field=flag, problem=f"{value!r} is not {proto}/<host>:<port> "
+                              "with a port from 0 to 65535")  # fmt: skip
     return value
+
+
+def zenoh_problem(exc: BaseException) -> str:
+    """A Zenoh error's message for a user: without the Rust source location it ends with
+    (``... at /root/.cargo/.../lib.rs:62.``) and without a ``Str("...")`` wrapper."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc).strip())
+    return re.sub(r'^Str\("(.*)"\)$', r"\1", text)
 
 
 def loopback_endpoint(port: int, host: str = LOOPBACK) -> str:
@@ -123,7 +140,7 @@ class ZenohSettings:
                 config = zenoh.Config.from_file(self.config_file)
             except zenoh.ZError as exc:
                 raise ConfigError(
-                    field="--config", problem=str(exc), path=self.config_file
+                    field="--config", problem=zenoh_problem(exc), path=self.config_file
                 ) from None
         else:
             config = zenoh.Config()
@@ -142,7 +159,8 @@ class ZenohSettings:
             try:
                 config.insert_json5(key, value)
             except zenoh.ZError as exc:
-                raise ConfigError(field=flag, problem=f"{key}={value}: {exc}") from None
+                raise ConfigError(field=flag, problem=f"{key}={value}: {zenoh_problem(exc)}"
+                                  ) from None
         return config
 
     def to_args(self) -> list[str]:
@@ -261,4 +279,5 @@ __all__ = [
     "router_settings",
     "settings_from_args",
     "zenoh_config_from_args",
+    "zenoh_problem",
 ]
