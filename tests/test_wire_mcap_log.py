@@ -32,6 +32,7 @@ from agent.wire.mcap_log import (
     LogWriter,
     read_log,
     robot_topic,
+    set_aside,
 )
 from agent.wire.messages import Event, EventKind, MocapPose, RobotState, RunInfo, VelocityCommand
 from agent.wire.scene import LogScene, SceneRobot, Station
@@ -303,3 +304,22 @@ def test_the_wire_and_the_memory_transport_never_import_zenoh() -> None:
                             text=True, timeout=120)  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"
+
+
+def test_a_previous_log_is_set_aside_not_overwritten(tmp_path: Path) -> None:
+    """A process restarted on the same log path (a robot's service after a crash) keeps
+    the log of the run before under a name stamped with its last change."""
+    path = tmp_path / "agent-3.mcap"
+    assert set_aside(path) is None  # nothing there
+    path.write_bytes(b"")
+    assert set_aside(path) is None and path.exists()  # empty: nothing to keep
+    path.write_bytes(b"the crash's log")
+    os.utime(path, (1_800_000_000, 1_800_000_000))
+    first = set_aside(path)
+    path.write_bytes(b"the next one")
+    os.utime(path, (1_800_000_000, 1_800_000_000))
+    second = set_aside(path)
+    assert first is not None and second is not None and not path.exists()
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(1_800_000_000))
+    assert first.name == f"agent-3.{stamp}.mcap" and second.name == f"agent-3.{stamp}-2.mcap"
+    assert first.read_bytes() == b"the crash's log" and second.read_bytes() == b"the next one"

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agent.errors import UnjamError
+from agent.errors import ConfigError, UnjamError
 from agent.wire import keys
 
 from .zenoh_config import FLEET_ZENOH_RUNTIME, add_zenoh_args, settings_from_args
@@ -215,6 +215,18 @@ def _fleet_runtime() -> None:
     os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
 
 
+def _keep_previous_log(path: str | Path) -> None:
+    from agent.wire.mcap_log import set_aside
+
+    try:
+        kept = set_aside(path)
+    except OSError as exc:
+        raise ConfigError(field="log", problem=f"cannot move the previous log out of the "
+                          f"way: {exc.strerror or exc}", path=str(path)) from None  # fmt: skip
+    if kept is not None:
+        logging.getLogger("unjam").warning("%s existed: kept it as %s", path, kept)
+
+
 def _agent(args: argparse.Namespace) -> int:
     from sim_backend.scenario import load_scenario
 
@@ -231,6 +243,8 @@ def _agent(args: argparse.Namespace) -> int:
                            shaping=args.shaping)  # fmt: skip
     link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
                      seed=args.seed)  # fmt: skip
+    if args.log is not None:
+        _keep_previous_log(args.log)
     return run_agent(scenario, options, settings_from_args(args),
                      link=None if link.is_perfect else link, log_path=args.log,
                      stats_path=args.stats_out)  # fmt: skip
@@ -262,6 +276,7 @@ def _record(args: argparse.Namespace) -> int:
         from .process_support import first_robots, scene_of
 
         scene = scene_of(first_robots(load_scenario(args.scenario), args.robots))
+    _keep_previous_log(args.out)
     return run_recorder(args.out, settings_from_args(args), fleet=args.fleet, scene=scene)
 
 

@@ -145,6 +145,28 @@ _COMPRESSION = {
 }
 
 
+def set_aside(path: str | Path) -> Path | None:
+    """Move an existing log at ``path`` out of the way, named after its last change
+    (``agent-3.mcap`` -> ``agent-3.20261215-081500.mcap``), so that a process restarted
+    on the same log path (a robot's service after a crash) does not overwrite the log of
+    the run before. The new name, or ``None`` if there was nothing (or only an empty
+    file) to keep."""
+    p = Path(path)
+    try:
+        info = p.stat()
+    except FileNotFoundError:
+        return None
+    if not p.is_file() or info.st_size == 0:
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(info.st_mtime))
+    for k in range(1, 1000):
+        kept = p.with_name(f"{p.stem}.{stamp}{'' if k == 1 else f'-{k}'}{p.suffix}")
+        if not kept.exists():
+            p.rename(kept)
+            return kept
+    raise LogError(path=str(p), problem="1000 earlier logs of the same second are in the way")
+
+
 class LogWriter:
     """Writes one unjam MCAP log; use as a context manager (or call :meth:`close`).
 
@@ -784,5 +806,6 @@ __all__ = [
     "Table",
     "read_log",
     "robot_topic",
+    "set_aside",
     "topic_for",
 ]
