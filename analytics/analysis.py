@@ -4,14 +4,19 @@
 
 * ``robots`` — one row per trial and robot: reached, completion time, path length,
   minimum clearances, share of samples per risk level, tasks completed;
-* ``trials`` — one row per trial: the Table II numbers for that trial plus congestion,
-  deadlock episodes and tasks;
+* ``trials`` — one row per trial: the Table II numbers for that trial (``success``:
+  every robot of the scenario at its goal at the end; ``completion_s``: when the last
+  of them arrived, NaN unless ``success``; ``at_goal_share``: the share of the
+  scenario's robots at their goals at the end) plus congestion, deadlock episodes and
+  tasks;
 * ``levels`` / ``congestion`` / ``congestion_per_trial`` — Fig. 18 (see
   ``analytics.congestion``);
 * ``occupancy`` — Fig. 17 (see ``analytics.occupancy``);
 * ``deadlocks`` / ``congestions`` — the episodes of ``analytics.navigation.episodes``;
 * ``tasks`` — Fig. 16 curves;
-* ``summary`` — the group's numbers (``SUMMARY_METRICS``), the row of a Table II.
+* ``summary`` — the group's numbers (``SUMMARY_METRICS``), the row of a Table II: the
+  success rate is the share of trials that succeeded and the completion time is over
+  successful trials only, as ``unjam bench navigation`` computes them.
 """
 
 from __future__ import annotations
@@ -58,9 +63,10 @@ SUMMARY_METRICS: dict[str, str] = {
     "trials": "trials",
     "robots": "robots per trial (mean)",
     "duration_s": "duration [s] (mean)",
-    "success_rate": "success rate SR [-]",
-    "completion_mean_s": "completion time T_f [s] (mean)",
-    "completion_std_s": "completion time T_f [s] (std)",
+    "success_rate": "success rate SR [-] (share of trials with every robot at its goal)",
+    "at_goal_share": "robots at goal at the end [-] (share)",
+    "completion_mean_s": "completion time T_f [s] (mean over successful trials)",
+    "completion_std_s": "completion time T_f [s] (std over successful trials)",
     "path_mean_m": "path length L_t [m] (mean)",
     "path_std_m": "path length L_t [m] (std)",
     "solve_mean_ms": "QP solve time [ms] (mean)",
@@ -105,7 +111,7 @@ def _robot_table(runs: Runs, options: AnalysisOptions, step_s: float) -> pd.Data
     table[TRIAL] = table[TRIAL].astype(str)
     for part in (
         nav.path_lengths(states),
-        nav.robot_clearances(states, step_s=step_s),
+        nav.robot_clearances(states, step_s=step_s, maps=runs.maps),
         nav.obstacle_clearances(states, runs.maps),
         nav.risk_shares(states),
     ):
@@ -133,8 +139,14 @@ def _trial_table(
     )
     trials.index = trials.index.astype(str)
     per_robot = robots.groupby(TRIAL, sort=False)
-    trials["success_rate"] = per_robot[nav.REACHED].mean()
-    trials["completion_mean_s"] = per_robot[nav.COMPLETION_S].mean()
+    expected = pd.Series({t: _scenario_robots(runs, t) for t in trials.index}, dtype=float)
+    trials["robots_expected"] = np.fmax(expected, trials["robots"].astype(float))
+    arrived = per_robot[nav.REACHED].sum().reindex(trials.index, fill_value=0)
+    trials["at_goal_share"] = arrived / trials["robots_expected"]
+    success = arrived.to_numpy(np.float64) == trials["robots_expected"].to_numpy(np.float64)
+    trials["success"] = success.astype(np.float64)
+    last_arrival = per_robot[nav.COMPLETION_S].max().reindex(trials.index)
+    trials["completion_s"] = last_arrival.where(success)
     trials["path_mean_m"] = per_robot[nav.PATH_M].mean()
     trials["min_robot_clearance_m"] = per_robot[nav.ROBOT_CLEARANCE_M].min()
     trials["min_obstacle_clearance_m"] = per_robot[nav.OBSTACLE_CLEARANCE_M].min()
@@ -160,15 +172,24 @@ def _trial_table(
     return trials.reset_index()
 
 
+def _scenario_robots(runs: Runs, trial: str) -> float:
+    """How many robots the trial's scenario has, if its logs say (``RunInfo``), else 0."""
+    try:
+        return float(runs.info.get(trial, {}).get("robots", 0))
+    except ValueError:
+        return 0.0
+
+
 def _summary(robots: pd.DataFrame, trials: pd.DataFrame) -> pd.Series:
-    reached = robots.loc[robots[nav.REACHED].astype(bool), nav.COMPLETION_S]
+    done = trials.loc[trials["success"] == 1.0, "completion_s"]
     values: dict[str, float] = {
         "trials": float(len(trials)),
         "robots": float(trials["robots"].mean()) if len(trials) else np.nan,
         "duration_s": float(trials["duration_s"].mean()) if len(trials) else np.nan,
-        "success_rate": float(robots[nav.REACHED].mean()) if len(robots) else np.nan,
-        "completion_mean_s": float(reached.mean()) if len(reached) else np.nan,
-        "completion_std_s": float(reached.std(ddof=0)) if len(reached) else np.nan,
+        "success_rate": float(trials["success"].mean()) if len(trials) else np.nan,
+        "at_goal_share": float(trials["at_goal_share"].mean()) if len(trials) else np.nan,
+        "completion_mean_s": float(done.mean()) if len(done) else np.nan,
+        "completion_std_s": float(done.std(ddof=0)) if len(done) else np.nan,
         "path_mean_m": float(robots[nav.PATH_M].mean()) if len(robots) else np.nan,
         "path_std_m": float(robots[nav.PATH_M].std(ddof=0)) if len(robots) else np.nan,
         "min_robot_clearance_m": float(robots[nav.ROBOT_CLEARANCE_M].min()),

@@ -285,12 +285,15 @@ class MapInfo:
     """The workspace of a run.
 
     ``bounds`` ``(x_min, x_max, y_min, y_max)`` [m]; ``obstacles`` circles ``(x, y, r)``
-    and polygons in the world frame; ``stations`` their stand-off circles.
+    and polygons in the world frame; ``stations`` their stand-off circles;
+    ``footprints`` robot id -> body-frame footprint vertices [V, 2] [m] of the robots
+    that are polygons (the others are discs of their logged ``radius``).
     """
 
     bounds: tuple[float, float, float, float]
     obstacles: Obstacles = field(default_factory=Obstacles)
     stations: tuple[Station, ...] = ()
+    footprints: Mapping[int, FloatArray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         x_min, x_max, y_min, y_max = self.bounds

@@ -11,13 +11,19 @@ simulator logs, of one or several runs, and returns one ``Runs``:
   local log) joins the trial it shares state stamps or time with (``group_by_trial``).
   Files of one trial (a recorder log and the robots' local logs) are merged, and
   messages present in several of them are kept once: ``RobotState`` by (robot,
-  ``stamp_ns``, ``seq``), events by (robot, ``stamp_ns``, kind, value).
+  ``stamp_ns``, ``seq``), events by (robot, ``stamp_ns``, kind, value). Such copies
+  are the same message, byte for byte; two files whose states share a key but differ
+  (two different runs under one run id) raise ``LogError`` naming both files, rather
+  than splicing the runs into one trial.
 * ``RobotState`` payloads are decoded together (``LogContents.table``, one
   ``np.frombuffer`` per file), never one Python object per message.
 * time ``t_s`` is the message's ``stamp_ns`` (fleet clock) in seconds from the run's
   start: the ``RunInfo`` stamp if it lies at most ``RUN_START_SLACK_S`` before the first
   state, else the first state of the trial.
-* the map is the ``unjam.scene`` metadata (``LogScene``), as a ``MapInfo``.
+* the map is the ``unjam.scene`` metadata (``LogScene``), as a ``MapInfo`` (with the
+  robots' footprints, if they are polygons).
+* a state with ``solve_time_us == cycle_time_us == 0`` had no control cycle behind it
+  (a batch log's final state, ``sim_backend.mcap_observer``): both times are NaN.
 
 The CLF shape of a state has scales ``s = (s_1, s_2)`` (eq. 30; wire fields ``s0, s1``);
 they become ``shape_s1`` and ``shape_s2``.
@@ -192,6 +198,8 @@ def map_info(scene: LogScene, states: pd.DataFrame | None = None) -> MapInfo:
         polygons=tuple(Polygon(vertices=np.array(p, dtype=np.float64)) for p in scene.polygons),
     )
     stations = tuple(Station(name=s.name, x=s.x, y=s.y, radius=s.radius) for s in scene.stations)
+    footprints = {r.id: np.array(r.footprint, dtype=np.float64) for r in scene.robots
+                  if r.footprint is not None}
     if scene.bounds is not None:
         xmin, ymin, xmax, ymax = scene.bounds
         bounds = (xmin, xmax, ymin, ymax)
@@ -209,10 +217,11 @@ def map_info(scene: LogScene, states: pd.DataFrame | None = None) -> MapInfo:
             xs += [around[0], around[1]]
             ys += [around[2], around[3]]
         if not xs:
-            return MapInfo(bounds=(0.0, 1.0, 0.0, 1.0), obstacles=obstacles, stations=stations)
+            return MapInfo(bounds=(0.0, 1.0, 0.0, 1.0), obstacles=obstacles, stations=stations,
+                           footprints=footprints)
         pad = 0.25
         bounds = (min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad)
-    return MapInfo(bounds=bounds, obstacles=obstacles, stations=stations)
+    return MapInfo(bounds=bounds, obstacles=obstacles, stations=stations, footprints=footprints)
 
 
 def _concat(parts: Sequence[dict[str, NDArray[np.generic]]]) -> dict[str, NDArray[np.generic]]:
@@ -260,7 +269,39 @@ def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64]) -> dict[str
         elif wire == "robot_id":
             values = values.astype(np.int64)
         out[column] = values
+    no_cycle = (out[SOLVE_TIME_US] == 0) & (out[CYCLE_TIME_US] == 0)
+    if no_cycle.any():
+        for column in (SOLVE_TIME_US, CYCLE_TIME_US):
+            out[column] = np.where(no_cycle, np.nan, out[column].astype(np.float64))
     return out
+
+
+def _check_copies(files: Sequence[LogFile], rows: NDArray[np.void],
+                  stamps: NDArray[np.int64]) -> None:
+    """``LogError`` if a copy of a state differs from the first state under its key
+    (robot, ``stamp_ns``, ``seq``; the one ``_unique_rows`` keeps): the files hold
+    different runs."""
+    order = np.lexsort((rows["seq"], stamps, rows["robot_id"]))  # stable: input order
+    same_key = np.ones(max(order.size - 1, 0), dtype=bool)
+    for key in (rows["robot_id"], stamps, rows["seq"]):
+        same_key &= key[order][1:] == key[order][:-1]
+    if not same_key.any():
+        return
+    raw = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.dtype.itemsize)))[order]
+    first = np.maximum.accumulate(np.where(np.r_[True, ~same_key], np.arange(order.size), 0))
+    differ = np.flatnonzero(raw != raw[first])
+    if not differ.size:
+        return
+    owner = np.repeat(np.arange(len(files)), [f.stamps.size for f in files])
+    a, b = order[first[differ[0]]], order[differ[0]]
+    fa, fb = files[int(owner[a])].path, files[int(owner[b])].path
+    raise LogError(
+        path=f"{fa} and {fb}",
+        problem=f"both claim trial {files[0].trial!r}, but {differ.size} robot states with "
+        f"the same robot, stamp and seq differ between them (first: robot "
+        f"{int(rows['robot_id'][b])}, seq {int(rows['seq'][b])}): they are different runs "
+        "under one run id; load them separately",
+    )
 
 
 def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd.DataFrame,
@@ -274,6 +315,8 @@ def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd
     if len(files) > 1:
         keep = _unique_rows(robot, stamps, rows["seq"])
         dropped = stamps.size - keep.size
+        if dropped:
+            _check_copies(files, rows, stamps)
         keep_cmd = _unique_rows(commands[ROBOT], commands[STAMP_NS])
         commands = {k: v[keep_cmd] for k, v in commands.items()}
     else:

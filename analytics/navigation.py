@@ -3,11 +3,15 @@
 All functions take a states table sorted by trial, robot, time (``validate_states``)
 and return tidy DataFrames keyed by ``trial`` and ``robot``:
 
-* ``completion`` — reached the goal (at it at the end of the log) and when (``T_f``);
+* ``completion`` — reached the goal (at it at the end of the log) and when it last
+  arrived; a trial's ``T_f`` is its last robot's arrival (``analytics.analysis``);
 * ``path_lengths`` — travelled distance ``L_t`` [m];
 * ``compute_times`` — per-cycle QP solve and cycle time, mean / p50 / p99 [ms] (``T_c``);
-* ``robot_clearances`` / ``obstacle_clearances`` — minimum disc-to-disc and
-  disc-to-obstacle distances [m] (negative: overlap);
+* ``robot_clearances`` / ``obstacle_clearances`` — minimum surface-to-surface distances
+  [m] (negative: overlap) between robots and from robots to obstacles: discs, or the
+  robots' footprint polygons where the trial's map has them (computed by the
+  simulator's own ``sim_backend.metrics.min_gaps_per_robot``, so that the report and
+  ``unjam sim`` agree);
 * ``risk_shares`` — share of samples in each risk level of Sec. IV-B;
 * ``episodes`` — contiguous runs of weak/strong deadlock or congestion: when, where,
   how long;
@@ -28,6 +32,7 @@ from analytics.congestion import DEFAULT_THRESHOLDS, CongestionThresholds, conge
 from analytics.frames import (
     AT_GOAL,
     CYCLE_TIME_US,
+    HEADING,
     KIND,
     RADIUS,
     RISK,
@@ -43,6 +48,7 @@ from analytics.frames import (
     Y,
 )
 from analytics.timebase import STEP, group_starts, on_common_steps
+from sim_backend.metrics import Bodies, min_gaps_per_robot
 
 FloatArray = NDArray[np.float64]
 EpisodeKind = Literal["deadlock", "congestion"]
@@ -119,23 +125,47 @@ def compute_times(states: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None) -> pd.DataFrame:
-    """Per robot: minimum over common time steps of ``||p_i - p_j|| - r_i - r_j`` [m].
+Maps = Mapping[str, MapInfo] | MapInfo | None
+"""One map for all trials, one per trial label, or none."""
 
-    Robots are compared at the common steps of ``analytics.timebase`` (period ``step_s``,
-    default the median sample period). Robots alone in their trial get ``inf``.
+
+def _map_of(maps: Maps, trial: object) -> MapInfo | None:
+    return maps if isinstance(maps, MapInfo) else (maps or {}).get(str(trial))
+
+
+def _bodies(robots: NDArray[np.int64], radii: FloatArray, map_info: MapInfo | None) -> Bodies:
+    """The bodies of ``robots``: discs of ``radii`` [m], or their footprints in the map."""
+    footprints = {} if map_info is None else map_info.footprints
+    return Bodies(radii=radii, footprints=tuple(footprints.get(int(r)) for r in robots))
+
+
+def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
+                     maps: Maps = None) -> pd.DataFrame:
+    """Per robot: minimum surface gap [m] to any other robot over common time steps.
+
+    Discs: ``||p_i - p_j|| - r_i - r_j``; robots with a footprint in the trial's map
+    (``maps``) are that polygon at the logged pose. Robots are compared at the common
+    steps of ``analytics.timebase`` (period ``step_s``, default the median sample
+    period). Robots alone in their trial get ``inf``.
     """
     steps = on_common_steps(states, step_s)
     out = []
     for trial, part in steps.groupby(TRIAL, sort=False, observed=True):
         robots, robot_index = np.unique(part[ROBOT].to_numpy(np.int64), return_inverse=True)
         slots, slot_index = np.unique(part[STEP].to_numpy(np.int64), return_inverse=True)
-        grid = np.full((3, slots.size, robots.size), np.nan)
-        for k, column in enumerate((X, Y, RADIUS)):
+        grid = np.full((4, slots.size, robots.size), np.nan)
+        for k, column in enumerate((X, Y, RADIUS, HEADING)):
             grid[k, slot_index, robot_index] = part[column].to_numpy(np.float64)
+        map_info = _map_of(maps, trial)
+        if map_info is not None and any(int(r) in map_info.footprints for r in robots):
+            radii = np.nanmax(grid[2], axis=0)
+            best, _ = min_gaps_per_robot(np.stack([grid[0], grid[1]], axis=-1), grid[3],
+                                         _bodies(robots, radii, map_info), chunk=_PAIR_BATCH)
+            out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots, ROBOT_CLEARANCE_M: best}))
+            continue
         best = np.full(robots.size, np.inf)
         for lo in range(0, slots.size, _PAIR_BATCH):
-            x, y, r = grid[:, lo : lo + _PAIR_BATCH]
+            x, y, r = grid[:3, lo : lo + _PAIR_BATCH]
             gap = np.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
             gap -= r[:, :, None] + r[:, None, :]
             gap[:, np.arange(robots.size), np.arange(robots.size)] = np.inf
@@ -182,12 +212,11 @@ def _obstacle_gap(
     return gap - radius
 
 
-def obstacle_clearances(
-    states: pd.DataFrame, maps: Mapping[str, MapInfo] | MapInfo | None
-) -> pd.DataFrame:
-    """Per robot: minimum distance [m] from its disc to any obstacle of its trial's map.
+def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
+    """Per robot: minimum distance [m] from its body to any obstacle of its trial's map.
 
     ``maps`` one map for all trials or one per trial label; ``inf`` without obstacles.
+    The body is the robot's disc, or its footprint polygon if the map has one.
     """
     gid, keys = _groups(states)
     px = states[X].to_numpy(np.float64)
@@ -195,14 +224,32 @@ def obstacle_clearances(
     radius = states[RADIUS].to_numpy(np.float64)
     gap = np.full(len(states), np.inf)
     trials = states[TRIAL].astype(str).to_numpy()
+    polygonal = np.zeros(len(keys), dtype=bool)
     for trial in pd.unique(trials):
-        map_info = maps if isinstance(maps, MapInfo) else (maps or {}).get(str(trial))
+        map_info = _map_of(maps, trial)
         if map_info is None:
             continue
         rows = np.flatnonzero(trials == trial)
         gap[rows] = _obstacle_gap(px[rows], py[rows], radius[rows], map_info)
+        if map_info.footprints:
+            in_trial = keys[TRIAL].astype(str).to_numpy() == str(trial)
+            polygonal |= in_trial & keys[ROBOT].isin(list(map_info.footprints)).to_numpy()
     best = np.full(len(keys), np.inf)
     np.minimum.at(best, gid, np.where(np.isnan(gap), np.inf, gap))
+    heading = states[HEADING].to_numpy(np.float64)
+    starts = np.flatnonzero(group_starts(states))
+    ends = np.r_[starts[1:], len(states)]
+    for g in np.flatnonzero(polygonal):  # footprint robots: exact polygon gaps
+        map_info = _map_of(maps, keys[TRIAL].iloc[g])
+        assert map_info is not None
+        mine = slice(starts[g], ends[g])
+        robot = np.array([keys[ROBOT].iloc[g]], dtype=np.int64)
+        _, exact = min_gaps_per_robot(
+            np.stack([px[mine], py[mine]], axis=-1)[:, None, :], heading[mine, None],
+            _bodies(robot, np.array([np.nanmax(radius[mine])]), map_info),
+            circles=map_info.obstacles.circles,
+            polygons=[p.vertices for p in map_info.obstacles.polygons], chunk=_POINT_BATCH)
+        best[g] = exact[0]
     return keys.assign(**{OBSTACLE_CLEARANCE_M: best})
 
 

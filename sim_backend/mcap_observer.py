@@ -4,18 +4,32 @@
 nothing of MCAP. Per cycle it writes every robot's ``RobotState`` (pose at the start of
 the cycle, world-frame command, risk level, ``D``, CLF shape, solve stats) and
 ``VelocityCommand``, plus the cycle's events; at the start the ``RunInfo``, the map as
-a ``LogScene`` and the scenario file as an attachment; at the end the run's
-``Metrics``. Log time is simulated time [ns], so a batch log and a distributed log of
-the same scenario read the same way.
+a ``LogScene`` and the scenario file as an attachment; at the end every robot's final
+``RobotState`` (the state after the last cycle, the trace's last row, with the events
+of that instant, e.g. the last arrivals) and the run's ``Metrics``. Log time is
+simulated time [ns], so a batch log and a distributed log of the same scenario read the
+same way.
+
+The final state has no control cycle behind it: it carries the last cycle's command,
+risk level and shape, with ``solve_time_us = cycle_time_us = n_constraints = 0``
+(``analytics.load`` reads those times as missing).
+
+Each log names its run uniquely (:func:`run_id`): two runs of the same scenario, seed
+and shaping are two trials, not one.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import secrets
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from agent.control.types import RiskLevel
 from agent.wire.mcap_log import LogWriter
 from agent.wire.messages import Event, EventKind, Metrics, RobotState, RunInfo, VelocityCommand
 from agent.wire.scene import LogScene, SceneRobot, Station
@@ -25,9 +39,11 @@ from .runner import StepFrame, Trace
 from .scenario import Scenario
 
 
-def run_id(scenario: Scenario) -> str:
-    """``NAME-seedN-shaping-on|off``."""
-    return f"{scenario.name}-seed{scenario.seed}-shaping-{'on' if scenario.shaping else 'off'}"
+def run_id(scenario: Scenario, token: str | None = None) -> str:
+    """``NAME-seedN-shaping-on|off-TOKEN``; ``TOKEN`` 8 random hex digits unless given."""
+    token = secrets.token_hex(4) if token is None else token
+    shaping = "on" if scenario.shaping else "off"
+    return f"{scenario.name}-seed{scenario.seed}-shaping-{shaping}-{token}"
 
 
 def scene_stations(scenario: Scenario) -> tuple[Station, ...]:
@@ -57,16 +73,23 @@ def log_scene(scenario: Scenario) -> LogScene:
 
 
 class McapObserver:
-    """Writes the run to ``path``; closes the file at :meth:`on_end` (or :meth:`close`)."""
+    """Writes the run to ``path``; closes the file at :meth:`on_end` (or :meth:`close`).
 
-    def __init__(self, path: str | Path) -> None:
+    ``run_token`` ends the run id (default: random, see :func:`run_id`).
+    """
+
+    def __init__(self, path: str | Path, *, run_token: str | None = None) -> None:
         self.path = Path(path)
+        self._token = run_token
         self._writer: LogWriter | None = None
         self._radii: dict[int, float] = {}
         self._goal_count: dict[int, int] = {}
+        self._last: dict[int, RobotState] = {}
+        self._was_done: dict[int, bool] = {}
+        self._dt_ns = 0
 
     def on_start(self, scenario: Scenario) -> None:
-        info = RunInfo(stamp_ns=0, run_id=run_id(scenario), scenario=scenario.name,
+        info = RunInfo(stamp_ns=0, run_id=run_id(scenario, self._token), scenario=scenario.name,
                        n_robots=len(scenario.robots), shaping=scenario.shaping,
                        seed=scenario.seed, params_json=json.dumps(_params(scenario)))
         self._writer = LogWriter(self.path, source="batch", scene=log_scene(scenario), run=info,
@@ -77,6 +100,9 @@ class McapObserver:
                                         media_type="application/toml")
         self._radii = {r.id: r.radius for r in scenario.robots}
         self._goal_count = {r.id: 0 for r in scenario.robots}
+        self._last = {}
+        self._was_done = {r.id: False for r in scenario.robots}
+        self._dt_ns = round(scenario.world.dt * 1e9)
 
     def on_step(self, frame: StepFrame) -> None:
         w = self._writer
@@ -104,6 +130,8 @@ class McapObserver:
                 radius=self._radii.get(rid, 0.0),
             )
             w.write(state, log_time_ns=t)
+            self._last[rid] = state
+            self._was_done[rid] = bool(frame.done[i])
             w.write(VelocityCommand(robot_id=rid, stamp_ns=t, seq=frame.step, vx=vx, vy=vy,
                                     omega=omega), log_time_ns=t)
         for ev in frame.events:
@@ -116,10 +144,44 @@ class McapObserver:
         w = self._writer
         if w is None:
             return
-        end_ns = round(trace.steps * trace.dt * 1e9)
+        end_ns = trace.steps * self._dt_ns
+        self._final_states(trace, end_ns)
         values = _metric_values(compute_metrics(trace).to_json())
         w.write(Metrics(stamp_ns=end_ns, values=tuple(values)), log_time_ns=end_ns)
         self.close()
+
+    def _final_states(self, trace: Trace, end_ns: int) -> None:
+        """Every robot's state after the last cycle (``trace`` row ``T``), and the events
+        of that instant, which the runner never steps to: arrivals and completed tasks."""
+        w = self._writer
+        assert w is not None
+        tasks = trace.tasks_done if trace.tasks_done is not None else np.zeros(
+            trace.done.shape, dtype=np.int64)
+        for i, rid_ in enumerate(trace.ids):
+            rid = int(rid_)
+            done = bool(trace.done[-1, i])
+            error = float(trace.goal_error[-1, i])
+            arrivals = []
+            if done and not self._was_done.get(rid, False):
+                arrivals.append(Event(robot_id=rid, stamp_ns=end_ns,
+                                      kind=EventKind.GOAL_REACHED, value=error))
+            if tasks.shape[0] > 1 and tasks[-1, i] > tasks[-2, i]:
+                arrivals.append(Event(robot_id=rid, stamp_ns=end_ns,
+                                      kind=EventKind.TASK_COMPLETED, value=float(tasks[-1, i])))
+            for ev in arrivals:
+                self._goal_count[rid] = self._goal_count.get(rid, 0) + 1
+                w.write(ev, log_time_ns=end_ns)
+            last = self._last.get(rid) or RobotState(
+                robot_id=rid, stamp_ns=0, seq=0, x=0.0, y=0.0, heading=0.0, vx=0.0, vy=0.0,
+                omega=0.0, goal_error=0.0, risk=RiskLevel.COMPLETELY_FREE, D=math.inf,
+                theta=0.0, s=(1.0, 1.0), solve_time_us=0, cycle_time_us=0, n_constraints=0,
+                qp_success=True, tasks_done=0, at_goal=False, radius=self._radii.get(rid, 0.0))
+            x, y = (float(v) for v in trace.positions[-1, i])
+            state = replace(last, stamp_ns=end_ns, seq=trace.steps, x=x, y=y,
+                            heading=float(trace.headings[-1, i]), goal_error=error,
+                            at_goal=done, tasks_done=self._goal_count.get(rid, 0),
+                            solve_time_us=0, cycle_time_us=0, n_constraints=0)
+            w.write(state, log_time_ns=end_ns)
 
     def close(self) -> None:
         if self._writer is not None:

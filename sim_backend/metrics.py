@@ -20,7 +20,7 @@ Everything is a pure function of the trace's arrays.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -194,56 +194,146 @@ def risk_time_share(risk: NDArray[np.int8]) -> dict[str, float]:
             for i, label in enumerate(RISK_LABELS)}
 
 
-def clearances(trace: Trace, tol: float = COLLISION_TOL_M) -> Clearances:
-    """Minimum gaps and collision onsets over every recorded state of ``trace``."""
-    sc = trace.scenario
-    P, H = trace.positions, trace.headings
-    radii = np.array([r.radius for r in sc.robots])
-    fps = [r.footprint_array() for r in sc.robots]
-    N = len(radii)
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Bodies:
+    """The robots' bodies, one per pose column: bounding-disc ``radii`` [N] [m] and
+    body-frame ``footprints`` (vertices [V, 2] [m]; ``None``: the robot is its disc)."""
 
-    # robot-robot: bounding-disc gaps bound the exact gaps from below
-    ii, jj = np.triu_indices(N, k=1)
+    radii: FloatArray
+    footprints: tuple[FloatArray | None, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class _GapTable:
+    """Gaps of many body pairs over time, known from below.
+
+    ``lower`` [T, C] lower bounds of the gaps [m] (bounding discs), exact in columns
+    where ``exact`` [C]; ``gap(t, c)`` the exact gap; ``owners`` [C, 2] the robot
+    indices of each column (-1: an obstacle).
+    """
+
+    lower: FloatArray
+    exact: NDArray[np.bool_]
+    gap: Callable[[int, int], float]
+    owners: NDArray[np.int64]
+
+
+def _robot_gap_table(P: FloatArray, H: FloatArray, bodies: Bodies) -> _GapTable:
+    """Every robot pair ``i < j``: positions ``P`` [T, N, 2], headings ``H`` [T, N]."""
+    radii, fps = bodies.radii, bodies.footprints
+    ii, jj = np.triu_indices(radii.size, k=1)
     diff = P[:, ii] - P[:, jj]
-    d = np.hypot(diff[..., 0], diff[..., 1])
-    lower = d - radii[ii] - radii[jj]
-    exact_pairs = np.array([fps[i] is None and fps[j] is None for i, j in zip(ii, jj,
-                                                                              strict=True)],
-                           dtype=bool).reshape(-1)
+    lower = np.hypot(diff[..., 0], diff[..., 1]) - radii[ii] - radii[jj]
+    exact = np.array([fps[i] is None and fps[j] is None for i, j in zip(ii, jj, strict=True)],
+                     dtype=bool).reshape(-1)
 
-    def robot_gap(t: int, p: int) -> float:
+    def gap(t: int, p: int) -> float:
         i, j = int(ii[p]), int(jj[p])
         return _body_gap(fps[i], radii[i], P[t, i], H[t, i], fps[j], radii[j], P[t, j],
                          H[t, j])
 
-    rr_min, rr_hits = _refined_min(lower, exact_pairs, robot_gap, tol)
+    return _GapTable(lower, exact, gap, np.stack([ii, jj], axis=1).astype(np.int64))
 
-    # robot-obstacle: one column per (robot, obstacle)
+
+def _obstacle_gap_table(P: FloatArray, H: FloatArray, bodies: Bodies, circles: FloatArray,
+                        polygons: Sequence[FloatArray]) -> _GapTable:
+    """One column per robot and obstacle (circles ``(x, y, r)`` [K, 3] first, then
+    ``polygons``, world-frame vertices)."""
+    radii, fps = bodies.radii, bodies.footprints
     cols: list[FloatArray] = []
     exact_cols: list[bool] = []
     refine: list[Callable[[int], float]] = []
-    for i in range(N):
-        for c in sc.circles:
-            dc = np.hypot(P[:, i, 0] - c.center[0], P[:, i, 1] - c.center[1])
-            cols.append(dc - radii[i] - c.radius)
-            exact_cols.append(fps[i] is None)
-            refine.append(_circle_refiner(fps[i], P[:, i], H[:, i], c.center, c.radius))
-        for poly in sc.polygons:
-            verts = poly.array()
+    owners: list[int] = []
+    for i in range(radii.size):
+        for cx, cy, cr in circles:
+            dc = np.hypot(P[:, i, 0] - cx, P[:, i, 1] - cy)
+            cols.append(dc - radii[i] - cr)
+            refine.append(_circle_refiner(fps[i], P[:, i], H[:, i], (cx, cy), cr))
+        for verts in polygons:
             cols.append(geometry.signed_distance(P[:, i], verts) - radii[i])
-            exact_cols.append(fps[i] is None)
             refine.append(_polygon_refiner(fps[i], P[:, i], H[:, i], verts))
-    if cols:
-        lower_o = np.stack(cols, axis=1)
+        count = len(circles) + len(polygons)
+        exact_cols += [fps[i] is None] * count
+        owners += [i] * count
+    lower = np.stack(cols, axis=1) if cols else np.zeros((P.shape[0], 0))
 
-        def obstacle_gap(t: int, p: int) -> float:
-            return refine[p](t)
+    def gap(t: int, p: int) -> float:
+        return refine[p](t)
 
-        ro_min, ro_hits = _refined_min(lower_o, np.array(exact_cols), obstacle_gap, tol)
+    index = np.array(owners, dtype=np.int64)
+    return _GapTable(lower, np.array(exact_cols, dtype=bool), gap,
+                     np.stack([index, np.full_like(index, -1)], axis=1))
+
+
+def clearances(trace: Trace, tol: float = COLLISION_TOL_M) -> Clearances:
+    """Minimum gaps and collision onsets over every recorded state of ``trace``."""
+    sc = trace.scenario
+    bodies = Bodies(radii=np.array([r.radius for r in sc.robots]),
+                    footprints=tuple(r.footprint_array() for r in sc.robots))
+    # bounding-disc gaps bound the exact gaps from below
+    pairs = _robot_gap_table(trace.positions, trace.headings, bodies)
+    rr_min, rr_hits = _refined_min(pairs.lower, pairs.exact, pairs.gap, tol)
+    circles = np.array([(*c.center, c.radius) for c in sc.circles]).reshape(-1, 3)
+    obstacles = _obstacle_gap_table(trace.positions, trace.headings, bodies, circles,
+                                    [poly.array() for poly in sc.polygons])
+    if obstacles.lower.size:
+        ro_min, ro_hits = _refined_min(obstacles.lower, obstacles.exact, obstacles.gap, tol)
     else:
         ro_min, ro_hits = None, 0
     return Clearances(min_robot_gap_m=rr_min, min_obstacle_gap_m=ro_min,
                       robot_collisions=rr_hits, obstacle_collisions=ro_hits)
+
+
+def min_gaps_per_robot(positions: FloatArray, headings: FloatArray, bodies: Bodies, *,
+                       circles: FloatArray | None = None,
+                       polygons: Sequence[FloatArray] = (),
+                       chunk: int = 4096) -> tuple[FloatArray, FloatArray]:
+    """Each robot's smallest surface gap [m] to any other robot and to any obstacle.
+
+    ``positions`` [T, N, 2], ``headings`` [T, N] (NaN where a robot has no state: those
+    entries are skipped); ``circles`` ``(x, y, r)`` [K, 3] and ``polygons`` (world
+    vertices) the obstacles. Gaps are exact as in :func:`clearances` (polygon gaps for
+    footprints, refined only where the bounding discs could be the minimum); ``inf``
+    where a robot has no partner or no obstacle. Computed ``chunk`` time steps at a time.
+    Returns ``(robot_gap [N], obstacle_gap [N])``.
+    """
+    N = bodies.radii.size
+    circles = np.zeros((0, 3)) if circles is None else np.asarray(circles).reshape(-1, 3)
+    robot_best = np.full(N * (N - 1) // 2, np.inf)
+    obstacle_best = np.full(N * (circles.shape[0] + len(polygons)), np.inf)
+    pairs = obstacles = None
+    for lo in range(0, positions.shape[0], chunk):
+        P, H = positions[lo : lo + chunk], headings[lo : lo + chunk]
+        pairs = _robot_gap_table(P, H, bodies)
+        robot_best = _column_minima(pairs, robot_best)
+        if obstacle_best.size:
+            obstacles = _obstacle_gap_table(P, H, bodies, circles, polygons)
+            obstacle_best = _column_minima(obstacles, obstacle_best)
+    robot_gap = np.full(N, np.inf)
+    obstacle_gap = np.full(N, np.inf)
+    if pairs is not None:
+        for side in (0, 1):
+            np.minimum.at(robot_gap, pairs.owners[:, side], robot_best)
+    if obstacles is not None:
+        np.minimum.at(obstacle_gap, obstacles.owners[:, 0], obstacle_best)
+    return robot_gap, obstacle_gap
+
+
+def _column_minima(table: _GapTable, best: FloatArray) -> FloatArray:
+    """The exact minimum of each column of ``table`` (NaN entries skipped), and ``best``
+    [C], whichever is smaller; only entries below a column's best so far are refined."""
+    lower = np.where(np.isnan(table.lower), np.inf, table.lower)
+    out = best.copy()
+    if lower.size == 0:
+        return out
+    out[table.exact] = np.minimum(out[table.exact], lower[:, table.exact].min(axis=0))
+    for c in np.flatnonzero(~table.exact):
+        column = lower[:, c]
+        for t in np.argsort(column, kind="stable"):
+            if column[t] >= out[c]:
+                break
+            out[c] = min(out[c], table.gap(int(t), int(c)))
+    return out
 
 
 def _refined_min(lower: FloatArray, exact: NDArray[np.bool_],

@@ -175,3 +175,51 @@ def test_log_without_robot_states_is_an_error(tmp_path: Path) -> None:
         pass
     with pytest.raises(LogError, match="no robot states"):
         load_logs([path])
+
+
+def test_two_runs_under_one_run_id_are_refused_naming_both_files(
+    tmp_path: Path, run: pd.DataFrame
+) -> None:
+    first, second = tmp_path / "first.mcap", tmp_path / "second.mcap"
+    write_states_log(first, run, run_id="same")
+    write_states_log(second, run.assign(x=run["x"] + 0.5), run_id="same")
+    with pytest.raises(LogError, match="different runs") as error:
+        load_logs([first, second])
+    assert str(first) in str(error.value) and str(second) in str(error.value)
+    # identical copies of one run still merge into one trial
+    write_states_log(tmp_path / "copy.mcap", run, run_id="same")
+    merged = load_logs([first, tmp_path / "copy.mcap"])
+    assert merged.trials == ("same",) and len(merged.states) == len(run)
+
+
+def test_batch_logs_give_the_sims_success_and_completion_time(tmp_path: Path) -> None:
+    from sim_backend.batch import simulate
+
+    on = [simulate("swap3", shaping=True, out=tmp_path / f"on{k}.mcap") for k in range(2)]
+    off = simulate("swap3", shaping=False, steps=60, out=tmp_path / "off.mcap")
+    runs = load_logs(sorted(tmp_path.glob("on*.mcap")))
+    assert len(runs.trials) == 2  # two runs of one scenario, seed and shaping: two trials
+    analysis = analyse(runs)
+    assert analysis.summary["success_rate"] == 1.0
+    assert analysis.summary["at_goal_share"] == 1.0
+    assert on[0].completion_time_s is not None
+    assert analysis.summary["completion_mean_s"] == pytest.approx(on[0].completion_time_s)
+    np.testing.assert_allclose(analysis.trials["completion_s"],
+                               [m.completion_time_s for m in on])
+    # the final state (no control cycle behind it) has no compute time
+    last = runs.states.groupby(["trial", "robot"], observed=True).tail(1)
+    assert last["at_goal"].all() and last["cycle_time_us"].isna().all()
+    stuck = analyse(load_logs([tmp_path / "off.mcap"])).summary
+    assert not off.success and stuck["success_rate"] == 0.0
+    assert stuck["at_goal_share"] == pytest.approx(off.robots_at_goal / 3)
+
+
+def test_polygon_robots_batch_log_clearances_agree_with_the_sim(tmp_path: Path) -> None:
+    from sim_backend.batch import simulate
+
+    metrics = simulate("polygons", steps=120, out=tmp_path / "polygons.mcap")
+    summary = analyse(load_logs([tmp_path / "polygons.mcap"])).summary
+    assert metrics.min_robot_gap_m is not None and metrics.min_obstacle_gap_m is not None
+    assert summary["min_robot_clearance_m"] == pytest.approx(metrics.min_robot_gap_m, abs=1e-9)
+    assert summary["min_obstacle_clearance_m"] == pytest.approx(metrics.min_obstacle_gap_m,
+                                                                abs=1e-9)

@@ -289,3 +289,66 @@ def test_analyse_and_compare_two_groups() -> None:
     assert table.loc["congestion_mean", "change"] > 0
     assert table.loc["trials", "shaping on"] == 1
     assert on.occupancy.share.shape[0] == 2
+
+
+# --- Table II: success rate and completion time per trial -------------------------------
+
+
+def _arrivals(trial: str, arrive_s: list[float | None]) -> pd.DataFrame:
+    """One robot per entry, at its goal from ``arrive_s`` on (never: ``None``)."""
+    t = np.arange(0.0, 40.5, 0.5)
+    return pd.concat([_robot(k, t, trial=trial, at_goal=t >= (np.inf if a is None else a))
+                      for k, a in enumerate(arrive_s)], ignore_index=True)
+
+
+def test_success_rate_is_the_share_of_trials_where_every_robot_arrived() -> None:
+    # trial a: done when its last robot arrives at 30 s; b: likewise at 20 s; c: one of
+    # three robots never arrives; d: its logs hold two robots, but its scenario has three
+    states = _states(_arrivals("a", [10.0, 30.0, 20.0]), _arrivals("b", [20.0, 5.0, 5.0]),
+                     _arrivals("c", [1.0, 2.0, None]), _arrivals("d", [3.0, 4.0]))
+    info = {"a": {"robots": "3"}, "b": {"robots": "3"}, "d": {"robots": "3"}}
+    analysis = analyse(Runs(states=states, info=info))
+    trials = analysis.trials.set_index("trial")
+    assert trials["success"].tolist() == [1.0, 1.0, 0.0, 0.0]
+    np.testing.assert_allclose(trials["completion_s"], [30.0, 20.0, np.nan, np.nan])
+    np.testing.assert_allclose(trials["at_goal_share"], [1.0, 1.0, 2 / 3, 2 / 3])
+    summary = analysis.summary
+    assert summary["success_rate"] == pytest.approx(0.5)
+    assert summary["at_goal_share"] == pytest.approx((1 + 1 + 2 / 3 + 2 / 3) / 4)
+    assert summary["completion_mean_s"] == pytest.approx(25.0)  # successful trials only
+    assert summary["completion_std_s"] == pytest.approx(5.0)
+    assert analysis.robots.set_index(["trial", "robot"]).loc[("a", 0), "completion_s"] == 10.0
+
+
+def test_no_successful_trial_has_no_completion_time() -> None:
+    summary = analyse(Runs(states=_states(_arrivals("x", [1.0, None])))).summary
+    assert summary["success_rate"] == 0.0
+    assert np.isnan(summary["completion_mean_s"])
+
+
+# --- clearances of polygonal robots ----------------------------------------------------
+
+_SQUARE = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])  # bounding r 0.1414
+
+
+def test_polygon_robots_clearances_use_their_footprints() -> None:
+    t = np.arange(2.0)
+    # robot 1 comes to 0.25 m of robot 0: the squares are 0.05 m apart, their bounding
+    # discs would overlap by 0.033 m; robot 2 is a disc
+    r = float(np.hypot(0.1, 0.1))
+    states = _states(_robot(0, t, x=np.array([0.5, 0.85]), radius=r),
+                     _robot(1, t, x=np.array([1.5, 0.6]), y=np.array([0.0, 0.0]), radius=r),
+                     _robot(2, t, x=-2.3, radius=0.1))
+    block = Polygon(vertices=np.array([[1.0, 0.3], [2.0, 0.3], [2.0, 1.0], [1.0, 1.0]]))
+    world = MapInfo(bounds=(-5.0, 5.0, -5.0, 5.0), footprints={0: _SQUARE, 1: _SQUARE},
+                    obstacles=Obstacles(circles=np.array([[-3.0, 0.0, 0.5]]),
+                                        polygons=(block,)))
+    robots = robot_clearances(states, step_s=1.0, maps={"trial": world}).set_index("robot")
+    np.testing.assert_allclose(robots["min_robot_clearance_m"], [0.05, 0.05, 2.7 - 0.1])
+    gaps = obstacle_clearances(states, world).set_index("robot")["min_obstacle_clearance_m"]
+    assert gaps[0] == pytest.approx(np.hypot(1.0 - 0.95, 0.3 - 0.1))  # corner to corner
+    assert gaps[1] == pytest.approx(0.3 - 0.1)  # its top edge below the block's
+    assert gaps[2] == pytest.approx(0.7 - 0.5 - 0.1)  # a disc robot: unchanged
+    # without footprints the bounding discs are used
+    discs = robot_clearances(states, step_s=1.0).set_index("robot")
+    assert discs.loc[0, "min_robot_clearance_m"] == pytest.approx(0.25 - 2 * r)

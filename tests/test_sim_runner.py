@@ -168,7 +168,12 @@ def test_batch_runs_write_the_fleet_mcap_layout(tmp_path: Path) -> None:
     info = log.run_info()
     assert info is not None and info.scenario == "swap3" and not info.shaping
     states = log.table(RobotState)
-    assert len(states.rows) == 3 * trace.steps
+    # one state per robot per recorded state: every cycle's, and the one after the last
+    assert len(states.rows) == 3 * (trace.steps + 1)
+    final = states.rows[states.publish_time_ns == round(trace.steps * trace.dt * 1e9)]
+    assert sorted(final["robot_id"].tolist()) == [0, 1, 2]
+    np.testing.assert_array_equal(final["x"], trace.positions[-1, final["robot_id"], 0])
+    assert (final["cycle_time_us"] == 0).all()  # no control cycle behind it
     kinds = {ev.kind for _, ev in log.events()}
     assert EventKind.ENTERED_WEAK_DEADLOCK in kinds
     assert log.scene is not None and len(log.scene.robots) == 3
@@ -178,3 +183,34 @@ def test_batch_runs_write_the_fleet_mcap_layout(tmp_path: Path) -> None:
 def test_every_model_and_shape_runs_a_few_cycles(name: str) -> None:
     trace = run(load_scenario(name).with_options(steps=5))
     assert trace.steps == 5 and trace.qp_success.all()
+
+
+def test_batch_logs_of_equal_runs_name_different_runs(tmp_path: Path) -> None:
+    from sim_backend.mcap_observer import McapObserver, run_id
+
+    scenario = load_scenario("swap3").with_options(shaping=True, steps=3)
+    ids = []
+    for k in range(2):
+        run(scenario, observer=McapObserver(tmp_path / f"{k}.mcap"))
+        info = read_log(tmp_path / f"{k}.mcap").run_info()
+        assert info is not None
+        ids.append(info.run_id)
+    assert ids[0] != ids[1]
+    assert all(i.startswith("swap3-seed0-shaping-on-") for i in ids)
+    assert run_id(scenario, "x") == "swap3-seed0-shaping-on-x"
+
+
+def test_final_arrivals_are_logged(tmp_path: Path) -> None:
+    from sim_backend.mcap_observer import McapObserver
+
+    out = tmp_path / "on.mcap"
+    trace = run(load_scenario("swap3").with_options(shaping=True), observer=McapObserver(out))
+    assert trace.completion_step == trace.steps  # stopped when the last robot arrived
+    log = read_log(out)
+    reached = [ev for _, ev in log.events() if ev.kind == EventKind.GOAL_REACHED]
+    assert sorted(ev.robot_id for ev in reached) == [0, 1, 2]
+    end_ns = round(trace.steps * trace.dt * 1e9)
+    assert max(ev.stamp_ns for ev in reached) == end_ns
+    rows = log.table(RobotState).rows
+    last = rows[rows["stamp_ns"] == end_ns]
+    assert last["at_goal"].all() and (last["tasks_done"] == 1).all()
