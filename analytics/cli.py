@@ -3,12 +3,42 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from analytics.occupancy import DISPLAY_CAP
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _checked(test: Callable[[float], bool], wanted: str) -> Callable[[str], float]:
+    """An argparse ``type``: a finite float passing ``test``, else ``wanted`` in the error."""
+
+    def parse(text: str) -> float:
+        value = _number(text)
+        if not test(value):
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text}")
+        return value
+
+    return parse
+
+
+_positive = _checked(lambda v: v > 0, "positive")
+_non_negative = _checked(lambda v: v >= 0, "zero or positive")
+_share = _checked(lambda v: 0 < v <= 1, "a share in (0, 1]")
 
 
 def register(commands: Any, bench: Any) -> None:
@@ -31,15 +61,15 @@ def register(commands: Any, bench: Any) -> None:
     report.add_argument("--label", default=None, help="name of the first group")
     report.add_argument("--compare-label", default=None, help="name of the second group")
     report.add_argument("--title", default="unjam fleet report")
-    report.add_argument("--interval", type=float, default=60.0, metavar="S",
+    report.add_argument("--interval", type=_positive, default=60.0, metavar="S",
                         help="congestion interval [s] (default 60, Fig. 18)")
-    report.add_argument("--cell", type=float, default=0.05, metavar="M",
+    report.add_argument("--cell", type=_positive, default=0.05, metavar="M",
                         help="heatmap cell size [m] (default 0.05, Fig. 17)")
-    report.add_argument("--cap", type=float, default=DISPLAY_CAP,
+    report.add_argument("--cap", type=_share, default=DISPLAY_CAP,
                         help="heatmap display cap as a share (default 0.5)")
-    report.add_argument("--speed-max", type=float, default=0.05, metavar="M_S",
+    report.add_argument("--speed-max", type=_non_negative, default=0.05, metavar="M_S",
                         help="congested at or below this speed [m/s] (default 0.05)")
-    report.add_argument("--goal-error-min", type=float, default=0.1, metavar="M",
+    report.add_argument("--goal-error-min", type=_non_negative, default=0.1, metavar="M",
                         help="... and above this goal error [m] (default 0.1)")
     report.set_defaults(func=_report)
 
@@ -67,6 +97,19 @@ def _format(args: argparse.Namespace) -> str:
     return {".md": "md", ".png": "png"}.get(suffix, "html")
 
 
+@contextmanager
+def _printed_warnings() -> Iterator[None]:
+    """Print the warnings raised inside as ``unjam: warning: ...``, also when it raises
+    (a log so damaged that nothing survives still says what was lost)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for warning in caught:
+                print(f"unjam: warning: {warning.message}", file=sys.stderr)
+
+
 def _report(args: argparse.Namespace) -> int:
     from analytics.analysis import AnalysisOptions
     from analytics.congestion import CongestionThresholds
@@ -83,12 +126,9 @@ def _report(args: argparse.Namespace) -> int:
                                             goal_error_min=args.goal_error_min),
         ),
     )
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with _printed_warnings():
         first = load_logs(args.logs)
         second = load_logs(args.compare) if args.compare else None
-    for warning in caught:
-        print(f"unjam: warning: {warning.message}", file=sys.stderr)
     groups = {args.label or group_label(first, "runs"): first}
     if second is not None:
         label = args.compare_label or group_label(second, "compare")

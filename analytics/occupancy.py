@@ -1,9 +1,9 @@
 """Occupancy heatmaps: the share of time each grid cell holds a robot (Sec. VIII-A, Fig. 17).
 
 The workspace is divided into square cells (0.05 m in the paper). For each time interval
-(1 min in the paper) and each cell, the *occupancy* is the share of the interval during
-which some robot occupies the cell, summed over robots: a robot that sits still for half
-of the interval contributes 0.5 to every cell it occupies.
+(1 min in the paper) and each cell, the *occupancy* is the share of the interval's logged
+time during which some robot occupies the cell, summed over robots: a robot that sits
+still for half of the interval contributes 0.5 to every cell it occupies.
 
 Footprint. By default (``footprint="disc"``) a robot occupies every cell whose centre
 lies inside its disc of radius ``radius``, plus the cell that holds its centre (so that a
@@ -12,10 +12,28 @@ and makes a stopped robot look as big as it is. ``footprint="centre"`` counts on
 cell that holds the robot's centre, a density of positions like a trajectory histogram.
 Both give the same answer for the cell under a robot's centre.
 
-Time weighting. Each sample of a robot stands for an equal share of that robot's time
-in the interval (1 / its sample count there), so robots logging at different rates are
-weighted alike. Several trials are averaged per interval. Shares are clipped to 1,
-which only matters when robot discs overlap (a collision).
+Time weighting. A sample stands for the time until its robot's next sample (a
+zero-order hold). When the next sample is more than ``MAX_HOLD`` of that robot's median
+sample periods away, the log has a gap (lost messages of a distributed run): the sample
+holds one period and the rest of the gap counts as time where the robot was *not* seen,
+instead of stretching its other samples. A robot's last sample holds one
+median period, but not past the end of its interval (so a run of ``n`` samples of
+period ``dt`` spans ``n * dt``, and a run that ends a hair before a boundary does not
+open a sliver of an interval). Held time that crosses an interval boundary is split
+between the intervals.
+
+Denominator. The share is the occupied time over the interval's *logged time*: the
+part of ``[k, k + 1) * interval_s`` that the trial's log spans (its first sample to the
+end of the time its last sample holds). A full interval's logged time is
+``interval_s``. The last interval of a run that ends mid-interval is divided by the
+time actually logged (a 40 s run with 60 s intervals: by 40 s, so a robot parked for the
+whole run shows 100%), which keeps its panel comparable with full ones; dividing by the
+full ``interval_s`` instead would fade a partial panel by the share that is missing.
+``OccupancyGrid.ends_s`` says where each interval's logged time ends, and the plots
+title a partial panel with it. Several trials are pooled: occupied time summed over
+trials over logged time summed over trials (the mean over trials when they cover the
+interval alike). Shares are clipped to 1, which only matters when robot discs overlap
+(a collision).
 
 Computation is vectorised: each sample adds one run of cells per covered row to a
 difference array (``np.bincount``), and a cumulative sum along x fills the runs. Memory
@@ -38,6 +56,11 @@ Footprint = Literal["disc", "centre"]
 
 DISPLAY_CAP = 0.5
 """The paper caps the displayed occupancy at 50% to tell low shares apart (Fig. 17)."""
+MAX_HOLD = 2.0
+"""Samples further apart than this many median sample periods of their robot bound a gap."""
+SHARE_LABEL = "% of the interval's logged time"
+"""What an occupancy share is a share of, in words (for colour bars)."""
+_EPS_S = 1e-9
 
 _BATCH = 262_144
 
@@ -46,15 +69,20 @@ _BATCH = 262_144
 class OccupancyGrid:
     """Occupancy per interval on a regular grid.
 
-    ``share`` [K, H, W] in [0, 1]: interval ``k``, row ``j`` (y), column ``i`` (x);
-    ``x_edges`` [W + 1], ``y_edges`` [H + 1] cell edges [m]; ``starts_s`` [K] interval
-    start times [s]; ``trials`` [K] trials with data in each interval.
+    ``share`` [K, H, W] in [0, 1]: interval ``k``, row ``j`` (y), column ``i`` (x), the
+    occupied share of the interval's logged time; ``x_edges`` [W + 1], ``y_edges``
+    [H + 1] cell edges [m]; ``starts_s`` [K] interval start times [s]; ``ends_s`` [K]
+    where the logged time of each interval ends (``starts_s + interval_s`` but for a
+    run's last, partial interval) [s]; ``logged_s`` [K] logged time summed over trials
+    [s]; ``trials`` [K] trials with data in each interval.
     """
 
     share: FloatArray
     x_edges: FloatArray
     y_edges: FloatArray
     starts_s: FloatArray
+    ends_s: FloatArray
+    logged_s: FloatArray
     interval_s: float
     cell_m: float
     footprint: Footprint
@@ -79,10 +107,11 @@ def occupancy(
     interval_s: float = 60.0,
     footprint: Footprint = "disc",
 ) -> OccupancyGrid:
-    """Occupancy share of every cell of ``map_info``'s bounds in every interval.
+    """Occupied share of the logged time of every cell of ``map_info``'s bounds, per interval.
 
     ``states`` rows need ``trial, robot, t_s, x, y`` (and ``radius`` for discs); the map
-    defaults to one around the data. Interval ``k`` covers ``[k, k + 1) * interval_s``.
+    defaults to one around the data. Interval ``k`` covers ``[k, k + 1) * interval_s``;
+    see the module docstring for how samples are weighted and what the share is of.
     """
     if cell_m <= 0 or interval_s <= 0:
         raise ValueError("cell_m and interval_s must be positive")
@@ -104,35 +133,130 @@ def occupancy(
         radius = np.zeros(len(states))
     else:
         raise ValueError(f"footprint must be 'disc' or 'centre', got {footprint!r}")
-    interval = np.floor(t / interval_s).astype(np.int64)
-    intervals = int(interval[ok].max()) + 1 if ok.any() else 0
     trial_code = pd.factorize(states[TRIAL])[0].astype(np.int64)[ok]
     robot_code = pd.factorize(states[ROBOT])[0].astype(np.int64)[ok]
-    samples = _Samples(x=px[ok], y=py[ok], radius=np.maximum(radius[ok], 0.0),
-                       interval=interval[ok], weight=np.zeros(int(ok.sum())))
-    trials = np.zeros(intervals, dtype=np.int64)
-    if samples.x.size:
-        robots = int(robot_code.max()) + 1
-        key = (trial_code * robots + robot_code) * intervals + samples.interval
-        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-        samples.weight[:] = 1.0 / counts[inverse]
-        pairs = np.unique(trial_code * intervals + samples.interval)
-        trials = np.bincount(pairs % intervals, minlength=intervals).astype(np.int64)
+    held = _hold(trial_code, robot_code, t[ok], interval_s)
+    pieces = _split(held.begin, held.end, interval_s)
+    intervals = int(pieces.interval.max()) + 1 if pieces.interval.size else 0
+    samples = _Samples(x=px[ok][pieces.sample], y=py[ok][pieces.sample],
+                       radius=np.maximum(radius[ok], 0.0)[pieces.sample],
+                       interval=pieces.interval, weight=pieces.duration)  # fmt: skip
+
+    starts = interval_s * np.arange(intervals, dtype=np.float64)
+    # Logged time of each trial in each interval: the overlap of its span with it.
+    span_lo = np.maximum(held.trial_begin[:, None], starts[None, :])
+    span_hi = np.minimum(held.trial_end[:, None], starts[None, :] + interval_s)
+    logged = np.maximum(span_hi - span_lo, 0.0)
+    logged[logged <= _EPS_S] = 0.0
+    logged_s = logged.sum(axis=0) if logged.size else np.zeros(intervals)
+    trials = (logged > 0).sum(axis=0).astype(np.int64) if logged.size else np.zeros(
+        intervals, dtype=np.int64)
+    ends = np.minimum(starts + interval_s, float(held.trial_end.max()) if intervals else 0.0)
 
     geometry = _Geometry(x0=x0, y0=y0, cell=cell_m, shape=(intervals, height, width))
     stamp = _stamp_centres if footprint == "centre" else _stamp_discs
-    share = stamp(samples, geometry) / np.maximum(trials, 1)[:, None, None]
+    share = stamp(samples, geometry) / np.maximum(logged_s, _EPS_S)[:, None, None]
     np.clip(share, 0.0, 1.0, out=share)
     return OccupancyGrid(
         share=share,
         x_edges=x_edges,
         y_edges=y_edges,
-        starts_s=interval_s * np.arange(intervals, dtype=np.float64),
+        starts_s=starts,
+        ends_s=ends,
+        logged_s=logged_s,
         interval_s=interval_s,
         cell_m=cell_m,
         footprint=footprint,
         trials=trials,
     )
+
+
+class _Held(NamedTuple):
+    """Per sample the held time ``[begin, end)`` [s]; per trial code its logged span [s]."""
+
+    begin: FloatArray
+    end: FloatArray
+    trial_begin: FloatArray
+    trial_end: FloatArray
+
+
+def _hold(
+    trial: NDArray[np.int64], robot: NDArray[np.int64], t: FloatArray, interval_s: float
+) -> _Held:
+    """How long each sample holds its robot's position (zero-order hold, capped).
+
+    A sample holds until the robot's next sample if that comes within ``MAX_HOLD``
+    median periods of the robot, else (a gap) for one period; its last sample holds one
+    period, cut at the end of its interval (a robot with one sample holds nothing). A
+    trial spans its samples' held time.
+    """
+    n = t.size
+    if n == 0:
+        empty = np.zeros(0)
+        return _Held(begin=empty, end=empty, trial_begin=empty, trial_end=empty)
+    robots = int(robot.max()) + 1
+    key = trial * robots + robot
+    order = np.lexsort((t, key)) if _unsorted(key, t) else np.arange(n)
+    key, ts = key[order], t[order]
+    last = np.ones(n, dtype=bool)
+    last[:-1] = key[1:] != key[:-1]
+    dt = np.empty(n)
+    dt[:-1] = ts[1:] - ts[:-1]
+    dt[last] = np.nan
+    usable = ~last & (dt > 0)
+    period = pd.Series(dt[usable]).groupby(key[usable]).median()
+    by_key = np.zeros(int(key.max()) + 1)
+    by_key[period.index.to_numpy(np.int64)] = period.to_numpy(np.float64)
+    period_s = by_key[key]
+    boundary = (np.floor(ts / interval_s) + 1.0) * interval_s
+    dt = np.where(last | (dt > MAX_HOLD * period_s), period_s, dt)  # a gap, or the end
+    hold = np.where(last, np.minimum(dt, boundary - ts), dt)
+    begin = np.empty(n)
+    end = np.empty(n)
+    begin[order] = ts
+    end[order] = ts + hold
+    trials = int(trial.max()) + 1
+    trial_begin = np.full(trials, np.inf)
+    trial_end = np.full(trials, -np.inf)
+    np.minimum.at(trial_begin, trial, begin)
+    np.maximum.at(trial_end, trial, end)
+    return _Held(begin=begin, end=end, trial_begin=trial_begin, trial_end=trial_end)
+
+
+def _unsorted(key: NDArray[np.int64], t: FloatArray) -> bool:
+    step = np.diff(key)
+    return bool((step < 0).any() or ((step == 0) & (np.diff(t) < 0)).any())
+
+
+class _Pieces(NamedTuple):
+    """Held time cut at interval boundaries: source sample, interval, duration [s]."""
+
+    sample: NDArray[np.int64]
+    interval: NDArray[np.int64]
+    duration: FloatArray
+
+
+def _split(begin: FloatArray, end: FloatArray, interval_s: float) -> _Pieces:
+    """Each ``[begin, end)`` cut into one piece per interval it overlaps (slivers under
+    1 ns, from rounding, are dropped)."""
+    samples: list[NDArray[np.int64]] = []
+    intervals: list[NDArray[np.int64]] = []
+    durations: list[FloatArray] = []
+    index = np.arange(begin.size, dtype=np.int64)
+    lo = begin
+    while index.size:
+        k = np.floor(lo / interval_s).astype(np.int64)
+        boundary = np.asarray((k + 1) * interval_s, dtype=np.float64)
+        hi = np.minimum(end[index], boundary)
+        keep = hi - lo > _EPS_S
+        samples.append(index[keep])
+        intervals.append(k[keep])
+        durations.append((hi - lo)[keep])
+        more = end[index] - boundary > _EPS_S
+        index, lo = index[more], boundary[more]
+    return _Pieces(sample=np.concatenate(samples) if samples else index,
+                   interval=np.concatenate(intervals) if intervals else index,
+                   duration=np.concatenate(durations) if durations else np.zeros(0))
 
 
 class _Samples(NamedTuple):

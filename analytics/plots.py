@@ -16,6 +16,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
+from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
@@ -24,6 +25,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 from matplotlib.patches import Polygon as PolygonPatch
 from matplotlib.ticker import MaxNLocator
+from numpy.typing import NDArray
 
 from analytics.frames import (
     RISK,
@@ -41,7 +43,8 @@ from analytics.frames import (
     Y,
 )
 from analytics.navigation import TASKS
-from analytics.occupancy import DISPLAY_CAP, OccupancyGrid
+from analytics.occupancy import DISPLAY_CAP, SHARE_LABEL, OccupancyGrid
+from analytics.timebase import sample_period
 
 RISK_COLOURS = ("#d9f0d3", "#fee08b", "#fc8d59", "#b2182b")
 """Completely free, restricted free, weak deadlock, strong deadlock."""
@@ -67,6 +70,18 @@ def _one_trial(states: pd.DataFrame, trial: str | None) -> tuple[pd.DataFrame, s
 def _decimate(part: pd.DataFrame, limit: int = MAX_POINTS_PER_ROBOT) -> pd.DataFrame:
     stride = max(1, int(np.ceil(len(part) / limit)))
     return part.iloc[::stride] if stride > 1 else part
+
+
+_LINE_STYLES = ("-", "--", "-.", ":")
+
+
+def robot_styles(robots: int) -> list[dict[str, object]]:
+    """Line ``color`` and ``linestyle`` per robot, distinct for up to 80 robots: tab10
+    for 10 or fewer, else tab20 with a new line style for every 20 robots."""
+    palette = colormaps["tab10" if robots <= 10 else "tab20"]
+    size = 10 if robots <= 10 else 20
+    return [{"color": palette(i % size), "linestyle": _LINE_STYLES[(i // size) % 4]}
+            for i in range(robots)]  # fmt: skip
 
 
 def _robot_legend(ax: Axes, robots: int) -> None:
@@ -144,7 +159,11 @@ def occupancy_heatmaps(
     columns: int = 4,
     title: str = "",
 ) -> Figure:
-    """Fig. 17: one occupancy heatmap per interval over the map, colours capped at ``cap``."""
+    """Fig. 17: one occupancy heatmap per interval over the map, colours capped at ``cap``.
+
+    Shares are of each interval's logged time (``analytics.occupancy``); a partial last
+    interval is titled with the time it was logged to.
+    """
     if not 0 < cap <= 1:
         raise ValueError(f"cap must be in (0, 1], got {cap}")
     panels = max(grid.intervals, 1)
@@ -161,14 +180,21 @@ def occupancy_heatmaps(
         mesh = ax.pcolormesh(grid.x_edges, grid.y_edges, 100 * grid.share[k], cmap="Blues",
                              vmin=0.0, vmax=100 * cap, shading="flat", rasterized=True)
         draw_map(ax, map_info)
-        start = grid.starts_s[k]
-        ax.set_title(f"{start:g}–{start + grid.interval_s:g} s", fontsize=9)
+        ax.set_title(_interval_title(grid, k), fontsize=9)
     if mesh is not None:
         bar = fig.colorbar(mesh, ax=axes, extend="max" if cap < 1 else "neither", shrink=0.9)
-        bar.set_label(f"occupancy [% of interval], capped at {100 * cap:g}%")
+        bar.set_label(f"occupancy [{SHARE_LABEL}],\ncapped at {100 * cap:g}%")
     fig.suptitle(title or f"Occupancy per {grid.interval_s:g} s interval, "
                  f"{grid.cell_m:g} m cells (Fig. 17)")
     return fig
+
+
+def _interval_title(grid: OccupancyGrid, k: int) -> str:
+    start, end = float(grid.starts_s[k]), float(grid.ends_s[k])
+    full = start + grid.interval_s
+    if end < full - 1e-3 * grid.interval_s:
+        return f"{start:g}–{round(end, 1):g} s (end of log)"
+    return f"{start:g}–{full:g} s"
 
 
 def task_counts(curves: pd.DataFrame, *, trial: str | None = None, title: str = "") -> Figure:
@@ -176,10 +202,14 @@ def task_counts(curves: pd.DataFrame, *, trial: str | None = None, title: str = 
     part, chosen = _one_trial(curves, trial)
     fig = Figure(figsize=(7.0, 3.6))
     ax = fig.add_subplot()
-    for robot, robot_part in part.groupby(ROBOT, sort=True):
-        ax.step(robot_part[T_S], robot_part[TASKS], where="post", label=f"robot {robot}")
+    styles = robot_styles(part[ROBOT].nunique())
+    for style, (robot, robot_part) in zip(styles, part.groupby(ROBOT, sort=True), strict=True):
+        ax.step(robot_part[T_S], robot_part[TASKS], where="post", label=f"robot {robot}",
+                **style)  # type: ignore[arg-type]
     ax.set_xlabel("time [s]")
     ax.set_ylabel("completed tasks")
+    top = int(part[TASKS].max()) if len(part) else 0
+    ax.set_ylim(-0.05 * max(top, 1), max(top, 1) * 1.05)
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
     _robot_legend(ax, part[ROBOT].nunique())
@@ -224,17 +254,26 @@ def trajectories(
 def risk_timelines(
     states: pd.DataFrame, *, trial: str | None = None, bins: int = 1500, title: str = ""
 ) -> Figure:
-    """Risk level of every robot of one trial over time (worst level per time bin)."""
+    """Risk level of every robot of one trial over time (worst level per time bin).
+
+    The time axis has ``min(bins, sample steps)`` bins, so every bin holds a sample of a
+    robot logging at the common rate; a bin without one (jitter of a distributed log)
+    takes the robot's level from the bin before, for up to two sample periods. Longer
+    gaps, and time before a robot's first or after its last sample, stay white.
+    """
     part, chosen = _one_trial(states, trial)
     robots = np.unique(part[ROBOT].to_numpy())
     t = part[T_S].to_numpy(np.float64)
-    t0, t1 = (float(t.min()), float(t.max())) if t.size else (0.0, 1.0)
+    period = sample_period(part)
+    t0, t1 = (float(t.min()), float(t.max()) + period) if t.size else (0.0, 1.0)
     t1 = max(t1, t0 + 1e-9)
+    bins = max(1, min(bins, round((t1 - t0) / period)))
     column = np.clip(((t - t0) / (t1 - t0) * bins).astype(np.int64), 0, bins - 1)
     row = np.searchsorted(robots, part[ROBOT].to_numpy())
     image = np.full((robots.size, bins), -1, dtype=np.int64)
     np.maximum.at(image, (row, column), part[RISK].to_numpy(np.int64))
-    fig = Figure(figsize=(7.5, 0.9 + 0.28 * max(robots.size, 2)), layout="constrained")
+    _fill_forward(image, reach=max(1, int(np.ceil(2 * period / ((t1 - t0) / bins)))))
+    fig = Figure(figsize=(7.5, 1.6 + 0.28 * max(robots.size, 2)), layout="constrained")
     ax = fig.add_subplot()
     cmap = ListedColormap(["white", *RISK_COLOURS])
     norm = BoundaryNorm(np.arange(-1.5, len(RISK_NAMES)), cmap.N)
@@ -244,11 +283,25 @@ def risk_timelines(
     ax.set_yticklabels([str(r) for r in robots], fontsize=7)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("robot")
-    handles = [Rectangle((0, 0), 1, 1, fc=c, ec="0.5") for c in RISK_COLOURS]
-    ax.legend(handles, [n.replace("_", " ") for n in RISK_NAMES], fontsize=7, ncol=4,
-              loc="upper center", bbox_to_anchor=(0.5, -0.35 if robots.size < 8 else -0.12))
+    handles = [Rectangle((0, 0), 1, 1, fc=c, ec="0.5") for c in ("white", *RISK_COLOURS)]
+    names = ["no sample", *[n.replace("_", " ") for n in RISK_NAMES]]
+    fig.legend(handles, names, fontsize=7, ncol=len(names), loc="outside lower center")
     ax.set_title(title or f"Deadlock risk level per robot, trial {chosen} (Sec. IV-B)")
     return fig
+
+
+def _fill_forward(image: NDArray[np.int64], *, reach: int) -> None:
+    """Fill runs of at most ``reach`` empty (-1) cells of each row, between two filled
+    cells, with the value before them (in place)."""
+    cols = image.shape[1]
+    filled = image >= 0
+    index = np.where(filled, np.arange(cols)[None, :], -1)
+    last = np.maximum.accumulate(index, axis=1)
+    following = np.where(filled, np.arange(cols)[None, :], cols)
+    after = np.minimum.accumulate(following[:, ::-1], axis=1)[:, ::-1]
+    gap = ~filled & (last >= 0) & (after < cols) & (after - last - 1 <= reach)
+    r, c = np.nonzero(gap)
+    image[r, c] = image[r, last[r, c]]
 
 
 def shape_parameters(
@@ -262,13 +315,19 @@ def shape_parameters(
     fig = Figure(figsize=(7.5, 6.0), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     labels = (("θ [rad]", SHAPE_THETA), ("s1 [-]", SHAPE_S1), ("s2 [-]", SHAPE_S2))
-    for robot, robot_part in part.groupby(ROBOT, sort=True):
+    styles = robot_styles(part[ROBOT].nunique())
+    for style, (robot, robot_part) in zip(styles, part.groupby(ROBOT, sort=True), strict=True):
         robot_part = _decimate(robot_part)
         for ax, (_, column) in zip(axes, labels, strict=True):
-            ax.plot(robot_part[T_S], robot_part[column], lw=1.0, label=f"robot {robot}")
-    for ax, (label, _) in zip(axes, labels, strict=True):
+            ax.plot(robot_part[T_S], robot_part[column], lw=1.0, label=f"robot {robot}",
+                    **style)  # type: ignore[arg-type]
+    for ax, (label, column) in zip(axes, labels, strict=True):
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+        values = part[column].to_numpy(np.float64)
+        if values.size and np.nanmin(values) == np.nanmax(values):
+            ax.text(0.5, 0.62, f"{label.split()[0]} = {values[0]:g} for every robot throughout",
+                    transform=ax.transAxes, ha="center", fontsize=9, color="0.3")
     axes[-1].set_xlabel("time [s]")
     _robot_legend(axes[0], part[ROBOT].nunique())
     fig.suptitle(title or f"CLF shape parameters per robot, trial {chosen} (Fig. 21)")

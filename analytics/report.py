@@ -9,7 +9,9 @@
 * ``png`` — the PNG files only, named the same way.
 
 Heatmap intervals are the congestion interval (1 min), widened to whole multiples of it
-when a run would need more than ``ReportOptions.max_heatmaps`` panels.
+when a run would need more than ``ReportOptions.max_heatmaps`` panels. Task counts
+(Fig. 16) and the task rows of the summary appear only for runs with tasks
+(``has_tasks``).
 """
 
 from __future__ import annotations
@@ -84,6 +86,21 @@ def heatmap_interval(runs: Runs, options: ReportOptions) -> float:
     return base * math.ceil(panels / options.max_heatmaps)
 
 
+TASK_METRICS = ("tasks_per_robot", "tasks_per_min")
+"""Summary rows that only mean something for runs with tasks."""
+
+
+def has_tasks(runs: Runs) -> bool:
+    """Whether ``runs`` have tasks to count (Fig. 16): a trial's map has stations.
+
+    Logs name no task kind, and task counts are no sign: navigation runs count a reached
+    goal as one task (the batch log's ``tasks_done``, the agents' ``task_completed``
+    event). Stations are logged only for workshop scenarios, by batch and distributed
+    runs alike.
+    """
+    return any(world.stations for world in runs.maps.values())
+
+
 def shared_map(runs: Runs) -> bool:
     """Whether every trial of ``runs`` has the same map (or none has one)."""
     worlds = [runs.maps.get(t) for t in runs.trials]
@@ -128,14 +145,16 @@ def _figures(groups: Mapping[str, Analysis], runs: Mapping[str, Runs],
                              map_info=world, cell_m=grid.cell_m, interval_s=grid.interval_s,
                              footprint=grid.footprint)  # fmt: skip
             over = f"trial {trial} only (the trials' maps differ)"
-        add(f"{slug}-heatmaps", f"{label}: share of time each cell is occupied by a robot, per "
-            f"interval, {over}; colours capped at {100 * options.cap:g}% (Fig. 17).",
+        add(f"{slug}-heatmaps", f"{label}: share of each interval's logged time that each "
+            f"cell is occupied by a robot, {over}; colours capped at {100 * options.cap:g}% "
+            "(Fig. 17).",
             plots.occupancy_heatmaps(grid, world, cap=options.cap,
                                      title=f"{label}: occupancy per "
                                      f"{grid.interval_s:g} s interval"))
-        add(f"{slug}-tasks", f"{label}: completed tasks per robot over time, trial {trial} "
-            "(Fig. 16).", plots.task_counts(analysis.tasks, trial=trial,
-                                             title=f"{label}: tasks per robot, trial {trial}"))
+        if has_tasks(group):
+            add(f"{slug}-tasks", f"{label}: completed tasks per robot over time, trial {trial} "
+                "(Fig. 16).", plots.task_counts(analysis.tasks, trial=trial,
+                                                 title=f"{label}: tasks per robot, trial {trial}"))
         add(f"{slug}-trajectories", f"{label}: robot paths coloured by speed, trial {trial}.",
             plots.trajectories(group.states, world, trial=trial,
                                title=f"{label}: trajectories, trial {trial}"))
@@ -162,9 +181,12 @@ def build_report(groups: Mapping[str, Runs], options: ReportOptions | None = Non
     )
     episodes = episodes.sort_values("duration_s", ascending=False).head(options.episodes)
     warnings = tuple(w for runs in groups.values() for w in runs.warnings)
+    summary = compare(analyses)
+    if not any(has_tasks(runs) for runs in groups.values()):
+        summary = summary.drop(index=list(TASK_METRICS))
     return Report(
         title=options.title,
-        summary=compare(analyses),
+        summary=summary,
         episodes=episodes.reset_index(drop=True),
         figures=tuple(_figures(analyses, groups, options)),
         groups={label: runs.trials for label, runs in groups.items()},

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.colors import to_rgba
 from PIL import Image
 
 from agent.cli import main
@@ -186,3 +187,122 @@ def test_heatmaps_of_trials_with_different_maps_show_one_trial(groups: dict[str,
     mixed = Runs(states=runs.states, maps={first: runs.maps[first], second: moved})
     caption = build_report({"a": mixed}).figures[2].caption
     assert f"trial {first} only" in caption
+
+
+# --- review fixes: readable risk timelines, task figures only with tasks, option errors ----
+
+
+def _risk_states(t: np.ndarray, robots: int = 3) -> pd.DataFrame:
+    from analytics.frames import states_frame
+
+    parts = [pd.DataFrame({"t_s": t, "robot": r, "x": float(r), "y": 0.0,
+                           "risk": (t > 3.0 + r).astype(int) * 2}) for r in range(robots)]
+    frame = pd.concat(parts, ignore_index=True)
+    return states_frame({c: frame[c].to_numpy() for c in frame.columns})
+
+
+def _risk_image(fig: plots.Figure) -> np.ndarray:
+    return np.asarray(fig.axes[0].images[0].get_array())
+
+
+@pytest.mark.parametrize("samples", [122, 1000])
+def test_risk_timeline_has_no_empty_bins_while_robots_log(samples: int) -> None:
+    t = 0.05 * np.arange(samples)
+    image = _risk_image(plots.risk_timelines(_risk_states(t)))
+    assert (image >= 0).all()  # no white 'no sample' stripes
+    assert image.shape[1] <= samples
+    assert set(np.unique(image)) == {0, 2}  # both levels still show
+
+
+def test_risk_timeline_bridges_jitter_but_shows_a_real_gap() -> None:
+    rng = np.random.default_rng(0)
+    t = 0.05 * np.arange(600) + rng.uniform(-0.02, 0.02, 600)
+    t = np.sort(np.r_[t[t < 10.0], t[t > 20.0]])  # 10 s with no samples
+    image = _risk_image(plots.risk_timelines(_risk_states(t)))
+    bins = image.shape[1]
+    span = t.max() + 0.05 - t.min()
+    column = ((np.array([5.0, 15.0, 25.0]) - t.min()) / span * bins).astype(int)
+    assert (image[:, column[0]] >= 0).all() and (image[:, column[2]] >= 0).all()
+    assert (image[:, column[1]] == -1).all()
+    inside = image[:, : int((10.0 - 0.2 - t.min()) / span * bins)]
+    assert (inside >= 0).all()  # jitter leaves no holes
+
+
+@pytest.mark.parametrize("robots", [2, 3, 12])
+def test_risk_legend_clears_the_time_label(robots: int) -> None:
+    fig = plots.risk_timelines(_risk_states(0.05 * np.arange(200), robots=robots))
+    plots.figure_png(fig)  # lays the figure out
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    legend = (fig.legends or [fig.axes[0].get_legend()])[0].get_window_extent(renderer)
+    x_axis = fig.axes[0].xaxis.get_tightbbox(renderer)  # tick labels and 'time [s]'
+    assert x_axis is not None and not legend.overlaps(x_axis)
+
+
+def test_task_figures_and_rows_only_for_runs_with_tasks(groups: dict[str, Runs]) -> None:
+    with_tasks = build_report({"a": groups["shaping on"]})  # synthetic: stations and tasks
+    assert any(f.name.endswith("-tasks") for f in with_tasks.figures)
+    assert {"tasks_per_robot", "tasks_per_min"} <= set(with_tasks.summary.index)
+    runs = groups["shaping on"]
+    bare = {t: MapInfo(bounds=runs.maps[t].bounds) for t in runs.trials}  # no stations
+    no_tasks = build_report({"a": Runs(states=runs.states, maps=bare)})
+    assert not any(f.name.endswith("-tasks") for f in no_tasks.figures)
+    assert not {"tasks_per_robot", "tasks_per_min"} & set(no_tasks.summary.index)
+
+
+def test_task_axis_has_integer_ticks_with_zero_tasks() -> None:
+    curves = pd.DataFrame({"trial": "t", "robot": [0, 0, 1, 1], "t_s": [0.0, 30.0, 0.0, 30.0],
+                           "tasks": 0})  # fmt: skip
+    fig = plots.task_counts(curves)
+    plots.figure_png(fig)
+    ax = fig.axes[0]
+    low, high = ax.get_ylim()
+    ticks = [v for v in ax.get_yticks() if low <= v <= high]
+    assert ticks and all(float(v).is_integer() for v in ticks)
+
+
+def test_many_robots_get_distinct_line_styles() -> None:
+    t = np.arange(0.0, 5.0, 0.5)
+    fig = plots.shape_parameters(_risk_states(t, robots=25))
+    lines = fig.axes[0].get_lines()
+    assert len(lines) == 25
+    styles = {(tuple(np.round(to_rgba(line.get_color()), 3)), line.get_linestyle())
+              for line in lines}
+    assert len(styles) == 25
+
+
+def test_heatmap_colour_bar_says_what_the_share_is_of() -> None:
+    from analytics.occupancy import occupancy
+
+    states = _risk_states(0.05 * np.arange(800))  # a 40 s run
+    world = MapInfo(bounds=(-1.0, 3.0, -1.0, 1.0))
+    fig = plots.occupancy_heatmaps(occupancy(states, map_info=world), world, cap=0.5)
+    [bar] = [ax for ax in fig.axes if "capped at 50%" in ax.get_ylabel()]
+    assert "logged time" in bar.get_ylabel()
+    [panel] = [ax for ax in fig.axes if ax.get_xlabel() == "x [m]"]
+    assert panel.get_title() == "0–40 s (end of log)"
+
+
+@pytest.mark.parametrize(("option", "value"), [
+    ("--cap", "0"), ("--cap", "1.5"), ("--interval", "0"), ("--cell", "0"),
+    ("--speed-max", "-1"), ("--goal-error-min", "-0.1"), ("--cap", "nan"), ("--cell", "x"),
+])  # fmt: skip
+def test_bad_report_options_are_usage_errors(
+    option: str, value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["report", str(tmp_path / "any.mcap"), option, value, "-o", str(tmp_path / "r")])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: argument {option}:" in err and "Traceback" not in err
+
+
+def test_truncation_warning_is_printed_when_nothing_survives(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    states, world = synthetic_run(robots=2, duration_s=5.0, rate_hz=5.0, seed=0, trial="x")
+    write_states_log(tmp_path / "x.mcap", states, map_info=world, scene_hz=0)
+    (tmp_path / "tiny.mcap").write_bytes((tmp_path / "x.mcap").read_bytes()[:100])
+    assert main(["report", str(tmp_path / "tiny.mcap"), "-o", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert "unjam: warning:" in err and "truncated" in err
+    assert "unjam: error:" in err
