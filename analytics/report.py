@@ -139,18 +139,19 @@ def _figures(groups: Mapping[str, Analysis], runs: Mapping[str, Runs],
         trial = group.trials[0]
         world = group.map_for(trial)
         slug = _slug(label)
-        grid, over = analysis.occupancy, "averaged over trials"
+        grid, over, which = analysis.occupancy, "averaged over trials", ""
         if not shared_map(group):
             grid = occupancy(group.states.loc[group.states[TRIAL].astype(str) == trial],
                              map_info=world, cell_m=grid.cell_m, interval_s=grid.interval_s,
                              footprint=grid.footprint)  # fmt: skip
             over = f"trial {trial} only (the trials' maps differ)"
+            which = f", trial {trial}"
         add(f"{slug}-heatmaps", f"{label}: share of each interval's logged time that each "
             f"cell is occupied by a robot, {over}; colours capped at {100 * options.cap:g}% "
             "(Fig. 17).",
             plots.occupancy_heatmaps(grid, world, cap=options.cap,
                                      title=f"{label}: occupancy per "
-                                     f"{grid.interval_s:g} s interval"))
+                                     f"{grid.interval_s:g} s interval{which}"))
         if has_tasks(group):
             add(f"{slug}-tasks", f"{label}: completed tasks per robot over time, trial {trial} "
                 "(Fig. 16).", plots.task_counts(analysis.tasks, trial=trial,
