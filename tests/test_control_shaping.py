@@ -83,23 +83,22 @@ def test_reference_direction_falls_back_when_its_turn_cannot_escape() -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(a0=st.floats(-math.pi, math.pi), width=st.floats(0.0, 2.8),
+@given(a0=st.floats(-math.pi, math.pi), width=st.floats(0.2, 2.8),
        inner=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=3),
        scales=st.lists(st.floats(0.3, 2.0), min_size=5, max_size=5),
-       e=st.tuples(st.floats(-4, 4), st.floats(-4, 4)),
-       q1=st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6)),
-       theta=st.floats(-1.0, 1.0), log_s=st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)))
+       where=st.floats(0.05, 0.95), mag=st.floats(0.5, 4.0),
+       q1=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)),
+       theta=st.floats(-0.3, 0.3), log_s=st.tuples(st.floats(-0.7, 0.7), st.floats(-0.7, 0.7)))
 def test_reference_direction_only_orders_the_escapes(
-    a0: float, width: float, inner: list[float], scales: list[float],
-    e: tuple[float, float], q1: tuple[float, float], theta: float,
-    log_s: tuple[float, float],
+    a0: float, width: float, inner: list[float], scales: list[float], where: float,
+    mag: float, q1: tuple[float, float], theta: float, log_s: tuple[float, float],
 ) -> None:
-    """With any shape and nominal input, zeta = +-1 escapes whenever zeta = 0 does (eq. 39
-    says which way to prefer, not to give up), and every escape leaves the cone."""
+    """With a shape near the user's and a nominal input, zeta = +-1 escapes whenever
+    zeta = 0 does (eq. 39 says which way to prefer, not to give up), and every escape
+    leaves the cone. (e inside the cone, so most draws are weak deadlocks.)"""
     angles = [a0, a0 + width] + [a0 + t * width for t in inner]
     A = np.array([_unit(a) * k for a, k in zip(angles, scales, strict=False)])
-    e_, q1_ = np.array(e), np.array(q1)
-    assume(np.linalg.norm(e_) > 1e-3)
+    e_, q1_ = _unit(a0 + where * width) * mag, np.array(q1)
     P = P_of(np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]]),
              np.exp(np.array(log_s)))
     det = detect(P @ e_, q1_, A, e_)

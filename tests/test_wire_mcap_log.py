@@ -193,7 +193,10 @@ def test_truncated_files_keep_every_complete_chunk() -> None:
         for robot in (0, 1):  # what is kept is a prefix of what was written
             seq = np.sort(rows["seq"][rows["robot_id"] == robot])
             np.testing.assert_array_equal(seq, np.arange(len(seq)))
-    assert read_log(io.BytesIO(data[:-5])).problems == ()  # only the footer is gone
+    with pytest.warns(LogDamagedWarning, match="every message was read"):
+        footless = read_log(io.BytesIO(data[:-5]))  # only the footer is gone
+    assert footless.complete and footless.message_count == sum(n for _, n, _ in ends)
+    assert read_log(io.BytesIO(data)).problems == ()
 
 
 def test_a_corrupt_chunk_is_skipped_and_reading_goes_on() -> None:

@@ -653,7 +653,7 @@ class _Parser:
                                  "killed or still writing?)")  # fmt: skip
         if not self._saw_header:
             raise LogError(path=self.path, problem="no readable MCAP records")
-        self._read_summary(pos, end)
+        self._read_summary(pos, end, complete)
         return self._contents(complete)
 
     def _record(self, opcode: int, body: memoryview, offset: int) -> None:
@@ -736,13 +736,16 @@ class _Parser:
                 self._record(opcode, view[inner : inner + length], offset)
             pos = inner + length
 
-    def _read_summary(self, pos: int, end: int) -> None:
-        """Schemas and channels repeated in the summary fill gaps left by a corrupt chunk."""
+    def _read_summary(self, pos: int, end: int, complete: bool) -> None:
+        """Schemas and channels repeated in the summary fill gaps left by a corrupt chunk;
+        a ``complete`` data section without the footer after it is a problem too."""
         buf = self.buf
+        footer = False
         while pos + _RECORD.size <= end:
             opcode, length = _RECORD.unpack_from(buf, pos)
             body = pos + _RECORD.size
-            if length > end - body or opcode == _FOOTER:
+            footer = opcode == _FOOTER
+            if length > end - body or footer:
                 break
             if opcode == _SCHEMA:
                 self._record(opcode, buf[body : body + length], pos)
@@ -751,6 +754,10 @@ class _Parser:
                 if channel_id not in self.channels:
                     self._record(opcode, buf[body : body + length], pos)
             pos = body + length
+        if complete and (not footer or bytes(buf[end - len(_MAGIC) : end]) != _MAGIC):
+            self.problems.append("truncated after the data: the summary or footer is cut off "
+                                 "(every message was read; other MCAP tools may refuse the "
+                                 "file)")  # fmt: skip
 
     def _contents(self, complete: bool) -> LogContents:
         channels: dict[int, ChannelData] = {}
