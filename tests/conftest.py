@@ -11,10 +11,17 @@ would depend on which test happened to open a session first.
 from __future__ import annotations
 
 import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 
-from agent.runtime.zenoh_config import FLEET_ZENOH_RUNTIME
+from agent.runtime.zenoh_config import FLEET_ZENOH_RUNTIME, free_tcp_port
 
 os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
 
@@ -23,3 +30,44 @@ settings.register_profile(
 )
 settings.register_profile("explore", deadline=None, max_examples=1000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+ROUTER_START_S = 90.0
+"""Deadline [s] for an ``unjam router`` child to listen (imports on a loaded machine)."""
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.fixture
+def router_process() -> Iterator[int]:
+    """The loopback port of an ``unjam router`` process, listening before the test starts
+    and stopped (killed if need be) after it. A port another process takes between
+    choosing it and the router binding it makes the router exit: another port is tried."""
+    root = Path(__file__).resolve().parents[1]
+    for _ in range(5):
+        port = free_tcp_port()
+        router = subprocess.Popen([sys.executable, "-m", "agent.runtime.cli", "router",
+                                   "--port", str(port)], cwd=root, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)  # fmt: skip
+        try:
+            end = time.monotonic() + ROUTER_START_S
+            while router.poll() is None and not _listening(port):
+                if time.monotonic() > end:
+                    pytest.fail(f"the router did not listen on port {port} in "
+                                f"{ROUTER_START_S:g} s")  # fmt: skip
+                time.sleep(0.05)
+            if router.poll() is None:
+                yield port
+                return
+        finally:
+            router.terminate()
+            try:
+                router.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                router.kill()
+                router.wait()
+    pytest.fail("no router could listen on a free port in five tries")

@@ -300,11 +300,13 @@ def test_agent_stop_undeclares_and_reports(setup: Setup) -> None:
 def test_backend_integrates_commands_and_stops_a_robot_whose_commands_stop() -> None:
     bus = MemoryBus()
     scenario = load_scenario("swap3")
-    backend = BackendNode(scenario, BackendOptions(watchdog_s=0.05), MemoryTransport(bus))
+    wall = [time.time_ns()]  # commands age by their stamps on this clock, whatever the load
+    backend = BackendNode(scenario, BackendOptions(watchdog_s=1.0), MemoryTransport(bus),
+                          clock=lambda: wall[0])  # fmt: skip
     tap = Tap(bus, keys.fleet_expr(FLEET))
     backend.start()
     start = backend.physics.poses()[0].copy()
-    cmd = VelocityCommand(robot_id=0, stamp_ns=time.time_ns(), seq=1, vx=0.0, vy=-0.5)
+    cmd = VelocityCommand(robot_id=0, stamp_ns=wall[0], seq=1, vx=0.0, vy=-0.5)
     MemoryTransport(bus).publish(keys.cmd_key(FLEET, 0), cmd.encode())
     backend.apply_commands()
     for _ in range(10):
@@ -313,9 +315,9 @@ def test_backend_integrates_commands_and_stops_a_robot_whose_commands_stop() -> 
     moved = backend.physics.poses()[0]
     assert moved[1] == pytest.approx(start[1] - 0.05)
     assert [p.y for p in tap.of(MocapPose) if p.robot_id == 0][-1] == pytest.approx(moved[1])
-    deadline = time.monotonic() + 10.0
-    while not tap.events(EventKind.WATCHDOG_STOP) and time.monotonic() < deadline:
-        backend.apply_commands()
+    assert not tap.events(EventKind.WATCHDOG_STOP)
+    wall[0] += 2 * SECOND  # no newer command since: it is older than the watchdog
+    backend.apply_commands()
     assert [e.robot_id for e in tap.events(EventKind.WATCHDOG_STOP)] == [0]
     assert backend.physics.commands[0].tolist() == [0.0, 0.0, 0.0]
     backend.stop()

@@ -43,8 +43,12 @@ class Fleet:
         self.port = free_tcp_port()
         self.router = open_router(self.port)
         self.client = ZenohSettings.client_of(loopback_endpoint(self.port))
-        self.transport: Transport = ZenohTransport(
-            open_session(self.client.to_config(), timeout_s=10.0))
+        try:
+            self.transport: Transport = ZenohTransport(
+                open_session(self.client.to_config(), timeout_s=30.0))
+        except BaseException:
+            self.router.close()  # type: ignore[no-untyped-call]
+            raise
         self.children: list[subprocess.Popen[bytes]] = []
         self.lock = threading.Lock()
         self.ready: set[str] = set()

@@ -66,20 +66,6 @@ def router_port() -> Iterator[int]:
         router.close()
 
 
-@pytest.fixture
-def router_process() -> Iterator[int]:
-    """The port of an ``unjam router`` process (stopped after the test)."""
-    port = free_tcp_port()
-    argv = [sys.executable, "-m", "agent.runtime.cli", "router", "--port", str(port)]
-    router = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)  # fmt: skip
-    try:
-        yield port
-    finally:
-        router.terminate()
-        router.wait(timeout=30)
-
-
 def client(port: int) -> ZenohTransport:
     return ZenohTransport(open_session(ZenohSettings.client_of(loopback_endpoint(port)).to_config(),
                                        timeout_s=20))  # fmt: skip
@@ -95,6 +81,10 @@ def test_two_sessions_exchange_messages_through_a_router(router_port: int) -> No
         key, payload = got[0]
         assert key == "unjam/t/mocap/3" and decode(payload) == pose
         backend.publish(keys.mocap_key("t", 4), pose.encode())  # not subscribed
+        last = MocapPose(robot_id=3, stamp_ns=time.time_ns(), seq=2, x=1.0, y=2.0).encode()
+        backend.publish(keys.mocap_key("t", 3), last)  # one link, in order: after robot 4's
+        assert wait_for(lambda: any(p == last for _, p in got),
+                        poke=lambda: backend.publish(keys.mocap_key("t", 3), last))
         assert all(k == "unjam/t/mocap/3" for k, _ in got)
 
 
@@ -378,7 +368,11 @@ def test_a_fleet_command_started_on_its_own_runs_zenoh_on_one_thread(router_port
             names = [(t / "comm").read_text().strip() for t in task.iterdir()]
         finally:
             backend.terminate()
-            backend.wait(timeout=30)
+            try:
+                backend.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                backend.kill()
+                backend.wait()
     assert "app-0" in names
     assert not [n for n in names if n.startswith(("rx-", "tx-", "net-", "acc-"))], names
 

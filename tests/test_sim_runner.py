@@ -153,7 +153,7 @@ def test_observer_sees_every_cycle_and_the_events() -> None:
     assert log.frames[3].time_ns == round(3 * trace.dt * 1e9)
     assert np.array_equal(log.frames[5].poses, trace.poses[5])
     kinds = {e.kind for f in log.frames for e in f.events}
-    assert "goal_reached" in kinds or trace.completion_step is not None
+    assert "goal_reached" in kinds  # robots 1 and 2 arrive before the last step
     assert trace.completion_step == trace.steps  # stopped when every task was done
     assert trace.done[-1].all()
 

@@ -148,7 +148,9 @@ def test_bytes_behind_a_valid_header_raise_only_wire_error(
         message = decode(data)
     except WireError:
         return
-    assert message.encode() == data or isinstance(message, RobotState)
+    again = message.encode()  # the bytes, or (a RobotState's normalised fields) a
+    assert again == data or (isinstance(message, RobotState)  # canonical form
+                             and decode(again).encode() == again)  # fmt: skip
 
 
 @SETTINGS
