@@ -168,8 +168,12 @@ class FormationTask:
     def evaluate(self, x: FloatArray, peer_positions: Mapping[int, FloatArray]) -> TaskStatus:
         """Eqs. 47-48 from the neighbours' positions; a missing neighbour is left out.
 
-        Leaving out a neighbour that was not heard from keeps the error defined (the
-        connectivity CBF on the links that remain still holds the team together).
+        Every neighbour should be given: a partial sum is not the paper's error, and the
+        missing neighbour's connectivity CBF is missing too. The distributed agent
+        therefore holds its robot still until it has heard every graph neighbour once,
+        and from then on passes each one's last known position carried forward (see
+        :mod:`agent.runtime.agent_process`); leaving one out only keeps the error
+        defined for diagnostics.
         """
         p = np.asarray(x[:2], dtype=np.float64)
         e = np.zeros(2)
@@ -240,6 +244,12 @@ class StationTour(_Alone):
     ``|wrap(theta - theta_r)| <= heading_tolerance`` [rad]; the tour then counts it and
     moves on to the next station (the returned status is already the next station's).
     ``done`` is never true: a tour does not end. Stateful: evaluate once per cycle.
+
+    A visit counts only on arrival: after completing a visit to a station, another
+    visit to that same station (a one-station tour, or one naming it twice in a row)
+    counts only once the robot has left its stand-off band (``||e|| > tolerance``) and
+    come back. Scenario files reject such tours; this keeps a hand-built one from
+    counting a visit every cycle while the robot stands still.
     """
 
     def __init__(self, stations: tuple[Station, ...], *, first: int = 0,
@@ -256,6 +266,8 @@ class StationTour(_Alone):
         self.stations = stations
         self.index = first
         self.completed = 0
+        self._holding: Station | None = None
+        """The station of the last completed visit while the robot is still in its band."""
         self.tolerance = tolerance
         self.heading_tolerance = heading_tolerance
         self.heading_gain = heading_gain
@@ -275,10 +287,17 @@ class StationTour(_Alone):
     def evaluate(self, x: FloatArray,
                  peer_positions: Mapping[int, FloatArray] | None = None) -> TaskStatus:
         x = np.asarray(x, dtype=np.float64)
+        held = self._holding
+        if held is not None:
+            r = standoff_error(x, held)
+            if math.hypot(r[0], r[1]) > self.tolerance:  # it left: the next arrival counts
+                held = self._holding = None
         e, dtheta = self._status(x)
         turned = x.shape[0] < 3 or abs(dtheta) <= self.heading_tolerance
-        if math.hypot(e[0], e[1]) <= self.tolerance and turned:
+        arrived = held is None or held != self.station
+        if arrived and math.hypot(e[0], e[1]) <= self.tolerance and turned:
             self.completed += 1
+            self._holding = self.station
             self.index = (self.index + 1) % len(self.stations)
             e, dtheta = self._status(x)
         u_bar = None

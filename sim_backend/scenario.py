@@ -68,10 +68,13 @@ Two task tables replace navigation for the whole fleet (at most one of them)::
     tolerance = 0.05                     # a robot is done within this of its goal [m]
     # each robot's goal is its place in the target formation: f_ij = goal_i - goal_j;
     # the leader steers to its own goal (eq. 47), followers keep the offsets (eq. 48);
-    # every edge is a connectivity CBF with controller.R_c (eq. 49b)
+    # every edge is a connectivity CBF with controller.R_c (eq. 49b): each edge must be
+    # at most R_c long both at the start and in the target formation (the goals)
 
     [workshop]                           # parallel operation (Sec. VIII-A)
-    order = ["A", "B", "C", "D"]         # visiting order (default: stations as listed)
+    order = ["A", "B", "C", "D"]         # visiting order (default: stations as listed);
+                                         # at least 2 stations, none twice in a row,
+                                         # counting the wrap from the last to the first
     tolerance = 0.05                     # on the stand-off circle within this [m]
     heading_tolerance = 0.1              # and facing the workpiece within this [rad]
     heading_gain = 0.8                   # u_bar = [0, 0, -gain * (theta - theta_r)]
@@ -590,6 +593,8 @@ class _Parser:
             top.fail("robots", "the scenario has no robots ([[robots]] or [generate.robots])")
         self.check_layout(robots, labels, circles, polygons, world)
         formation = None if formation_t is None else self.formation(formation_t, robots)
+        if formation is not None:
+            self.check_edge_lengths(formation, robots, labels, controller)
         return Scenario(name=name, source=self.source, seed=seed, description=description,
                         world=world, controller=controller, model=model,
                         circles=tuple(circles), polygons=tuple(polygons), robots=tuple(robots),
@@ -784,6 +789,19 @@ class _Parser:
                 if o not in by_name:
                     t.fail("order", f"no station named {o!r} (known: {', '.join(by_name)})")
             stations = [by_name[o] for o in order]
+        # A visit ends where the next begins: the same station twice in a row (or a
+        # one-station tour) would be "visited" again at once, every cycle, standing still.
+        key = "order" if t.has("order") else "stations"
+        if len(stations) < 2:
+            t.fail(key, "a tour needs at least 2 stations (one station would be visited "
+                   "again every cycle without moving)")
+        for k, here in enumerate(stations):
+            after = stations[(k + 1) % len(stations)]
+            if after.name == here.name:
+                where = "at the end and the start (the tour wraps around)" if (
+                    k == len(stations) - 1) else f"at positions {k} and {k + 1}"
+                t.fail(key, f"station {here.name!r} comes twice in a row {where}; a visit "
+                       "must lead to another station")
         spec = WorkshopSpec(
             stations=tuple(stations), tolerance=t.number("tolerance", 0.05, gt=0.0),
             heading_tolerance=t.number("heading_tolerance", 0.1, gt=0.0),
@@ -791,6 +809,26 @@ class _Parser:
         )
         t.done(" (workshop has stations, order, tolerance, heading_tolerance, heading_gain)")
         return spec
+
+    def check_edge_lengths(self, formation: FormationSpec, robots: list[RobotSpec],
+                           labels: list[str], controller: ControllerConfig) -> None:
+        """Every edge of the topology within ``R_c`` (eq. 49b) at the start and in the
+        target formation (the goals): a longer start edge violates its connectivity CBF
+        from the first cycle; a longer target edge can never be reached."""
+        by_id = {r.id: (r, labels[i]) for i, r in enumerate(robots)}
+        R_c = controller.R_c
+        for k, (a, b) in enumerate(formation.edges):
+            (ra, la), (rb, lb) = by_id[a], by_id[b]
+            for which, what in (("start", "the connectivity CBF is violated from the "
+                                 "start"),
+                                ("goal", "the target formation can never be reached")):
+                d = math.dist(getattr(ra, which), getattr(rb, which))
+                if d > R_c:
+                    raise ConfigError(
+                        field=f"formation.edges[{k}]", path=self.source,
+                        problem=f"robots {a} and {b} are {d:.3g} m apart at their "
+                                f"{which}s ({la}.{which}, {lb}.{which}), more than "
+                                f"controller.R_c = {R_c:g} m: {what}")  # fmt: skip
 
     # -- generators ------------------------------------------------------------------
     def generate_robots(self, t: _Table, existing: list[RobotSpec],

@@ -11,7 +11,7 @@ from agent.runtime.fleet_metrics import _Bodies, _min_robot_gap, fleet_metrics
 from agent.wire.mcap_log import LogWriter
 from agent.wire.messages import MocapPose, RunInfo
 from sim_backend import geometry
-from sim_backend.scenario import load_scenario
+from sim_backend.scenario import Scenario, load_scenario, parse_scenario
 
 SECOND = 1_000_000_000
 
@@ -53,3 +53,64 @@ def test_polygonal_robots_are_measured_exactly() -> None:
     exact = geometry.polygon_gap(geometry.posed(fa, *poses[0, a]), geometry.posed(fb, *poses[0, b]))
     assert _min_robot_gap(bodies) == pytest.approx(exact)
     assert exact > -0.1 * reach
+
+
+def _log_line(path: Path, scenario: Scenario, ends: dict[int, tuple[float, float]]) -> None:
+    """Every robot driven straight from its start to ``ends[id]`` in 4 s, logged 5 s."""
+    t0 = 100 * SECOND
+    with LogWriter(path, source="test", scene_hz=0) as log:
+        log.write(RunInfo(stamp_ns=t0, run_id="line", scenario=scenario.name,
+                          n_robots=len(scenario.robots), shaping=True), log_time_ns=t0)
+        for k in range(51):
+            s = min(k / 40, 1.0)
+            stamp = t0 + k * SECOND // 10
+            for r in scenario.robots:
+                x, y = (1 - s) * np.array(r.start) + s * np.array(ends[r.id])
+                log.write(MocapPose(robot_id=r.id, stamp_ns=stamp, seq=k, x=float(x),
+                                    y=float(y), heading=r.heading), log_time_ns=stamp)
+
+
+PAIR = """
+[world]
+dt = 0.05
+steps = 100
+[controller]
+R_c = 1.2
+[formation]
+leader = 0
+edges = [[0, 1]]
+tolerance = 0.2
+[[robots]]
+radius = 0.15
+start = [0.0, 0.0]
+goal = [3.0, 0.0]
+[[robots]]
+radius = 0.15
+start = [-0.6, 0.0]
+goal = [2.4, 0.0]
+"""
+
+
+def test_a_formation_succeeds_within_the_formation_tolerance(tmp_path: Path) -> None:
+    """As in the batch runner: done is the task's test (0.2 m here), not 5 cm of the goal."""
+    scenario = parse_scenario(PAIR, source="pair.toml")
+    ends = {r.id: (r.goal[0] - 0.1, r.goal[1]) for r in scenario.robots}  # 10 cm short
+    path = tmp_path / "pair.mcap"
+    _log_line(path, scenario, ends)
+    m = fleet_metrics(path, scenario)
+    assert m.success and m.robots_at_goal == 2
+    assert m.completion_time_s == pytest.approx(3.9)  # 0.2 m short: at 39 of 40 tenths
+    ends[1] = (2.1, 0.0)  # robot 1 stops 0.3 m short: never done
+    _log_line(path, scenario, ends)
+    m = fleet_metrics(path, scenario)
+    assert not m.success and m.robots_at_goal == 1 and m.completion_time_s is None
+
+
+def test_workshop_robots_standing_at_their_starts_are_not_done(tmp_path: Path) -> None:
+    """A station tour never ends: no success, no robot at goal (its goal is its start)."""
+    scenario = load_scenario("workshop")
+    path = tmp_path / "still.mcap"
+    _log_line(path, scenario, {r.id: r.start for r in scenario.robots})
+    m = fleet_metrics(path, scenario)
+    assert not m.success and m.robots_at_goal == 0 and m.completion_time_s is None
+    assert m.path_length_m == pytest.approx(0.0, abs=1e-9)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from agent.control.types import RiskLevel
+from agent.errors import ConfigError
 from agent.runtime import agent_process
 from agent.runtime.agent_process import (
     DEFAULT_CELL_SIZE,
@@ -39,7 +40,7 @@ from agent.wire.messages import (
     decode,
 )
 from sim_backend.models import ModelState
-from sim_backend.scenario import load_scenario
+from sim_backend.scenario import load_scenario, parse_scenario
 
 FLEET = keys.DEFAULT_FLEET
 M = TypeVar("M")
@@ -532,6 +533,123 @@ def test_a_station_visit_in_the_agent_is_a_task_completed_event() -> None:
     theta_r = math.atan2(nxt.center[1] - st.center[1], nxt.center[0] - st.center[0] + st.radius)
     assert node.last_observation is not None and node.last_observation.u_bar is not None
     assert node.last_observation.u_bar[2] == pytest.approx(-0.8 * (0.0 - theta_r))
+
+
+# A line of three: 0 (leader) - 1 - 2, 1.5 m apart, beyond the sensing reach 1.3 m.
+GRAPH_LINE = """
+[world]
+dt = 0.05
+steps = 100
+[controller]
+sensing_radius = 1.0
+R_c = {R_c}
+[formation]
+leader = 0
+edges = [[0, 1], [1, 2]]
+[[robots]]
+radius = 0.15
+start = [0.0, 0.0]
+goal = [5.0, 0.0]
+[[robots]]
+radius = 0.15
+start = [-1.5, 0.0]
+goal = [3.5, 0.0]
+[[robots]]
+radius = 0.15
+start = [-3.0, 0.0]
+goal = [2.0, 0.0]
+"""
+
+
+def _line_node(robot_id: int, R_c: float = 1.6, **options: float) -> tuple[
+        AgentNode, MemoryTransport, list[object], FakeClock]:  # fmt: skip
+    bus = MemoryBus()
+    clock = FakeClock()
+    scenario = parse_scenario(GRAPH_LINE.format(R_c=R_c), source="line.toml")
+    node = AgentNode(scenario, AgentOptions(robot_id=robot_id, **options),  # type: ignore[arg-type]
+                     MemoryTransport(bus), clock=clock)  # fmt: skip
+    heard: list[object] = []
+    tap = MemoryTransport(bus)
+    tap.subscribe(keys.fleet_expr(FLEET), lambda k, p: heard.append(decode(p, topic=k)))
+    node.start()
+    return node, MemoryTransport(bus), heard, clock
+
+
+def _say(node: AgentNode, net: MemoryTransport, state: RobotState) -> None:
+    """Publish ``state`` under the cell key of the node's fleet-wide cell size."""
+    cell = keys.cell_of(state.x, state.y, node.cell_size)
+    net.publish(keys.state_key(FLEET, state.robot_id, cell), state.encode())
+
+
+def test_the_radio_covers_the_connectivity_radius_and_refuses_less() -> None:
+    node, net, _, clock = _line_node(0, R_c=3.0)
+    assert node.comm_radius >= 3.0 + agent_process.RANGE_EDGE_M
+    _pose_of(net, clock, 0, 0.0, 0.0)
+    node.cycle()
+    _say(node, net, _state(1, -2.5, 0.0, clock()))  # a graph neighbour 2.5 m away
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None and node.states_out_of_range == 0
+    assert obs.links.tolist() == [[-2.5, 0.0]]
+    with pytest.raises(ConfigError) as err:  # enough for sensing, not for R_c
+        _line_node(0, R_c=3.0, comm_radius=2.5)
+    assert err.value.field == "comm_radius" and "R_c" in str(err.value)
+
+
+def test_a_formation_robot_holds_still_until_it_has_heard_every_graph_neighbour() -> None:
+    node, net, heard, clock = _line_node(1)  # follower between 0 and 2
+    _pose_of(net, clock, 1, -1.5, 0.0)
+    node.cycle()
+    out = node.cycle()
+    assert out is not None and not out.u.any() and node.unheard == (0, 2)
+    _say(node, net, _state(0, 0.0, 0.0, clock()))
+    out = node.cycle()
+    assert out is not None and not out.u.any() and node.unheard == (2,)
+    cmds = [m for m in heard if isinstance(m, VelocityCommand)]
+    states = [m for m in heard if isinstance(m, RobotState) and m.robot_id == 1]
+    assert len(cmds) == len(states) == 3 and not any(c.vx or c.vy for c in cmds)
+    _say(node, net, _state(2, -2.9, 0.0, clock()))  # 0.1 m too close: e = (-0.1, 0)
+    out = node.cycle()
+    assert out is not None and out.u[0] > 0 and node.unheard == ()
+    # a leader with nothing heard does not drive off either
+    leader, net, _, clock = _task_node("formation-obstacle", 0)
+    _pose_of(net, clock, 0, *leader.spec.start)
+    leader.cycle()
+    out = leader.cycle()
+    assert out is not None and not out.u.any() and out.success
+
+
+@pytest.mark.parametrize("distance", [1.5, 2.0])  # out of sensing range; at the radio's edge
+def test_graph_neighbours_are_carried_forward_and_kept_where_they_fell_silent(
+    distance: float,
+) -> None:
+    node, net, heard, clock = _line_node(1)
+    x0 = -1.5 + distance
+    assert distance > 1.0 + 0.3  # beyond sensing reach: never an obstacle disc
+    _pose_of(net, clock, 1, -1.5, 0.0)
+    node.cycle()
+    _say(node, net, replace(_state(0, x0, 0.0, clock() - SECOND // 10), vx=0.5))
+    _say(node, net, _state(2, -3.0, 0.0, clock()))
+    node.cycle()
+    obs = node.last_observation
+    assert obs is not None
+    # carried forward by its 0.1 s age, as collision neighbours are (eq. 48 uses it too)
+    assert obs.links.tolist() == [[pytest.approx(x0 + 0.05), 0.0], [-3.0, 0.0]]
+    assert obs.e.tolist() == pytest.approx([2 * -1.5 - (x0 + 0.05) + 3.0 - 0.0, 0.0],
+                                           abs=1e-9)  # f_10 = -1.5, f_12 = 1.5: sum 0
+    for k in range(10):  # the leader falls silent for 10 s; robot 2 keeps talking
+        clock.advance(1.0)
+        _pose_of(net, clock, 1, -1.5, 0.0, seq=2 + k)
+        _say(node, net, _state(2, -3.0, 0.0, clock()))
+        node.cycle()
+    obs = node.last_observation
+    assert obs is not None
+    # its link stays at its last known place, carried at most the prediction horizon
+    ahead = agent_process.PREDICTION_HORIZON_S
+    assert obs.links.tolist() == [[pytest.approx(x0 + 0.5 * ahead), 0.0], [-3.0, 0.0]]
+    assert obs.obstacles.circles.shape[0] == 0
+    stale = [m for m in heard if isinstance(m, Event) and m.kind == EventKind.STALE_NEIGHBOUR]
+    assert [e.other for e in stale] == [0]
 
 
 def test_a_neighbour_that_left_the_range_and_then_died_is_an_obstacle_again(

@@ -192,6 +192,68 @@ circle_radius = 3.0
     ("TOML syntax error", "[world\ndt = 0.1\n", "<toml>", "not valid TOML"),
 ]
 
+TOUR = """
+[world]
+dt = 0.1
+steps = 10
+[workshop]
+ORDER
+[[workshop.stations]]
+name = "A"
+center = [0.0, 0.0]
+radius = 0.5
+[[workshop.stations]]
+name = "B"
+center = [2.0, 0.0]
+radius = 0.5
+[[robots]]
+start = [1.0, 1.0]
+"""
+PAIR = """
+[world]
+dt = 0.1
+steps = 10
+[controller]
+R_c = 1.2
+[formation]
+leader = 0
+edges = [[0, 1]]
+[[robots]]
+start = [0.0, 0.0]
+goal = [3.0, 0.0]
+[[robots]]
+start = [-1.0, 0.0]
+goal = [2.0, 0.0]
+"""
+BAD_FILES += [
+    # a tour that would count a visit every cycle while the robot stands still
+    ("one-station tour", TOUR.replace("ORDER", 'order = ["A"]'), "workshop.order",
+     "at least 2 stations"),
+    ("one station listed", TOUR.replace("ORDER", "").split('[[workshop.stations]]\nname = "B"')[0]
+     + "[[robots]]\nstart = [1.0, 1.0]\n", "workshop.stations", "at least 2 stations"),
+    ("a station twice in a row", TOUR.replace("ORDER", 'order = ["A", "A", "B"]'),
+     "workshop.order", "'A' comes twice in a row at positions 0 and 1"),
+    ("a station twice across the wrap", TOUR.replace("ORDER", 'order = ["A", "B", "A"]'),
+     "workshop.order", "'A' comes twice in a row at the end and the start"),
+    # a formation edge longer than R_c (eq. 49b)
+    ("formation edge too long at the start", PAIR.replace("start = [-1.0, 0.0]",
+                                                          "start = [-1.5, 0.0]"),
+     "formation.edges[0]", "1.5 m apart at their starts"),
+    ("formation edge too long in the target", PAIR.replace("goal = [2.0, 0.0]",
+                                                           "goal = [1.5, 0.0]"),
+     "formation.edges[0]", "can never be reached"),
+]
+
+
+def test_tours_and_formations_that_pass_the_checks_load() -> None:
+    tour = parse_scenario(TOUR.replace("ORDER", 'order = ["A", "B", "A", "B"]'))
+    assert tour.workshop is not None and len(tour.workshop.stations) == 4
+    edge_at_R_c = parse_scenario(PAIR.replace("start = [-1.0, 0.0]", "start = [-1.2, 0.0]"))
+    assert edge_at_R_c.formation is not None  # on the boundary: h = 0 is allowed
+    for name in ("formation-obstacle", "formation-corridor", "formation-transition",
+                 "workshop"):
+        load_scenario(name)
+
 
 @pytest.mark.parametrize(("text", "field", "problem"), [c[1:] for c in BAD_FILES],
                          ids=[c[0] for c in BAD_FILES])

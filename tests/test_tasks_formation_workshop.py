@@ -144,6 +144,21 @@ def test_stations_are_visited_in_order_and_the_tour_wraps() -> None:
     assert tour.completed == 4
 
 
+@pytest.mark.parametrize(("names", "first"), [(("A",), 0), (("A", "A", "B"), 0),
+                                             (("A", "B", "A"), 2)])  # the last wraps to A
+def test_a_visit_counts_again_only_after_leaving_and_coming_back(
+        names: tuple[str, ...], first: int) -> None:
+    by_name = {s.name: s for s in _tour().stations}
+    tour = StationTour(tuple(by_name[n] for n in names), first=first, tolerance=0.05,
+                       heading_tolerance=0.1)
+    at_a = np.array([-0.5, 0.0, 0.0])  # on A's stand-off circle, facing its workpiece
+    standing = [tour.evaluate(at_a, {}).tasks_done for _ in range(5)]
+    assert standing == [1, 1, 1, 1, 1]
+    tour.evaluate(np.array([-0.7, 0.0, 0.0]), {})  # it leaves A's band ...
+    again = [tour.evaluate(at_a, {}).tasks_done for _ in range(5)]  # ... and comes back
+    assert again == [2, 2, 2, 2, 2]
+
+
 def test_a_tour_fits_the_task_protocol_without_peers() -> None:
     task: Task = _tour()
     assert task.peers == () and task.links == ()

@@ -6,11 +6,11 @@ process. Each cycle (Fig. 6 of the paper, one robot):
 1. take the latest own pose (``MocapPose`` from motion capture or the sim backend) and
    the latest state of every neighbour heard from;
 2. evaluate the task (``e = p - p_goal``, eq. 45; a formation's eqs. 47-48 from the
-   graph neighbours' latest received states; a station tour's stand-off error and
-   heading input, Sec. VIII-A) and build the observation: live neighbours within
-   sensing range as robots, stale or lost ones as stationary disc obstacles at their
-   last known position, the graph neighbours' positions as connectivity links
-   (eq. 49b), the scenario's obstacles and bounds;
+   graph neighbours' positions; a station tour's stand-off error and heading input,
+   Sec. VIII-A) and build the observation: live neighbours within sensing range as
+   robots, stale or lost ones as stationary disc obstacles at their last known
+   position, the graph neighbours' positions as connectivity links (eq. 49b), the
+   scenario's obstacles and bounds;
 3. run the deadlock-aware controller (CLF-MCBF-QP, eq. 6, with Algorithm 1);
 4. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
    ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics), plus events.
@@ -37,6 +37,23 @@ robot knows the command it drove on meanwhile, they do not); fresh neighbours ar
 carried forward at their published velocity by the age of their state. Both
 compensate the loop and network latency (the batch runner, sensing instantly, needs
 neither).
+
+Formation robots (Sec. VI-C) depend on their graph neighbours ``N_i``, wherever they
+are: the default radio range covers the connectivity radius ``R_c`` (plus the same
+margins as the sensing reach), and a smaller explicit one is refused. Until a robot has
+heard every graph neighbour at least once it holds still (zero command, status
+``waiting for graph neighbours``), still publishing its state: with a neighbour missing,
+eq. 47/48 is only a partial sum and that edge's connectivity CBF is missing, so a
+leader would drive off before its team is up. From then on each graph neighbour's
+position, for the error and for the links, is its latest state carried forward at its
+velocity by the state's age, at most :data:`PREDICTION_HORIZON_S` (as for collision
+neighbours). One that falls silent, whether lost, stale, held up or gone out of radio
+range, keeps that last known (carried) position for its link, forever if need be: the
+connectivity CBF then keeps the robot within ``R_c`` of where the neighbour was
+(conservative: it does not run away from a team mate it cannot hear), and a
+``STALE_NEIGHBOUR`` event says so once, whether or not it is within sensing range.
+A dead graph neighbour's link follows its motion-capture pose.
+
 Malformed bytes are counted and logged, never raised.
 """
 
@@ -142,9 +159,10 @@ class AgentOptions:
 
     ``robot_id`` which scenario robot; ``fleet`` key chunk; ``rate_hz`` control rate;
     ``comm_radius`` [m] range of the emulated radio (states from farther are dropped);
-    it must exceed the fleet's sensing reach ``sensing_radius + 2 max radius`` by
-    :data:`RANGE_EDGE_M`; ``None``: that plus 0.3 m, at least
-    :data:`DEFAULT_COMM_RADIUS`; ``cell_size`` [m] of the spatial state cells, the same
+    it must exceed the fleet's sensing reach ``sensing_radius + 2 max radius``, and in a
+    formation the connectivity radius ``R_c`` (graph neighbours may be that far), by
+    :data:`RANGE_EDGE_M`; ``None``: the larger of the two plus that plus 0.3 m, at
+    least :data:`DEFAULT_COMM_RADIUS`; ``cell_size`` [m] of the spatial state cells, the same
     for the whole fleet (smaller cells follow the disc more closely, so fewer states
     arrive only to be dropped, at the price of more subscriptions); ``None``: half the
     default radio range, at least :data:`DEFAULT_CELL_SIZE` (both defaults depend only
@@ -194,11 +212,17 @@ class AgentOptions:
 def radio_range(scenario: Scenario, options: AgentOptions) -> tuple[float, float]:
     """``(comm_radius, cell_size)`` [m] of ``options`` in ``scenario`` (see AgentOptions)."""
     reach = scenario.controller.sensing_radius + 2 * max(r.radius for r in scenario.robots)
-    auto = max(DEFAULT_COMM_RADIUS, reach + RANGE_EDGE_M + 0.3)
+    linked = {i for edge in scenario.link_edges() for i in edge}
+    R_c = max((scenario.controller_config(i).R_c for i in sorted(linked)), default=0.0)
+    auto = max(DEFAULT_COMM_RADIUS, max(reach, R_c) + RANGE_EDGE_M + 0.3)
     comm = auto if options.comm_radius is None else options.comm_radius
     if comm < reach + RANGE_EDGE_M:
         raise ConfigError(field="comm_radius", problem=f"{comm:g} m is less than the sensing "
                           f"reach {reach:g} m + {RANGE_EDGE_M:g} m")  # fmt: skip
+    if comm < R_c + RANGE_EDGE_M:
+        raise ConfigError(field="comm_radius", problem=f"{comm:g} m is less than the "
+                          f"formation's connectivity radius R_c {R_c:g} m + "
+                          f"{RANGE_EDGE_M:g} m: graph neighbours would go unheard")  # fmt: skip
     cell = max(DEFAULT_CELL_SIZE, auto / 2) if options.cell_size is None else options.cell_size
     return comm, cell
 
@@ -284,6 +308,11 @@ class AgentNode:
         self._pose: tuple[MocapPose, int] | None = None
         self._no_pose_warned = False
         self._neighbours: dict[int, _Neighbour] = {}
+        self._graph = frozenset(self.task.peers) | frozenset(self.task.links)
+        """Graph neighbours (formation error and connectivity links)."""
+        self._graph_states: dict[int, RobotState] = {}
+        """Each graph neighbour's latest state, kept however long it stays silent."""
+        self._waiting_warned = False
         self._departed: dict[int, _Neighbour] = {}
         """Neighbours taken to have left the radio range, kept in case they turn out dead."""
         self._liveliness: deque[tuple[int, bool]] = deque()
@@ -328,6 +357,8 @@ class AgentNode:
         fleet's steady state, without the start-up of the others (which, on one machine,
         competes with the running loops for the CPU)."""
         self.last_output: ControlOutput | None = None
+        self.unheard: tuple[int, ...] = tuple(sorted(self._graph))
+        """Graph neighbours not heard from yet; the robot holds still while any remain."""
         self.last_observation: Observation | None = None
         self._stats_path = stats_path
         self._log = LogWriter(log_path, source="agent", robot_id=self.id,
@@ -392,6 +423,8 @@ class AgentNode:
                                known.state.stamp_ns - known.received_ns):  # fmt: skip
                 known.state, known.received_ns, known.distance = state, now, distance
                 known.lost = False
+            if rid in self._graph:
+                self._graph_states[rid] = self._neighbours[rid].state
 
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
@@ -504,8 +537,10 @@ class AgentNode:
         ids, positions, radii, headings, margins = [], [], [], [], []
         extra: list[tuple[float, float, float]] = []
         events: list[Event] = []
+        graph = self._graph
         with self._lock:
             known = list(self._neighbours.items())
+            graph_states = dict(self._graph_states)
         dead = dict(self._dead_poses)
         for rid, pose in dead.items():  # dead robots: where motion capture sees them
             r = self._radii[rid]
@@ -518,6 +553,13 @@ class AgentNode:
             st = nb.state
             age = now - st.stamp_ns
             silent = nb.lost or now - nb.received_ns > stale_ns
+            if rid in graph:  # its link holds at its last known place: say so, near or far
+                quiet = silent or age > stale_ns
+                if quiet and not nb.stale_reported:
+                    events.append(Event(robot_id=self.id, stamp_ns=now,
+                                        kind=EventKind.STALE_NEIGHBOUR, value=age / 1e9,
+                                        other=rid))  # fmt: skip
+                nb.stale_reported = quiet
             if silent and not nb.lost and nb.distance > edge:
                 with self._lock:  # last heard at the edge of the range: it left the range
                     if self._neighbours.get(rid) is nb:
@@ -568,20 +610,47 @@ class AgentNode:
             sensed = ob  # only the bounds, always known
         if extra:
             sensed = replace(sensed, circles=np.vstack([sensed.circles, np.array(extra)]))
-        heard = {rid: nb.state for rid, nb in known}  # graph neighbours: latest state heard
-        peers = {rid: np.array([heard[rid].x, heard[rid].y])
-                 for rid in self.task.peers if rid in heard}  # fmt: skip
+        places = self._graph_places(graph_states, dead, now)
+        peers = {rid: places[rid] for rid in self.task.peers if rid in places}
         status = self.task.evaluate(x, peers)
         links = _NO_LINKS
         if self.task.links:
-            links = np.array([[heard[rid].x, heard[rid].y]
-                              for rid in self.task.links if rid in heard]).reshape(-1, 2)
+            links = np.array([places[rid] for rid in self.task.links
+                              if rid in places]).reshape(-1, 2)  # fmt: skip
+        self.unheard = tuple(sorted(graph - places.keys()))
         obs = Observation(x=x, e=status.e, neighbours=neighbours, obstacles=sensed,
                           u_bar=status.u_bar, links=links)
         self._at_goal_now = status.done
         self._error_now = status.error_norm
         self._tasks_done_now = status.tasks_done
         return obs, events
+
+    @staticmethod
+    def _graph_places(states: dict[int, RobotState], dead: dict[int, MocapPose],
+                      now: int) -> dict[int, np.ndarray]:  # fmt: skip
+        """Graph neighbours' positions [2]: the latest state carried forward at its
+        velocity by its age (at most the prediction horizon), fresh or not; a dead one's
+        motion-capture pose."""
+        out = {}
+        for rid, st in states.items():
+            pose = dead.get(rid)
+            if pose is not None:
+                out[rid] = np.array([pose.x, pose.y])
+                continue
+            ahead = min(max(now - st.stamp_ns, 0), _HORIZON_NS) / 1e9
+            out[rid] = np.array([st.x + st.vx * ahead, st.y + st.vy * ahead])
+        return out
+
+    def _hold(self) -> ControlOutput:
+        """Zero command while graph neighbours are still unheard (a formation's start)."""
+        c = self.controller
+        return ControlOutput(
+            u=np.zeros(self.n), success=True,
+            status=f"waiting for graph neighbours {list(self.unheard)}", delta=0.0,
+            risk=RiskLevel.COMPLETELY_FREE, D=math.inf, Q=c.Q.copy(), s=c.s.copy(),
+            active=np.zeros(0, dtype=np.int64), n_constraints=0, solve_time_s=0.0,
+            cycle_time_s=0.0,
+        )  # fmt: skip
 
     def cycle(self) -> ControlOutput | None:
         """One control cycle; the output, or ``None`` when the robot had no fresh pose."""
@@ -624,7 +693,14 @@ class AgentNode:
         x = np.array(self._carried(pose, now)[1 : 1 + self.n])
         self._update_cells(pose.x, pose.y)
         obs, events = self._observation(x, now)
-        out = self.controller.step(obs, dt=dt)
+        if self.unheard:  # a formation robot holds still until each graph neighbour is heard
+            if not self._waiting_warned:
+                self._waiting_warned = True
+                log.info("agent %d: holding still until it hears graph neighbours %s",
+                         self.id, list(self.unheard))  # fmt: skip
+            out = self._hold()
+        else:
+            out = self.controller.step(obs, dt=dt)
         self.last_observation, self.last_output = obs, out
         self._seq += 1
         u = out.u

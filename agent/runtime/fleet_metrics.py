@@ -4,10 +4,16 @@ The same :class:`~sim_backend.metrics.RunMetrics` as ``unjam sim --json``, compu
 what the fleet published instead of a batch trace:
 
 - ground truth is the sim backend's ``MocapPose`` stream (every robot in each frame,
-  one stamp per frame): success and completion time (every robot within
-  :data:`~agent.tasks.GOAL_TOLERANCE_M` of its goal), path lengths, minimum robot-robot
-  and robot-obstacle clearances (surface to surface: bounding discs screen every pair,
-  exact polygon gaps refine the nearest ones for polygonal robots);
+  one stamp per frame): success and completion time (the first frame in which every
+  robot's task is done), robots at goal (done in the last frame), path lengths, minimum
+  robot-robot and robot-obstacle clearances (surface to surface: bounding discs screen
+  every pair, exact polygon gaps refine the nearest ones for polygonal robots);
+- "done" is the task's own completion test (:meth:`Scenario.task`), evaluated on the
+  ground-truth poses as the batch runner does on its true states, so ``unjam run`` and
+  ``unjam sim`` mean the same by success: navigation within 0.05 m of the goal, a
+  formation robot within the formation's ``tolerance`` of its target, a station tour
+  never (a tour does not end: workshop runs have no success and no robot at goal, their
+  progress is ``tasks_done_per_robot``);
 - each agent's ``RobotState`` gives the controller times per cycle, QP failures and the
   share of robot-cycles in each risk level (Sec. IV-B);
 - collisions are the backend's ``COLLISION`` events.
@@ -24,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from agent.tasks import GOAL_TOLERANCE_M
+from agent.tasks import StationTour
 from agent.wire.mcap_log import LogContents, read_log
 from agent.wire.messages import EventKind, MocapPose, RobotState
 from sim_backend import geometry
@@ -142,11 +148,30 @@ def _min_obstacle_gap(bodies: _Bodies, scenario: Scenario) -> float | None:
     return _tightest(lower.ravel(), needs.ravel(), exact)
 
 
+def task_done(poses: FloatArray, ids: list[int], scenario: Scenario) -> NDArray[np.bool_]:
+    """Whether each robot's task is done in each frame of ``poses`` [F, N, 3] (robots in
+    the order of ``ids``): the task's ``done`` for the frame's pose, its graph neighbours
+    (a formation's peers) at their poses in the same frame. [F, N]."""
+    F, N = poses.shape[:2]
+    done = np.zeros((F, N), dtype=bool)
+    index = {rid: k for k, rid in enumerate(ids)}
+    n = scenario.model.n
+    for k, rid in enumerate(ids):
+        task = scenario.task(rid)
+        if isinstance(task, StationTour):  # a tour never ends (its done is never true)
+            continue
+        peers = [(j, index[j]) for j in task.peers if j in index]
+        for f in range(F):
+            frame = poses[f]
+            at = {j: frame[c, :2] for j, c in peers}
+            done[f, k] = task.evaluate(frame[k, :n], at).done
+    return done
+
+
 def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     """The metrics of the run logged in ``path`` (a recorder's MCAP) of ``scenario``."""
     contents = read_log(path, warn=False)
     ids = [r.id for r in scenario.robots]
-    goals = np.array([r.goal for r in scenario.robots]).reshape(-1, 2)
     stamps, poses = mocap_frames(contents, ids)
     run = contents.run_info()
     t0 = run.stamp_ns if run is not None else (int(stamps[0]) if stamps.size else 0)
@@ -154,7 +179,7 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     stamps, poses = stamps[after], poses[after]
     bodies = _Bodies(poses, scenario)
     P = poses[..., :2]
-    at_goal = np.hypot(*(P - goals[None]).transpose(2, 0, 1)) <= GOAL_TOLERANCE_M
+    at_goal = task_done(poses, ids, scenario)
     done = np.flatnonzero(at_goal.all(axis=1)) if at_goal.size else np.zeros(0, dtype=int)
     end = int(done[0]) + 1 if done.size else P.shape[0]
     completion = (int(stamps[done[0]]) - t0) / 1e9 if done.size else None
@@ -202,4 +227,4 @@ def _min_connectivity_h(P: FloatArray, ids: list[int], scenario: Scenario) -> fl
     return float((0.5 * (R_c[None, :] ** 2 - d[..., 0] ** 2 - d[..., 1] ** 2)).min())
 
 
-__all__ = ["fleet_metrics", "mocap_frames"]
+__all__ = ["fleet_metrics", "mocap_frames", "task_done"]
