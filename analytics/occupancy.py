@@ -19,8 +19,9 @@ holds one period and the rest of the gap counts as time where the robot was *not
 instead of stretching its other samples. A robot's last sample holds one
 median period, but not past the end of its interval (so a run of ``n`` samples of
 period ``dt`` spans ``n * dt``, and a run that ends a hair before a boundary does not
-open a sliver of an interval). Held time that crosses an interval boundary is split
-between the intervals.
+open a sliver of an interval), and nothing if it lies on a boundary (a batch log ends
+with the state after the last step, at the run's end: that opens no interval of its
+own). Held time that crosses an interval boundary is split between the intervals.
 
 Denominator. The share is the occupied time over the interval's *logged time*: the
 part of ``[k, k + 1) * interval_s`` that the trial's log spans (its first sample to the
@@ -211,6 +212,9 @@ def _hold(
     boundary = (np.floor(ts / interval_s) + 1.0) * interval_s
     dt = np.where(last | (dt > MAX_HOLD * period_s), period_s, dt)  # a gap, or the end
     hold = np.where(last, np.minimum(dt, boundary - ts), dt)
+    # A last sample right on a boundary (a batch log's final state, at the end of the run)
+    # would open an interval of one period: it holds nothing.
+    hold[last & (np.abs(ts - (boundary - interval_s)) <= _EPS_S)] = 0.0
     begin = np.empty(n)
     end = np.empty(n)
     begin[order] = ts

@@ -100,3 +100,14 @@ def test_row_order_does_not_matter() -> None:
     assert raw.share[0][raw.cell_of(A[0], A[1])] == pytest.approx(0.25)
     assert raw.share[0][raw.cell_of(B[0], A[1])] == pytest.approx(0.75)
     assert raw.share[0][raw.cell_of(*C)] == pytest.approx(1.0)
+
+
+def test_a_batch_logs_final_state_on_a_boundary_opens_no_interval() -> None:
+    # A 60 s batch run at 0.05 s logs 1200 cycles and then the state after the last
+    # step, at 60.0 s: one interval, fully logged, not a second one of a period.
+    t = 0.05 * np.arange(1201)
+    grid = occupancy(states_frame({"t_s": t, "robot": 0, "x": A[0], "y": A[1]}),
+                     map_info=UNIT_MAP, interval_s=60.0, footprint="centre")  # fmt: skip
+    assert grid.intervals == 1
+    assert grid.logged_s.tolist() == pytest.approx([60.0])
+    assert grid.share[0][grid.cell_of(*A)] == pytest.approx(1.0)
