@@ -10,6 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from agent.cli_format import Parser
 from agent.errors import UnjamError
 
 
@@ -19,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     from analytics import cli as analytics_cli
     from sim_backend import cli as sim_cli
 
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="unjam", description="Deadlock-aware multi-robot control: simulate, run, analyse."
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from agent.cli_format import Parser
 from agent.errors import ConfigError, UnjamError
 from agent.wire import keys
 
@@ -75,7 +76,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fleet", default=keys.DEFAULT_FLEET,
                         help="fleet name, the key chunk every topic lives under")
     parser.add_argument("--log-level", default="WARNING",
-                        choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
+                        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="what the process logs to stderr")  # fmt: skip
     add_zenoh_args(parser)
 
 
@@ -86,7 +88,13 @@ def _setup_logging(args: argparse.Namespace) -> None:
 
 def register(commands: Any, bench: Any) -> None:
     """Add this package's subcommands to ``commands`` and benchmarks to ``bench``."""
-    agent = commands.add_parser("agent", help="one robot's control loop as a fleet process")
+    agent = commands.add_parser(
+        "agent", help="one robot's control loop as a fleet process",
+        description="One robot: a control loop on its own clock at --rate that takes its "
+        "latest motion-capture pose and its neighbours' latest states, runs the "
+        "deadlock-aware controller, and publishes its velocity command, state and events. "
+        "It never waits on the network. Runs until SIGINT/SIGTERM, then leaves cleanly.",
+    )
     agent.add_argument("--id", type=int, required=True, dest="robot_id", help="robot id")
     agent.add_argument("--scenario", required=True, help="shipped name or TOML path")
     agent.add_argument("--rate", type=_positive, default=20.0, help="control rate [Hz]")
@@ -121,8 +129,13 @@ def register(commands: Any, bench: Any) -> None:
     _common(agent)
     agent.set_defaults(func=_agent)
 
-    backend = commands.add_parser("sim-backend",
-                                  help="simulated wheels and motion capture for a fleet")
+    backend = commands.add_parser(
+        "sim-backend", help="simulated wheels and motion capture for a fleet",
+        description="Integrate every robot's model at --physics-hz from its latest "
+        "velocity command (input limits, tracking lag and noise as the scenario says), "
+        "publish motion-capture poses at --mocap-hz, stop a robot whose command is older "
+        "than --watchdog, and report collisions. Runs until SIGINT/SIGTERM.",
+    )
     backend.add_argument("--scenario", required=True, help="shipped name or TOML path")
     backend.add_argument("--robots", type=int, default=None,
                          help="simulate only the first N robots of the scenario")
@@ -137,7 +150,12 @@ def register(commands: Any, bench: Any) -> None:
     _common(backend)
     backend.set_defaults(func=_backend)
 
-    record = commands.add_parser("record", help="write everything the fleet publishes to MCAP")
+    record = commands.add_parser(
+        "record", help="write everything the fleet publishes to MCAP",
+        description="Subscribe to every topic of the fleet and write one MCAP log, one "
+        "channel per topic, until SIGINT/SIGTERM. A log cut off by a crash stays readable "
+        "up to its last complete chunk; an existing file at --out is moved aside first.",
+    )
     record.add_argument("--out", required=True, type=Path, help="MCAP file to write")
     record.add_argument("--scenario", default=None, help="store this scenario's map in the log")
     record.add_argument("--robots", type=int, default=None,
@@ -160,9 +178,11 @@ def register(commands: Any, bench: Any) -> None:
     run = commands.add_parser(
         "run", help="run a scenario as a fleet of processes over Zenoh on this machine",
         description="Start an embedded Zenoh router on loopback, the sim backend, the "
-        "recorder and one agent process per robot; stop when every robot is at its goal "
-        "or the duration ends; print the run's metrics. Exit status 0 when every process "
-        "shut down cleanly (whether or not the task succeeded: see 'success').",
+        "recorder and one agent process per robot; stop when the task is done (every robot "
+        "at its goal; a station tour never ends) or the duration ends; print the run's "
+        "metrics. Exit status 0 when the run started and every process shut down cleanly "
+        "(whether or not the task succeeded: see 'success'), 1 otherwise, 2 for a bad "
+        "option or scenario.",
     )
     run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                      help=f"shipped name or TOML path (default: {DEFAULT_SCENARIO})")
@@ -190,20 +210,31 @@ def register(commands: Any, bench: Any) -> None:
     run.add_argument("--json", action="store_true", help="print the metrics as JSON")
     run.add_argument("--quiet", action="store_true", help="no live progress line")
     run.add_argument("--log-level", default="WARNING",
-                     choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
+                     choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                     help="what the orchestrator logs to stderr (each child's log is in "
+                     "the run's -logs directory)")  # fmt: skip
     run.set_defaults(func=_run)
 
-    fleet = bench.add_parser("fleet", help="N agent processes on this machine: rate, ages, CPU")
+    fleet = bench.add_parser(
+        "fleet", help="N agent processes on this machine: rate, ages, CPU",
+        description="Run N agent processes (and the sim backend) on this machine and "
+        "report the achieved control rate, the share of cycles on time, the ages of the "
+        "neighbour states used, CPU and memory per agent and the start-up time. Target: "
+        ">= 99% of cycles on time and a p99 state age <= 100 ms.",
+    )
     fleet.add_argument("--agents", type=int, nargs="+", default=[10],
                        help="fleet sizes to measure (each one a separate run)")
     fleet.add_argument("--duration", type=_positive, default=20.0, help="measured seconds")
-    fleet.add_argument("--rate", type=_positive, default=20.0)
+    fleet.add_argument("--rate", type=_positive, default=20.0,
+                       help="each agent's control rate [Hz]")
     fleet.add_argument("--mocap-hz", type=_positive, default=25.0,
                        help="rate of the sim backend's poses [Hz]")
     fleet.add_argument("--largest", action="store_true",
                        help="then bisect for the largest size that meets the target (>= 99%% "
                             "of cycles on time, p99 of the fleet's state ages <= 100 ms)")
-    fleet.add_argument("--json", action="store_true")
+    fleet.add_argument("--json", action="store_true",
+                       help="print JSON: one object for one size, a list for several, "
+                       "{runs, largest_sustained} with --largest")
     fleet.set_defaults(func=_bench_fleet)
 
 
@@ -333,7 +364,7 @@ def _bench_fleet(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m agent.runtime.cli``: only this package's commands (a light start-up)."""
-    parser = argparse.ArgumentParser(prog="unjam", description="unjam fleet runtime")
+    parser = Parser(prog="unjam", description="unjam fleet runtime")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     bench = commands.add_parser("bench").add_subparsers(dest="bench", required=True)
     register(commands, bench)
