@@ -248,6 +248,43 @@ def test_a_state_stamped_in_the_future_does_not_hide_the_ones_after_it(setup: Se
         assert obs.neighbours.positions[0].tolist() == pytest.approx([0.0, 1.3 - 0.01 * k])
 
 
+def test_pose_stops_say_each_time_whether_poses_stopped_or_came_late(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Each stretch of pose stops is logged with its cause: no pose arriving (the backend
+    or the router gone) is not blamed on delays or clocks."""
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    with caplog.at_level(logging.WARNING, logger=agent_process.__name__):
+        assert node.cycle() is not None
+        clock.advance(1.0)  # nothing arrives for a second
+        assert node.cycle() is None and node.cycle() is None  # one stretch, said once
+        _pose(net, clock, 0.0, 2.0, seq=2)
+        assert node.cycle() is not None
+        node._pose_warned_at = -math.inf  # (the log's rate limit, 10 s, has passed)
+        late = MocapPose(robot_id=0, stamp_ns=clock() - int(0.7 * SECOND), seq=3, x=0.0,
+                         y=2.0)  # fmt: skip
+        net.publish(keys.mocap_key(FLEET, 0), late.encode())
+        assert node.cycle() is None
+    said = [r.getMessage() for r in caplog.records if "stopping" in r.getMessage()]
+    assert len(said) == 2
+    assert "none has arrived for 1.00 s" in said[0] and "held up" not in said[0]
+    assert "0.70 s old by its stamp although it arrived 0.00 s ago" in said[1]
+
+
+def test_a_second_agent_with_the_same_id_is_reported(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    with caplog.at_level(logging.ERROR, logger=agent_process.__name__):
+        for _ in range(3):
+            _publish_state(net, _state(0, 0.0, 1.9, clock()))  # robot 0, from elsewhere
+            node.cycle()
+    said = [r.getMessage() for r in caplog.records if "another process" in r.getMessage()]
+    assert len(said) == 1 and "unjam agent --id 0" in said[0]
+
+
 def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     node, net, _, clock = setup
     _pose(net, clock, 0.0, 2.0)
@@ -350,9 +387,33 @@ def test_backend_stops_a_robot_whose_command_arrives_fresh_but_was_stamped_long_
         assert command(3, t0 + 100_000_000) == [0.0, 0.0, 0.0]
     stops = tap.events(EventKind.WATCHDOG_STOP)
     assert [e.robot_id for e in stops] == [0] and stops[0].value == pytest.approx(1.95)
-    assert sum("old by its stamp" in r.getMessage() for r in caplog.records) == 1
+    assert sum("after its stamp" in r.getMessage() for r in caplog.records) == 1
     wall[0] += 10_000_000
     assert command(4, wall[0]) == [0.0, -0.5, 0.0]  # on time again: it drives
+    backend.stop()
+
+
+def test_backend_says_held_up_only_of_commands_that_arrived_old(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Commands that stop coming (a router down, the end of a run) stop the wheels by the
+    watchdog without blaming the network's delay or the clocks."""
+    bus = MemoryBus()
+    wall = [time.time_ns()]
+    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=0.3),
+                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    backend.start()
+    cmd = VelocityCommand(robot_id=0, stamp_ns=wall[0] - 5_000_000, seq=1, vx=0.0, vy=-0.5)
+    MemoryTransport(bus).publish(keys.cmd_key(FLEET, 0), cmd.encode())  # 5 ms on the way
+    with caplog.at_level(logging.WARNING):
+        backend.apply_commands()
+        wall[0] += 298_000_000  # its stamp is 0.303 s old, its arrival 0.298 s ago
+        backend.apply_commands()
+        wall[0] += 1_000_000_000
+        backend.apply_commands()
+    assert [e.robot_id for e in tap.events(EventKind.WATCHDOG_STOP)] == [0]
+    assert not [r for r in caplog.records if "its stamp" in r.getMessage()]
     backend.stop()
 
 

@@ -23,7 +23,15 @@ import pytest
 from agent.runtime.fleet_bench import TARGET_AGE_P99_MS, TARGET_ON_TIME
 from agent.runtime.orchestrator import RunOptions, RunResult, run_fleet
 from agent.runtime.process_support import PARENT_ENV
-from agent.runtime.zenoh_config import loopback_endpoint
+from agent.runtime.zenoh_config import (
+    ZenohSettings,
+    free_tcp_port,
+    loopback_endpoint,
+    open_router,
+    open_session,
+)
+from agent.runtime.zenoh_transport import ZenohTransport
+from agent.wire import keys
 from agent.wire.mcap_log import read_log
 from agent.wire.messages import EventKind, MocapPose, RobotState
 
@@ -305,3 +313,22 @@ def test_agents_of_a_partial_fleet_reach_their_steady_state(tmp_path: Path) -> N
     for metrics in result.agent_metrics.values():
         assert metrics["steady_cycles"] > 0
         assert metrics["steady_cycles"] <= metrics["cycles"]
+
+
+def test_a_run_refuses_a_fleet_name_already_running_on_its_router(tmp_path: Path) -> None:
+    """Two runs of one fleet name on one router would drive each other's robots (two
+    backends, two agents per id): the second is refused before it starts anything."""
+    port = free_tcp_port()
+    router = open_router(port)
+    try:
+        with ZenohTransport(open_session(ZenohSettings.client_of(loopback_endpoint(port))
+                                         .to_config(), timeout_s=30)) as other:  # fmt: skip
+            other.declare_liveliness(keys.alive_key("site-b", 0))  # a robot of that fleet
+            result = run_fleet(RunOptions(scenario="swap3", out_dir=tmp_path, progress=False,
+                                          connect=(loopback_endpoint(port),),
+                                          fleet="site-b"))  # fmt: skip
+    finally:
+        router.close()  # type: ignore[no-untyped-call]
+    assert result.reason.startswith("failed: fleet 'site-b' is already running")
+    assert not result.ok and "another --fleet" in result.reason
+    assert _processes_started_by(os.getpid()) == []

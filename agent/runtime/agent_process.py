@@ -138,6 +138,8 @@ UNCERTAIN_SPEED_SHARE = 0.5
 """A neighbour's state older than one control period also grows its disc, by this share
 of the speed bound per second of extra age: the carried-forward position misses the
 velocity changes of that time (lossy or slow links, loaded machines)."""
+POSE_STOP_WARN_PERIOD_S = 10.0
+"""[s] Each stretch of pose stops is logged with its cause, at most this often."""
 NO_POSE_WARN_S = 5.0
 """[s] An agent that has had no pose of its own this long after it started says so, once."""
 STALE_DRIFT_S = 0.5
@@ -307,6 +309,9 @@ class AgentNode:
         """Robots whose states came stamped ahead of this clock (logged once each)."""
         self._pose: tuple[MocapPose, int] | None = None
         self._no_pose_warned = False
+        self._twin_warned = False
+        self._pose_stopped = False
+        self._pose_warned_at = -math.inf
         self._neighbours: dict[int, _Neighbour] = {}
         self._graph = frozenset(self.task.peers) | frozenset(self.task.links)
         """Graph neighbours (formation error and connectivity links)."""
@@ -405,7 +410,13 @@ class AgentNode:
         if state is None:
             return
         rid = state.robot_id
-        if rid == self.id:
+        if rid == self.id:  # cells are subscribed remote only: another process says so
+            if not self._twin_warned:
+                self._twin_warned = True
+                log.error("agent %d: another process publishes states as robot %d on fleet "
+                          "%r (a second `unjam agent --id %d`?); the robot's wheels then "
+                          "take two controllers' commands: stop one of them", self.id,
+                          rid, self._fleet, rid)  # fmt: skip
             return
         now = self.clock()
         if state.stamp_ns - now > CLOCK_AHEAD_NS and rid not in self._clock_warned:
@@ -674,16 +685,15 @@ class AgentNode:
                             NO_POSE_WARN_S)  # fmt: skip
             if own is not None:
                 self.pose_stops += 1
-                if self.pose_stops == 1:
-                    log.warning("agent %d: stopping, its pose is %.2f s old by its stamp "
-                                "(held up on the way, or this host's clock is ahead of the "
-                                "backend's); counted as pose_stops", self.id,
-                                (now - own[0].stamp_ns) / 1e9)  # fmt: skip
+                if not self._pose_stopped:  # a new stretch of stops: say why (now and then)
+                    self._pose_stopped = True
+                    self._warn_pose_stop(own, now)
             self._seq += 1
             stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
             self._publish(self._cmd_key, stop, now)
             self._last_cmd = (0.0, 0.0, 0.0)
             return None
+        self._pose_stopped = False
         pose = own[0]
         if self._log is not None and pose.seq != self._last_logged_pose:
             self._log.write(pose, log_time_ns=own[1])
@@ -725,6 +735,28 @@ class AgentNode:
         for event in events:
             self._publish(self._event_key, event, now)
         return out
+
+    def _warn_pose_stop(self, own: tuple[MocapPose, int], now: int) -> None:
+        """Why the robot stopped for want of a fresh pose, at most every
+        :data:`POSE_STOP_WARN_PERIOD_S`: none arrived lately (the backend or motion
+        capture, or the router, out of reach), or one arrived already old (held up on
+        the way, or clocks apart)."""
+        t = time.monotonic()
+        if t - self._pose_warned_at < POSE_STOP_WARN_PERIOD_S:
+            return
+        self._pose_warned_at = t
+        pose, arrived_ns = own
+        old, quiet = (now - pose.stamp_ns) / 1e9, (now - arrived_ns) / 1e9
+        if quiet > self.options.pose_timeout_s:
+            log.warning("agent %d: stopping, its pose is %.2f s old: none has arrived for "
+                        "%.2f s (is the sim backend or motion capture running, and the "
+                        "router reachable?); counted as pose_stops", self.id, old,
+                        quiet)  # fmt: skip
+        else:
+            log.warning("agent %d: stopping, its pose is %.2f s old by its stamp although "
+                        "it arrived %.2f s ago (held up on the way, or this host's clock is "
+                        "ahead of the backend's); counted as pose_stops", self.id, old,
+                        quiet)  # fmt: skip
 
     def _carried(self, pose: MocapPose, t_ns: int) -> tuple[int, float, float, float]:
         """``(stamp_ns, x, y, heading)``: ``pose`` carried forward by the last command to

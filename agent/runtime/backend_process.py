@@ -237,8 +237,8 @@ class BackendNode:
             age = now - self._received[i]
             if cmd is not None:
                 stamped = wall - cmd.stamp_ns
-                if stamped > limit >= age:  # stale only by its stamp
-                    self._warn_late(self.physics.ids[i], stamped)
+                if -self._ahead[i] > limit:  # already that old when it arrived
+                    self._warn_late(self.physics.ids[i], -self._ahead[i])
                 age = max(age, stamped)
             if cmd is not None and age <= limit:
                 self.physics.commands[i] = (cmd.vx, cmd.vy, cmd.omega)
@@ -252,8 +252,9 @@ class BackendNode:
     def _warn_late(self, rid: int, age_ns: int) -> None:
         if rid not in self._late_warned:  # once per robot
             self._late_warned.add(rid)
-            log.warning("sim-backend: robot %d's command is %.2f s old by its stamp (held up "
-                        "on the way, or that host's clock is behind this one's): stopping it",
+            log.warning("sim-backend: robot %d's command arrived %.2f s after its stamp "
+                        "(held up on the way, or that host's clock is behind this one's): "
+                        "stopping it",
                         rid, age_ns / 1e9)  # fmt: skip
 
     def report_collisions(self) -> None:

@@ -349,6 +349,12 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                            follow_states=options.progress or options.stop_when_done)
         try:
             t_start = time.monotonic()
+            if options.connect:  # a shared router: the fleet's name must be free there
+                taken = transport.alive_tokens(keys.all_alive_expr(options.fleet))
+                if taken:
+                    raise _Abort(f"fleet {options.fleet!r} is already running on "
+                                 f"{', '.join(endpoints)} ({len(taken)} live processes, "
+                                 f"e.g. {taken[0]}); give this run another --fleet")  # fmt: skip
             if options.record:
                 children.append(_Child("recorder", [*base, "record", "--out", str(mcap),
                                                     "--scenario", str(path), *robots, *common],

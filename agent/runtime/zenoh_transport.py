@@ -168,6 +168,19 @@ class ZenohTransport(Transport):
         )
         return self._track(subscriber.undeclare)
 
+    def alive_tokens(self, key_expr: str, timeout_s: float = 5.0) -> list[str]:
+        """The keys of the liveliness tokens alive under ``key_expr`` now (a query that
+        ends with the router's final reply, or ``timeout_s``)."""
+        self._check_open()
+        found: list[str] = []
+        try:
+            for reply in self.session.liveliness().get(key_expr, timeout=timeout_s):
+                if reply.ok is not None:
+                    found.append(str(reply.ok.key_expr))
+        except zenoh.ZError:
+            pass  # no link to ask over: nothing known to be alive
+        return sorted(found)
+
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError("transport is closed")
