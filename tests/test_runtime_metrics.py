@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,20 @@ def test_straight_lines_through_the_centre(tmp_path: Path) -> None:
     assert m.path_length_m == pytest.approx(4.0)
     assert m.min_robot_gap_m == pytest.approx(-0.4)  # all three at the origin at 2 s
     assert m.min_obstacle_gap_m is None and m.collisions == 0
+    assert m.dt == scenario.world.dt  # the run's parameters are not in this log
+
+
+def test_steps_and_dt_are_the_agents_cycles_and_period(tmp_path: Path) -> None:
+    """``steps`` counts the agents' control cycles, so ``dt`` is their period (from the
+    run's parameters), not the scenario's batch step."""
+    scenario = load_scenario("swap3")
+    path = tmp_path / "rate.mcap"
+    with LogWriter(path, source="test", scene_hz=0) as log:
+        log.write(RunInfo(stamp_ns=SECOND, run_id="rate", scenario="swap3", n_robots=3,
+                          shaping=True, params_json=json.dumps({"rate_hz": 10.0})),
+                  log_time_ns=SECOND)  # fmt: skip
+    m = fleet_metrics(path, scenario)
+    assert m.dt == pytest.approx(0.1) and scenario.world.dt == pytest.approx(0.05)
 
 
 def test_polygonal_robots_are_measured_exactly() -> None:

@@ -23,6 +23,7 @@ Times count from the run's start (its ``RunInfo`` stamp, else the first frame).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +33,7 @@ from numpy.typing import NDArray
 
 from agent.tasks import StationTour
 from agent.wire.mcap_log import LogContents, read_log
-from agent.wire.messages import EventKind, MocapPose, RobotState
+from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo
 from sim_backend import geometry
 from sim_backend.metrics import Percentiles, RunMetrics, risk_time_share
 from sim_backend.scenario import Scenario
@@ -194,7 +195,8 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     cycles = math.ceil(states.size / max(len(ids), 1))
     return RunMetrics(
         scenario=scenario.name, seed=scenario.seed, shaping=scenario.shaping,
-        robots=len(ids), steps=cycles, dt=scenario.world.dt, success=completion is not None,
+        robots=len(ids), steps=cycles, dt=_control_period_s(run, scenario),
+        success=completion is not None,
         completion_time_s=completion,
         robots_at_goal=int(at_goal[-1].sum()) if at_goal.size else 0,
         path_length_m=float(lengths.mean()) if lengths.size else 0.0,
@@ -210,6 +212,16 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
         tasks_done_per_robot=tuple(
             int(states["tasks_done"][states["robot_id"] == i].max(initial=0)) for i in ids),
     )  # fmt: skip
+
+
+def _control_period_s(run: RunInfo | None, scenario: Scenario) -> float:
+    """The agents' control period [s], which ``steps`` counts (``1 / rate_hz`` of the run's
+    parameters), or the scenario's ``dt`` if the log does not say."""
+    try:
+        rate = float(json.loads(run.params_json)["rate_hz"]) if run is not None else 0.0
+    except (ValueError, KeyError, TypeError):
+        rate = 0.0
+    return 1.0 / rate if math.isfinite(rate) and rate > 0 else scenario.world.dt
 
 
 def _min_connectivity_h(P: FloatArray, ids: list[int], scenario: Scenario) -> float | None:
