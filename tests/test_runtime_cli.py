@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import logging
 import socket
 import subprocess
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +14,7 @@ import pytest
 
 from agent.cli import build_parser
 from agent.errors import ConfigError
+from agent.runtime import orchestrator
 from agent.runtime.agent_process import AgentOptions
 from agent.runtime.orchestrator import RunOptions, RunResult, format_summary
 from agent.runtime.process_support import first_robots
@@ -126,3 +129,32 @@ def test_a_run_that_failed_to_start_exits_non_zero() -> None:
     assert replace(failed, reason="duration").ok  # ran, task not done: still a good run
     assert not replace(failed, reason="completed", clean=False).ok
     assert "log none written" in format_summary(failed)
+
+
+class _Liveliness:
+    """What ``_follow`` reads of a monitor, its robots' liveliness scripted per look."""
+
+    def __init__(self, looks: list[set[int]]) -> None:
+        self.lock = threading.Lock()
+        self.states: dict[int, object] = {}
+        self.received = 0
+        self._looks = looks
+
+    @property
+    def alive(self) -> set[int]:
+        return self._looks.pop(0) if len(self._looks) > 1 else self._looks[0]
+
+
+def test_a_run_says_when_every_agent_vanishes_from_the_router_and_comes_back(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    looks = [set(), {0, 1, 2}, {0, 1, 2}, set(), set(), set(), {1}, {0, 1, 2}]
+    monitor = _Liveliness(looks)
+    with caplog.at_level(logging.WARNING, logger=orchestrator.__name__):
+        reason = orchestrator._follow(monitor, load_scenario("swap3"), 1.0,  # type: ignore[arg-type]
+                                      threading.Event(), (), RunOptions(progress=False))
+    assert reason == "duration"
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 2, said  # not before the fleet came up; once per outage
+    assert "no agent of fleet 'default' is alive any more" in said[0]
+    assert "alive on the router again" in said[1]

@@ -450,12 +450,22 @@ def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: thread
     last_print, last_count = t0, monitor.received
     progress = options.progress
     show = progress and sys.stderr.isatty()
+    seen_alive = gone = False
     try:
         while True:
             now = time.monotonic()
             with monitor.lock:
                 done = all(monitor.states.get(i) is not None and monitor.states[i].at_goal
                            for i in ids)  # fmt: skip
+                alive = bool(monitor.alive)
+            if alive and gone:
+                log.warning("agents are alive on the router again")
+            elif not alive and seen_alive and not gone:
+                log.warning("no agent of fleet %r is alive any more: the router is out of "
+                            "reach (or every agent died); the robots' wheels stop by their "
+                            "watchdog, and the processes reconnect when it is back",
+                            options.fleet)  # fmt: skip
+            seen_alive, gone = seen_alive or alive, seen_alive and not alive
             if done and options.stop_when_done:
                 return "completed"
             if now - t0 >= duration:
