@@ -361,17 +361,24 @@ def test_backend_integrates_commands_and_stops_a_robot_whose_commands_stop() -> 
     backend.stop()
 
 
+def _clocked_backend(*, watchdog_s: float) -> tuple[BackendNode, MemoryBus, Tap, list[int]]:
+    """A started swap3 backend on an injected wall clock (``wall[0]`` [ns]), a tap on its
+    fleet's topics and the bus."""
+    bus = MemoryBus()
+    wall = [time.time_ns()]
+    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=watchdog_s),
+                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    backend.start()
+    return backend, bus, tap, wall
+
+
 def test_backend_stops_a_robot_whose_command_arrives_fresh_but_was_stamped_long_ago(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     """Commands held up on the way (an overloaded router) are judged by their stamps: the
     wheels stop, ``WATCHDOG_STOP`` carries the age, and the log says why, once."""
-    bus = MemoryBus()
-    wall = [time.time_ns()]
-    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=0.3),
-                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
-    tap = Tap(bus, keys.fleet_expr(FLEET))
-    backend.start()
+    backend, bus, tap, wall = _clocked_backend(watchdog_s=0.3)
     t0, send = wall[0], MemoryTransport(bus)
 
     def command(seq: int, stamp_ns: int) -> list[float]:
@@ -398,12 +405,7 @@ def test_backend_says_held_up_only_of_commands_that_arrived_old(
 ) -> None:
     """Commands that stop coming (a router down, the end of a run) stop the wheels by the
     watchdog without blaming the network's delay or the clocks."""
-    bus = MemoryBus()
-    wall = [time.time_ns()]
-    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=0.3),
-                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
-    tap = Tap(bus, keys.fleet_expr(FLEET))
-    backend.start()
+    backend, bus, tap, wall = _clocked_backend(watchdog_s=0.3)
     cmd = VelocityCommand(robot_id=0, stamp_ns=wall[0] - 5_000_000, seq=1, vx=0.0, vy=-0.5)
     MemoryTransport(bus).publish(keys.cmd_key(FLEET, 0), cmd.encode())  # 5 ms on the way
     with caplog.at_level(logging.WARNING):
@@ -423,11 +425,7 @@ def test_backend_command_stamped_in_the_future_does_not_freeze_the_wheels(
     """One command stamped an hour ahead (a clock stepped back, a forged stamp) is applied
     and logged, but the robot's next real commands still drive it; a command overtaken by
     a believable one is still dropped."""
-    bus = MemoryBus()
-    wall = [time.time_ns()]
-    backend = BackendNode(load_scenario("swap3"), BackendOptions(watchdog_s=0.3),
-                          MemoryTransport(bus), clock=lambda: wall[0])  # fmt: skip
-    backend.start()
+    backend, bus, _, wall = _clocked_backend(watchdog_s=0.3)
     send = MemoryTransport(bus)
 
     def command(seq: int, stamp_ns: int, vy: float) -> list[float]:
