@@ -58,6 +58,10 @@ Footprint = Literal["disc", "centre"]
 DISPLAY_CAP = 0.5
 """The paper caps the displayed occupancy at 50% to tell low shares apart (Fig. 17)."""
 MAX_HOLD = 2.0
+GAP_MIN_S = 0.5
+"""[s] Nor is a step shorter than this a gap, whatever the median period: a loop slowed
+down by a loaded host (20 Hz, then 8 Hz) loses no time it was seen (an agent's states
+turn stale after 0.5 s)."""
 """Samples further apart than this many median sample periods of their robot bound a gap."""
 SHARE_LABEL = "% of the interval's logged time"
 """What an occupancy share is a share of, in words (for colour bars)."""
@@ -210,7 +214,8 @@ def _hold(
     by_key[period.index.to_numpy(np.int64)] = period.to_numpy(np.float64)
     period_s = by_key[key]
     boundary = (np.floor(ts / interval_s) + 1.0) * interval_s
-    dt = np.where(last | (dt > MAX_HOLD * period_s), period_s, dt)  # a gap, or the end
+    gap = dt > np.maximum(MAX_HOLD * period_s, GAP_MIN_S)  # a slower loop is no gap
+    dt = np.where(last | gap, period_s, dt)  # a gap, or the end
     hold = np.where(last, np.minimum(dt, boundary - ts), dt)
     # A last sample right on a boundary (a batch log's final state, at the end of the run)
     # would open an interval of one period: it holds nothing.

@@ -111,3 +111,13 @@ def test_a_batch_logs_final_state_on_a_boundary_opens_no_interval() -> None:
     assert grid.intervals == 1
     assert grid.logged_s.tolist() == pytest.approx([60.0])
     assert grid.share[0][grid.cell_of(*A)] == pytest.approx(1.0)
+
+
+def test_a_loop_that_slows_down_is_not_a_gap() -> None:
+    # Parked for 120 s, its loop at 20 Hz for the first minute and 8 Hz for the second (a
+    # loaded host): every sample arrived, so the robot was seen the whole time.
+    t = np.r_[np.arange(0.0, 60.0, 0.05), np.arange(60.0, 120.0, 0.125)]
+    grid = occupancy(states_frame({"t_s": t, "robot": 0, "x": A[0], "y": A[1]}),
+                     map_info=UNIT_MAP, interval_s=60.0, footprint="centre")  # fmt: skip
+    assert [float(share[grid.cell_of(*A)]) for share in grid.share] == pytest.approx(
+        [1.0, 1.0], abs=1e-9)

@@ -962,3 +962,44 @@ def test_the_state_is_stamped_when_it_is_sent_not_when_its_cycle_began() -> None
     assert state.stamp_ns > began
     driven = (state.stamp_ns - measured) / 1e9
     assert state.y == pytest.approx(2.0 + first.vy * driven)
+
+
+def test_a_graph_neighbour_that_dies_unheard_is_linked_where_mocap_sees_it() -> None:
+    """A team mate that died before this robot ever heard it does not hold the robot for
+    ever: its motion-capture pose is where its link is."""
+    node, net, _, clock = _line_node(1)  # a follower of robots 0 and 2
+    token = MemoryTransport(net.bus).declare_liveliness(keys.alive_key(FLEET, 2))
+    _pose_of(net, clock, 1, -1.5, 0.0)
+    node.cycle()
+    _say(node, net, _state(0, 0.0, 0.0, clock()))
+    token.undeclare()  # robot 2 dies, never heard
+    node.cycle()
+    dead = MocapPose(robot_id=2, stamp_ns=clock(), seq=1, x=-3.0, y=0.0)
+    net.publish(keys.mocap_key(FLEET, 2), dead.encode())
+    for k in range(3):
+        clock.advance(0.05)
+        _pose_of(net, clock, 1, -1.5, 0.0, seq=2 + k)
+        _say(node, net, _state(0, 0.0, 0.0, clock()))
+        out = node.cycle()
+    assert node.unheard == () and out is not None and not out.status.startswith("waiting")
+    obs = node.last_observation
+    assert obs is not None and [-3.0, 0.0] in obs.links.tolist()
+
+
+def test_a_stretch_of_pose_stops_within_the_log_limit_is_said_when_it_may_be(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    with caplog.at_level(logging.WARNING, logger=agent_process.__name__):
+        node.cycle()
+        clock.advance(1.0)
+        node.cycle()  # said
+        _pose(net, clock, 0.0, 2.0, seq=2)
+        node.cycle()
+        clock.advance(1.0)
+        node.cycle()  # a second stretch, within 10 s of the first word: not yet
+        node._pose_warned_at = -math.inf  # the limit has passed, the stretch goes on
+        node.cycle()
+    said = [r.getMessage() for r in caplog.records if "stopping" in r.getMessage()]
+    assert len(said) == 2

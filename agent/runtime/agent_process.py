@@ -551,7 +551,7 @@ class AgentNode:
         graph = self._graph
         with self._lock:
             known = list(self._neighbours.items())
-            graph_states = dict(self._graph_states)
+            graph_states = dict(self._graph_states) if graph else {}
         dead = dict(self._dead_poses)
         for rid, pose in dead.items():  # dead robots: where motion capture sees them
             r = self._radii[rid]
@@ -621,14 +621,17 @@ class AgentNode:
             sensed = ob  # only the bounds, always known
         if extra:
             sensed = replace(sensed, circles=np.vstack([sensed.circles, np.array(extra)]))
-        places = self._graph_places(graph_states, dead, now)
+        places = self._graph_places(graph_states, dead, now) if graph else {}
+        for rid in graph & dead.keys() - places.keys():  # died before it was ever heard
+            places[rid] = np.array([dead[rid].x, dead[rid].y])
         peers = {rid: places[rid] for rid in self.task.peers if rid in places}
         status = self.task.evaluate(x, peers)
         links = _NO_LINKS
         if self.task.links:
             links = np.array([places[rid] for rid in self.task.links
                               if rid in places]).reshape(-1, 2)  # fmt: skip
-        self.unheard = tuple(sorted(graph - places.keys()))
+        if graph:
+            self.unheard = tuple(sorted(graph - places.keys()))
         obs = Observation(x=x, e=status.e, neighbours=neighbours, obstacles=sensed,
                           u_bar=status.u_bar, links=links)
         self._at_goal_now = status.done
@@ -686,8 +689,7 @@ class AgentNode:
             if own is not None:
                 self.pose_stops += 1
                 if not self._pose_stopped:  # a new stretch of stops: say why (now and then)
-                    self._pose_stopped = True
-                    self._warn_pose_stop(own, now)
+                    self._pose_stopped = self._warn_pose_stop(own, now)
             self._seq += 1
             stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
             self._publish(self._cmd_key, stop, now)
@@ -736,14 +738,14 @@ class AgentNode:
             self._publish(self._event_key, event, now)
         return out
 
-    def _warn_pose_stop(self, own: tuple[MocapPose, int], now: int) -> None:
+    def _warn_pose_stop(self, own: tuple[MocapPose, int], now: int) -> bool:
         """Why the robot stopped for want of a fresh pose, at most every
         :data:`POSE_STOP_WARN_PERIOD_S`: none arrived lately (the backend or motion
         capture, or the router, out of reach), or one arrived already old (held up on
-        the way, or clocks apart)."""
+        the way, or clocks apart). Whether it said so (else a later cycle tries again)."""
         t = time.monotonic()
         if t - self._pose_warned_at < POSE_STOP_WARN_PERIOD_S:
-            return
+            return False
         self._pose_warned_at = t
         pose, arrived_ns = own
         old, quiet = (now - pose.stamp_ns) / 1e9, (now - arrived_ns) / 1e9
@@ -757,6 +759,7 @@ class AgentNode:
                         "it arrived %.2f s ago (held up on the way, or this host's clock is "
                         "ahead of the backend's); counted as pose_stops", self.id, old,
                         quiet)  # fmt: skip
+        return True
 
     def _carried(self, pose: MocapPose, t_ns: int) -> tuple[int, float, float, float]:
         """``(stamp_ns, x, y, heading)``: ``pose`` carried forward by the last command to

@@ -180,9 +180,10 @@ def register(commands: Any, bench: Any) -> None:
         description="Start an embedded Zenoh router on loopback, the sim backend, the "
         "recorder and one agent process per robot; stop when the task is done (every robot "
         "at its goal; a station tour never ends) or the duration ends; print the run's "
-        "metrics. Exit status 0 when the run started and every process shut down cleanly "
-        "(whether or not the task succeeded: see 'success'), 1 otherwise, 2 for a bad "
-        "option or scenario.",
+        "metrics. Exit status 0 when every process shut down cleanly, whether or not the "
+        "task succeeded (see 'success') and also after an interruption; 1 when the run "
+        "failed to start or a process did not stop cleanly; 2 for a bad option or "
+        "scenario.",
     )
     run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                      help=f"shipped name or TOML path (default: {DEFAULT_SCENARIO})")
@@ -246,13 +247,13 @@ def _fleet_runtime() -> None:
     os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
 
 
-def _keep_previous_log(path: str | Path) -> None:
+def _keep_previous_log(path: str | Path, flag: str) -> None:
     from agent.wire.mcap_log import set_aside
 
     try:
         kept = set_aside(path)
     except OSError as exc:
-        raise ConfigError(field="log", problem=f"cannot move the previous log out of the "
+        raise ConfigError(field=flag, problem=f"cannot move the previous log out of the "
                           f"way: {exc.strerror or exc}", path=str(path)) from None  # fmt: skip
     if kept is not None:
         logging.getLogger("unjam").warning("%s existed: kept it as %s", path, kept)
@@ -275,7 +276,7 @@ def _agent(args: argparse.Namespace) -> int:
     link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
                      seed=args.seed)  # fmt: skip
     if args.log is not None:
-        _keep_previous_log(args.log)
+        _keep_previous_log(args.log, "--log")
     return run_agent(scenario, options, settings_from_args(args),
                      link=None if link.is_perfect else link, log_path=args.log,
                      stats_path=args.stats_out)  # fmt: skip
@@ -307,7 +308,7 @@ def _record(args: argparse.Namespace) -> int:
         from .process_support import first_robots, scene_of
 
         scene = scene_of(first_robots(load_scenario(args.scenario), args.robots))
-    _keep_previous_log(args.out)
+    _keep_previous_log(args.out, "--out")
     return run_recorder(args.out, settings_from_args(args), fleet=args.fleet, scene=scene)
 
 

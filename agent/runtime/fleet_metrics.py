@@ -193,6 +193,9 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     states = states[np.isin(states["robot_id"], ids)]
     collisions = sum(1 for _, e in contents.events() if e.kind == EventKind.COLLISION)
     cycles = math.ceil(states.size / max(len(ids), 1))
+    # states of cycles that ran no controller (a formation robot holding still until it
+    # hears its team): not in the controller's times or risk shares, as analytics reads them
+    ran = states[(states["cycle_time_us"] != 0) | (states["solve_time_us"] != 0)]
     return RunMetrics(
         scenario=scenario.name, seed=scenario.seed, shaping=scenario.shaping,
         robots=len(ids), steps=cycles, dt=_control_period_s(run, scenario),
@@ -201,13 +204,13 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
         robots_at_goal=int(at_goal[-1].sum()) if at_goal.size else 0,
         path_length_m=float(lengths.mean()) if lengths.size else 0.0,
         path_length_per_robot_m=tuple(float(x) for x in lengths),
-        cycle_time_us=Percentiles.of_seconds(states["cycle_time_us"] * 1e-6),
-        solve_time_us=Percentiles.of_seconds(states["solve_time_us"] * 1e-6),
+        cycle_time_us=Percentiles.of_seconds(ran["cycle_time_us"] * 1e-6),
+        solve_time_us=Percentiles.of_seconds(ran["solve_time_us"] * 1e-6),
         min_robot_gap_m=_min_robot_gap(bodies),
         min_obstacle_gap_m=_min_obstacle_gap(bodies, scenario),
         collisions=collisions,
         qp_failures=int(np.count_nonzero(states["qp_success"] == 0)),
-        risk_time_share=risk_time_share(states["risk"].astype(np.int8)),
+        risk_time_share=risk_time_share(ran["risk"].astype(np.int8)),
         min_connectivity_h=_min_connectivity_h(P, ids, scenario),
         tasks_done_per_robot=tuple(
             int(states["tasks_done"][states["robot_id"] == i].max(initial=0)) for i in ids),

@@ -461,10 +461,11 @@ def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: thread
             if alive and gone:
                 log.warning("agents are alive on the router again")
             elif not alive and seen_alive and not gone:
-                log.warning("no agent of fleet %r is alive any more: the router is out of "
-                            "reach (or every agent died); the robots' wheels stop by their "
-                            "watchdog, and the processes reconnect when it is back",
-                            options.fleet)  # fmt: skip
+                why = ("the router is out of reach (or every agent died); the robots' "
+                       "wheels stop by their watchdog, and the processes reconnect when it "
+                       "is back" if options.connect else "every agent died")
+                log.warning("no agent of fleet %r is alive any more: %s", options.fleet,
+                            why)  # fmt: skip
             seen_alive, gone = seen_alive or alive, seen_alive and not alive
             if done and options.stop_when_done:
                 return "completed"

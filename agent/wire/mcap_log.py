@@ -161,9 +161,12 @@ def set_aside(path: str | Path) -> Path | None:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(info.st_mtime))
     for k in range(1, 1000):
         kept = p.with_name(f"{p.stem}.{stamp}{'' if k == 1 else f'-{k}'}{p.suffix}")
-        if not kept.exists():
-            p.rename(kept)
-            return kept
+        try:  # a link fails on a name taken meanwhile, where a rename would overwrite it
+            os.link(p, kept)
+        except FileExistsError:
+            continue
+        p.unlink()
+        return kept
     raise LogError(path=str(p), problem="1000 earlier logs of the same second are in the way")
 
 
