@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from agent.control.types import Obstacles, Polygon
 from agent.errors import LogError
 from agent.wire.mcap_log import LogContents, LogDamagedWarning, read_log
-from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand
+from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand, ran_a_cycle
 from agent.wire.scene import LogScene
 from analytics.frames import (
     AT_GOAL,
@@ -269,7 +269,7 @@ def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64]) -> dict[str
         elif wire == "robot_id":
             values = values.astype(np.int64)
         out[column] = values
-    no_cycle = (out[SOLVE_TIME_US] == 0) & (out[CYCLE_TIME_US] == 0)
+    no_cycle = ~ran_a_cycle(out[SOLVE_TIME_US], out[CYCLE_TIME_US])
     if no_cycle.any():
         for column in (SOLVE_TIME_US, CYCLE_TIME_US):
             out[column] = np.where(no_cycle, np.nan, out[column].astype(np.float64))

@@ -567,9 +567,7 @@ class AgentNode:
             if rid in graph:  # its link holds at its last known place: say so, near or far
                 quiet = silent or age > stale_ns
                 if quiet and not nb.stale_reported:
-                    events.append(Event(robot_id=self.id, stamp_ns=now,
-                                        kind=EventKind.STALE_NEIGHBOUR, value=age / 1e9,
-                                        other=rid))  # fmt: skip
+                    events.append(self._stale_event(rid, age, now))
                 nb.stale_reported = quiet
             if silent and not nb.lost and nb.distance > edge:
                 with self._lock:  # last heard at the edge of the range: it left the range
@@ -588,9 +586,7 @@ class AgentNode:
                 extra.append((st.x + dx, st.y + dy, st.radius + margin + math.hypot(dx, dy)))
                 if not nb.stale_reported:
                     nb.stale_reported = True
-                    events.append(Event(robot_id=self.id, stamp_ns=now,
-                                        kind=EventKind.STALE_NEIGHBOUR, value=age / 1e9,
-                                        other=rid))  # fmt: skip
+                    events.append(self._stale_event(rid, age, now))
                 continue
             nb.stale_reported = False
             self._ages.add(age / 1e6)
@@ -621,9 +617,7 @@ class AgentNode:
             sensed = ob  # only the bounds, always known
         if extra:
             sensed = replace(sensed, circles=np.vstack([sensed.circles, np.array(extra)]))
-        places = self._graph_places(graph_states, dead, now) if graph else {}
-        for rid in graph & dead.keys() - places.keys():  # died before it was ever heard
-            places[rid] = np.array([dead[rid].x, dead[rid].y])
+        places = self._graph_places(graph, graph_states, dead, now) if graph else {}
         peers = {rid: places[rid] for rid in self.task.peers if rid in places}
         status = self.task.evaluate(x, peers)
         links = _NO_LINKS
@@ -640,20 +634,25 @@ class AgentNode:
         return obs, events
 
     @staticmethod
-    def _graph_places(states: dict[int, RobotState], dead: dict[int, MocapPose],
-                      now: int) -> dict[int, np.ndarray]:  # fmt: skip
-        """Graph neighbours' positions [2]: the latest state carried forward at its
-        velocity by its age (at most the prediction horizon), fresh or not; a dead one's
-        motion-capture pose."""
+    def _graph_places(graph: frozenset[int], states: dict[int, RobotState],
+                      dead: dict[int, MocapPose], now: int) -> dict[int, np.ndarray]:  # fmt: skip
+        """Graph neighbours' positions [2]: a dead one's motion-capture pose (heard before
+        or not), else its latest state carried forward at its velocity by its age (at
+        most the prediction horizon), fresh or not; the unheard ones are missing."""
         out = {}
-        for rid, st in states.items():
-            pose = dead.get(rid)
+        for rid in graph:
+            pose, st = dead.get(rid), states.get(rid)
             if pose is not None:
                 out[rid] = np.array([pose.x, pose.y])
-                continue
-            ahead = min(max(now - st.stamp_ns, 0), _HORIZON_NS) / 1e9
-            out[rid] = np.array([st.x + st.vx * ahead, st.y + st.vy * ahead])
+            elif st is not None:
+                ahead = min(max(now - st.stamp_ns, 0), _HORIZON_NS) / 1e9
+                out[rid] = np.array([st.x + st.vx * ahead, st.y + st.vy * ahead])
         return out
+
+    def _stale_event(self, rid: int, age_ns: int, now: int) -> Event:
+        """``STALE_NEIGHBOUR``: robot ``rid``'s last state is ``age_ns`` old."""
+        return Event(robot_id=self.id, stamp_ns=now, kind=EventKind.STALE_NEIGHBOUR,
+                     value=age_ns / 1e9, other=rid)  # fmt: skip
 
     def _hold(self) -> ControlOutput:
         """Zero command while graph neighbours are still unheard (a formation's start)."""

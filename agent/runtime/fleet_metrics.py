@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from agent.tasks import StationTour
 from agent.wire.mcap_log import LogContents, read_log
-from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo
+from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo, ran_a_cycle
 from sim_backend import geometry
 from sim_backend.metrics import Percentiles, RunMetrics, risk_time_share
 from sim_backend.scenario import Scenario
@@ -195,7 +195,7 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     cycles = math.ceil(states.size / max(len(ids), 1))
     # states of cycles that ran no controller (a formation robot holding still until it
     # hears its team): not in the controller's times or risk shares, as analytics reads them
-    ran = states[(states["cycle_time_us"] != 0) | (states["solve_time_us"] != 0)]
+    ran = states[ran_a_cycle(states["solve_time_us"], states["cycle_time_us"])]
     return RunMetrics(
         scenario=scenario.name, seed=scenario.seed, shaping=scenario.shaping,
         robots=len(ids), steps=cycles, dt=_control_period_s(run, scenario),

@@ -904,6 +904,13 @@ _VARIABLE_LAYOUTS = {
     "count times (name length u8, name UTF-8, value f64)",
 }
 
+
+def ran_a_cycle(solve_time_us: NDArray[Any], cycle_time_us: NDArray[Any]) -> NDArray[np.bool_]:
+    """Which ``RobotState`` rows came from a control cycle: one with ``solve_time_us ==
+    cycle_time_us == 0`` ran no controller (a batch log's final state, a formation robot
+    holding still until it hears its team)."""
+    return np.asarray((solve_time_us != 0) | (cycle_time_us != 0))
+
 __all__ = [
     "HEADER",
     "MAGIC",
@@ -930,5 +937,6 @@ __all__ = [
     "decode_batch",
     "decode_concatenated",
     "message_type",
+    "ran_a_cycle",
     "robot_state_columns",
 ]
