@@ -321,9 +321,13 @@ def test_a_run_refuses_a_fleet_name_already_running_on_its_router(tmp_path: Path
     port = free_tcp_port()
     router = open_router(port)
     try:
-        with ZenohTransport(open_session(ZenohSettings.client_of(loopback_endpoint(port))
-                                         .to_config(), timeout_s=30)) as other:  # fmt: skip
+        settings = ZenohSettings.client_of(loopback_endpoint(port))
+        with ZenohTransport(open_session(settings.to_config(), timeout_s=30)) as other, \
+                ZenohTransport(open_session(settings.to_config(), timeout_s=30)) as probe:
             other.declare_liveliness(keys.alive_key("site-b", 0))  # a robot of that fleet
+            _wait(lambda: bool(probe.alive_tokens(keys.all_alive_expr("site-b"))),
+                  "the router to know the other fleet's robot",  # as a running fleet is
+                  threading.current_thread())
             result = run_fleet(RunOptions(scenario="swap3", out_dir=tmp_path, progress=False,
                                           connect=(loopback_endpoint(port),),
                                           fleet="site-b"))  # fmt: skip

@@ -30,7 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from agent.errors import ConfigError
 from agent.wire import keys
@@ -51,6 +51,9 @@ from .zenoh_config import (
     loopback_endpoint,
     open_router,
 )
+
+if TYPE_CHECKING:
+    from .zenoh_transport import ZenohTransport
 
 log = logging.getLogger(__name__)
 
@@ -350,7 +353,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         try:
             t_start = time.monotonic()
             if options.connect:  # a shared router: the fleet's name must be free there
-                taken = transport.alive_tokens(keys.all_alive_expr(options.fleet))
+                taken = _alive_on_router(transport, options.fleet, stop)
                 if taken:
                     raise _Abort(f"fleet {options.fleet!r} is already running on "
                                  f"{', '.join(endpoints)} ({len(taken)} live processes, "
@@ -436,6 +439,21 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     return RunResult(metrics=metrics, mcap=mcap, reason=reason, clean=clean, lost_agents=lost,
                      startup_s=startup_s, elapsed_s=elapsed, exit_codes=codes,
                      agent_metrics=agent_metrics)  # fmt: skip
+
+
+FLEET_CHECK_S = 2.0
+"""[s] How long a run on a shared router asks it for live robots of its fleet: a session
+just connected can be answered before the router has told it of every token."""
+
+
+def _alive_on_router(transport: ZenohTransport, fleet: str, stop: threading.Event) -> list[str]:
+    """The liveliness tokens of ``fleet``'s robots that the router knows of, asked until
+    one answer has some or :data:`FLEET_CHECK_S` has passed."""
+    end = time.monotonic() + FLEET_CHECK_S
+    while True:
+        taken = transport.alive_tokens(keys.all_alive_expr(fleet), timeout_s=FLEET_CHECK_S)
+        if taken or time.monotonic() >= end or stop.wait(0.2):
+            return taken
 
 
 class _Abort(Exception):
