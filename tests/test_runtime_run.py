@@ -74,7 +74,7 @@ def _unjam_run(tmp: Path, *args: str) -> tuple[dict[str, object], int]:
             proc.kill()
             proc.wait()
             _kill_all(_processes_started_by(proc.pid))  # orphaned by the kill
-    assert proc.returncode == 0, err.decode()[-3000:]
+    assert proc.returncode == 0, (out.decode()[-3000:], err.decode()[-3000:])
     left = _processes_started_by(proc.pid)
     assert left == [], [Path(f"/proc/{p}/cmdline").read_bytes() for p in left]
     return json.loads(out), proc.pid

@@ -140,7 +140,7 @@ class RunResult:
             "success": False}
         out.update(mcap=str(self.mcap), reason=self.reason, clean=self.clean,
                    lost_agents=list(self.lost_agents), startup_s=self.startup_s,
-                   elapsed_s=self.elapsed_s)  # fmt: skip
+                   elapsed_s=self.elapsed_s, exit_codes=dict(self.exit_codes))  # fmt: skip
         return out
 
 
@@ -248,6 +248,8 @@ class _Child:
             return self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             self.killed = True
+            log.warning("%s (pid %d) did not stop in time after SIGTERM: killed (its log: "
+                        "%s)", self.name, self.proc.pid, self._stderr.name)  # fmt: skip
             self.proc.kill()
             return self.proc.wait()
         finally:
