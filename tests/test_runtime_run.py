@@ -63,6 +63,12 @@ def _kill_all(pids: list[int]) -> None:
             pass  # gone meanwhile
 
 
+def _child_logs(tmp: Path) -> str:
+    """The tail of every child's log under ``tmp``: where a failed run says why."""
+    return "\n".join(f"--- {log}\n{log.read_text(errors='replace')[-1500:]}"
+                     for log in sorted(tmp.glob("**/*.log")))
+
+
 def _unjam_run(tmp: Path, *args: str) -> tuple[dict[str, object], int]:
     argv = [sys.executable, "-m", "agent.cli", "run", *args, "--json", "--quiet",
             "--out", str(tmp)]  # fmt: skip
@@ -74,7 +80,7 @@ def _unjam_run(tmp: Path, *args: str) -> tuple[dict[str, object], int]:
             proc.kill()
             proc.wait()
             _kill_all(_processes_started_by(proc.pid))  # orphaned by the kill
-    assert proc.returncode == 0, (out.decode()[-3000:], err.decode()[-3000:])
+    assert proc.returncode == 0, (out.decode()[-3000:], err.decode()[-3000:], _child_logs(tmp))
     left = _processes_started_by(proc.pid)
     assert left == [], [Path(f"/proc/{p}/cmdline").read_bytes() for p in left]
     return json.loads(out), proc.pid
