@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import logging
 import math
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -1003,3 +1004,49 @@ def test_a_stretch_of_pose_stops_within_the_log_limit_is_said_when_it_may_be(
         node.cycle()
     said = [r.getMessage() for r in caplog.records if "stopping" in r.getMessage()]
     assert len(said) == 2
+
+
+def test_first_slot_puts_each_phase_group_at_its_share_of_the_period() -> None:
+    period = 0.05
+    now = 1234.5678
+    assert agent_process.first_slot(now, period, 3, 0) == now  # no groups: its own phase
+    slots = [agent_process.first_slot(now, period, rid, 4) for rid in range(8)]
+    for rid, slot in enumerate(slots):
+        assert now <= slot < now + period
+        phase = (slot - (rid % 4) * period / 4) / period
+        assert phase == pytest.approx(round(phase), abs=1e-9)  # k period + its group's share
+    assert slots[:4] == slots[4:]  # one group, one phase, whatever the id
+    assert len({round(s % period, 9) for s in slots}) == 4
+    with pytest.raises(ConfigError, match="phase_groups"):
+        AgentOptions(robot_id=0, phase_groups=-1)
+
+
+def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPatch) -> None:
+    bus = MemoryBus()
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=1, phase_groups=4),
+                     MemoryTransport(bus), clock=FakeClock())  # fmt: skip
+    firsts: list[float] = []
+    real = agent_process.first_slot
+
+    def first_slot(now_s: float, period_s: float, robot_id: int, groups: int) -> float:
+        assert (robot_id, groups) == (1, 4)
+        firsts.append(real(now_s, period_s, robot_id, groups))
+        return firsts[-1]
+
+    starts: list[float] = []
+    stop = threading.Event()
+
+    def cycle() -> None:
+        starts.append(time.monotonic())
+        if len(starts) == 6:
+            stop.set()
+
+    monkeypatch.setattr(agent_process, "first_slot", first_slot)
+    monkeypatch.setattr(node, "cycle", cycle)
+    thread = threading.Thread(target=node.run, args=(stop,))
+    thread.start()
+    thread.join(timeout=30)
+    assert not thread.is_alive() and len(firsts) == 1
+    assert starts[0] >= firsts[0]  # it waited for its first slot
+    lateness = [(t - firsts[0]) % 0.05 for t in starts]
+    assert min(lateness) < 0.02  # cycles start at their slots, never before (loaded hosts: late)

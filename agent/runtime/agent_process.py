@@ -155,6 +155,30 @@ _NO_LINKS = np.zeros((0, 2))
 _NO_LINKS.flags.writeable = False
 
 
+DEFAULT_PHASE_GROUPS = 4
+"""Loops of one host cycle in this many phases of the period (:func:`first_slot`)."""
+
+
+def first_slot(now_s: float, period_s: float, robot_id: int, phase_groups: int) -> float:
+    """The first control slot [s] at or after ``now_s`` on the host's monotonic clock.
+
+    With ``phase_groups`` G > 0, slots fall at ``k period + (robot_id mod G) period / G``:
+    the loops of one host cycle in G phases, whenever each one started. The agents of a
+    phase publish their states together, so each neighbour receives its messages in
+    bursts, and a Zenoh session takes a burst in one wake-up: half the CPU per message
+    for bursts of four. With 50 agents on two cores and G = 4, the agents took 4-11% less
+    CPU in seven of eight interleaved pairs of runs, and the fleet's p99 state age was
+    lower (bench/RESULTS.md). Fewer phases make longer bursts of cycles:
+    with one, the last loops of a 50-agent fleet start their cycles late. On separate
+    hosts the phases are unrelated and change nothing. G = 0: the loop keeps the phase
+    of ``now_s``.
+    """
+    if phase_groups <= 0:
+        return now_s
+    offset = (robot_id % phase_groups) / phase_groups * period_s
+    return math.ceil((now_s - offset) / period_s) * period_s + offset
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class AgentOptions:
     """How one agent runs (validated when built).
@@ -177,7 +201,9 @@ class AgentOptions:
     ``shaping`` overrides the scenario's CLF shaping switch (``None``: keep);
     ``margin_m`` [m] added to every neighbour's radius, for what latency leaves
     uncompensated (the batch runner has none, its sensing being instantaneous);
-    ``metrics_period_s`` how often running statistics are published.
+    ``metrics_period_s`` how often running statistics are published;
+    ``phase_groups`` in how many phases of the period the loops of one host cycle
+    (:func:`first_slot`; 0: each loop keeps the phase of its start).
     """
 
     robot_id: int
@@ -190,6 +216,7 @@ class AgentOptions:
     shaping: bool | None = None
     metrics_period_s: float = 2.0
     margin_m: float = 0.01
+    phase_groups: int = DEFAULT_PHASE_GROUPS
 
     def __post_init__(self) -> None:
         keys.check_fleet(self.fleet)
@@ -203,6 +230,10 @@ class AgentOptions:
         for name, value in checks:
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(field=name, problem=f"{value!r} must be a number > 0")
+        if isinstance(self.phase_groups, bool) or not isinstance(self.phase_groups, int) or (
+                self.phase_groups < 0):  # fmt: skip
+            raise ConfigError(field="phase_groups",
+                              problem=f"{self.phase_groups!r} must be an integer >= 0")
         if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
             raise ConfigError(field="margin_m", problem=f"{self.margin_m!r} must be >= 0 [m]")
 
@@ -822,12 +853,15 @@ class AgentNode:
     def run(self, stop: threading.Event) -> None:
         """Cycle at ``rate_hz`` on the monotonic clock until ``stop`` is set.
 
-        A cycle is on time when it starts within half a period of its slot and ends
-        before the next slot; slots that pass while a cycle overruns are skipped.
+        Slots keep the phase :func:`first_slot` gives the loop. A cycle is on time when it
+        starts within half a period of its slot and ends before the next slot; slots that
+        pass while a cycle overruns are skipped.
         """
         period = self.options.period_s
-        slot = time.monotonic()
+        slot = first_slot(time.monotonic(), period, self.id, self.options.phase_groups)
         self._next_metrics_s = slot + self.options.metrics_period_s
+        if stop.wait(max(0.0, slot - time.monotonic())):
+            return
         while not stop.is_set():
             began = time.monotonic()
             self.cycle()

@@ -50,6 +50,12 @@ def _non_negative(text: str) -> float:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    if not text.isdecimal():
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer >= 0")
+    return int(text)
+
+
 def _port(text: str) -> int:
     if not (text.isdecimal() and 0 < int(text) <= 65535):
         raise argparse.ArgumentTypeError(f"{text!r} is not a port from 1 to 65535")
@@ -106,6 +112,10 @@ def register(commands: Any, bench: Any) -> None:
     agent.add_argument("--cell-size", type=_positive, default=None,
                        help="side of the spatial cells of state keys [m], fleet-wide "
                        "(default: half the default radio range, at least 1)")
+    agent.add_argument("--phase-groups", type=_non_negative_int, default=4,
+                       help="the loops of one host cycle in this many phases of the period, "
+                            "by robot id (their states then reach each neighbour in bursts, "
+                            "which costs Zenoh less CPU); 0: the phase of the agent's start")
     agent.add_argument("--stale-after", type=_positive, default=0.5,
                        help="age [s] of a neighbour's state (by its stamp) after which it "
                        "counts as a stationary obstacle")
@@ -272,7 +282,7 @@ def _agent(args: argparse.Namespace) -> int:
     options = AgentOptions(robot_id=args.robot_id, fleet=args.fleet, rate_hz=args.rate,
                            comm_radius=args.comm_radius, cell_size=args.cell_size,
                            stale_after_s=args.stale_after, margin_m=args.margin,
-                           shaping=args.shaping)  # fmt: skip
+                           shaping=args.shaping, phase_groups=args.phase_groups)  # fmt: skip
     link = LinkModel(loss=args.loss, delay_s=args.delay_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
                      seed=args.seed)  # fmt: skip
     if args.log is not None:
