@@ -46,6 +46,13 @@ def test_first_robots_keeps_a_prefix_and_rejects_too_many() -> None:
         first_robots(scenario, 21)
 
 
+def test_the_agent_commands_defaults_are_the_agent_options_defaults() -> None:
+    args = build_parser().parse_args(["agent", "--id", "0", "--scenario", "swap3"])
+    defaults = AgentOptions(robot_id=0)
+    assert (args.rate, args.stale_after, args.margin, args.phase_groups) == (
+        defaults.rate_hz, defaults.stale_after_s, defaults.margin_m, defaults.phase_groups)
+
+
 def test_agent_options_name_the_bad_field() -> None:
     with pytest.raises(ConfigError, match="rate_hz"):
         AgentOptions(robot_id=0, rate_hz=0.0)
