@@ -6,6 +6,7 @@ positions are in the world frame unless a field says otherwise.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -182,4 +183,4 @@ class ControlOutput:
     @property
     def theta(self) -> float:
         """Rotation angle of a 2-D CLF shape [rad] (``Q = R(theta)``)."""
-        return float(np.arctan2(self.Q[1, 0], self.Q[0, 0])) if self.Q.shape[0] >= 2 else 0.0
+        return math.atan2(self.Q[1, 0], self.Q[0, 0]) if self.Q.shape[0] >= 2 else 0.0

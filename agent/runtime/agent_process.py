@@ -810,7 +810,7 @@ class AgentNode:
             robot_id=self.id, stamp_ns=stamp_ns, seq=self._seq & 0xFFFF_FFFF, x=x, y=y,
             heading=heading, vx=vx, vy=vy, omega=omega,
             goal_error=self._error_now, risk=out.risk, D=D, theta=out.theta,
-            s=tuple(float(v) for v in out.s[:3]),
+            s=tuple(out.s[:3].tolist()),
             solve_time_us=min(int(out.solve_time_s * 1e6), 0xFFFF_FFFF),
             cycle_time_us=min(int(out.cycle_time_s * 1e6), 0xFFFF_FFFF),
             n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
