@@ -1021,16 +1021,43 @@ def test_first_slot_puts_each_phase_group_at_its_share_of_the_period() -> None:
         AgentOptions(robot_id=0, phase_groups=-1)
 
 
+SPREAD_IDS = """
+[world]
+dt = 0.05
+steps = 100
+[[robots]]
+id = 4
+start = [0.0, 0.0]
+goal = [1.0, 0.0]
+[[robots]]
+id = 8
+start = [0.0, 1.0]
+goal = [1.0, 1.0]
+"""
+
+
+def test_the_phase_group_is_the_robots_place_in_the_scenario_not_its_id() -> None:
+    scenario = parse_scenario(SPREAD_IDS, source="ids.toml")
+    bus = MemoryBus()
+    slots = []
+    for rid in (4, 8):  # both multiples of 4: by id they would share one phase
+        node = AgentNode(scenario, AgentOptions(robot_id=rid), MemoryTransport(bus),
+                         clock=FakeClock())  # fmt: skip
+        slots.append(agent_process.first_slot(100.0, 0.05, node._phase_index, 4))
+    assert slots[1] - slots[0] == pytest.approx(0.05 / 4)
+
+
 def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPatch) -> None:
     bus = MemoryBus()
     node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=1, phase_groups=4),
                      MemoryTransport(bus), clock=FakeClock())  # fmt: skip
+    period = node.options.period_s
     firsts: list[float] = []
     real = agent_process.first_slot
 
-    def first_slot(now_s: float, period_s: float, robot_id: int, groups: int) -> float:
-        assert (robot_id, groups) == (1, 4)
-        firsts.append(real(now_s, period_s, robot_id, groups))
+    def first_slot(now_s: float, period_s: float, index: int, groups: int) -> float:
+        assert (period_s, index, groups) == (period, 1, 4)
+        firsts.append(real(now_s, period_s, index, groups))
         return firsts[-1]
 
     starts: list[float] = []
@@ -1038,7 +1065,7 @@ def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPat
 
     def cycle() -> None:
         starts.append(time.monotonic())
-        if len(starts) == 6:
+        if len(starts) == 8:
             stop.set()
 
     monkeypatch.setattr(agent_process, "first_slot", first_slot)
@@ -1047,6 +1074,7 @@ def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPat
     thread.start()
     thread.join(timeout=30)
     assert not thread.is_alive() and len(firsts) == 1
-    assert starts[0] >= firsts[0]  # it waited for its first slot
-    lateness = [(t - firsts[0]) % 0.05 for t in starts]
-    assert min(lateness) < 0.02  # cycles start at their slots, never before (loaded hosts: late)
+    for i, t in enumerate(starts):  # never before its slot (a late one skips slots: later)
+        assert t >= firsts[0] + i * period - 1e-3
+    lateness = sorted((t - firsts[0] + 1e-3) % period - 1e-3 for t in starts)
+    assert lateness[len(starts) // 2] < 0.008  # most start at their slots (a loaded host: late)

@@ -206,9 +206,9 @@ def test_unjam_run_stops_cleanly_on_a_signal(tmp_path: Path, sig: signal.Signals
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 0, err.decode()[-3000:]
+    assert proc.returncode == 0, (out.decode()[-3000:], err.decode()[-3000:], _child_logs(tmp_path))
     result = json.loads(out)
-    assert result["reason"] == "interrupted" and result["clean"] is True
+    assert result["reason"] == "interrupted" and result["clean"] is True, _child_logs(tmp_path)
     assert read_log(str(result["mcap"])).complete
     assert _processes_started_by(proc.pid) == []
 

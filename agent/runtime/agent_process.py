@@ -159,23 +159,25 @@ DEFAULT_PHASE_GROUPS = 4
 """Loops of one host cycle in this many phases of the period (:func:`first_slot`)."""
 
 
-def first_slot(now_s: float, period_s: float, robot_id: int, phase_groups: int) -> float:
+def first_slot(now_s: float, period_s: float, index: int, phase_groups: int) -> float:
     """The first control slot [s] at or after ``now_s`` on the host's monotonic clock.
 
-    With ``phase_groups`` G > 0, slots fall at ``k period + (robot_id mod G) period / G``:
-    the loops of one host cycle in G phases, whenever each one started. The agents of a
+    ``index`` is the robot's place in the scenario's list of robots (not its id, which the
+    user chooses: ids that are all multiples of G would share one phase). With
+    ``phase_groups`` G > 0, slots fall at ``k period + (index mod G) period / G``: the
+    loops of one host cycle in G phases, whenever each one started. The agents of a
     phase publish their states together, so each neighbour receives its messages in
-    bursts, and a Zenoh session takes a burst in one wake-up: half the CPU per message
-    for bursts of four. With 50 agents on two cores and G = 4, the agents took 4-11% less
-    CPU in seven of eight interleaved pairs of runs, and the fleet's p99 state age was
-    lower (bench/RESULTS.md). Fewer phases make longer bursts of cycles:
-    with one, the last loops of a 50-agent fleet start their cycles late. On separate
-    hosts the phases are unrelated and change nothing. G = 0: the loop keeps the phase
-    of ``now_s``.
+    bursts, and a Zenoh session spends about half the CPU per message on bursts of four
+    that it spends on single messages (``bench/zenoh_bursts.py``). With 50 agents on two
+    cores and G = 4, the agents took 4-11% less CPU in seven of eight interleaved pairs of
+    runs, and the fleet's p99 state age was lower in six (bench/RESULTS.md). Fewer phases
+    make longer bursts of cycles: with one, the last loops of a 50-agent fleet start
+    their cycles late. On separate hosts the phases are unrelated and change nothing.
+    G = 0: the loop keeps the phase of ``now_s``.
     """
     if phase_groups <= 0:
         return now_s
-    offset = (robot_id % phase_groups) / phase_groups * period_s
+    offset = (index % phase_groups) / phase_groups * period_s
     return math.ceil((now_s - offset) / period_s) * period_s + offset
 
 
@@ -321,6 +323,7 @@ class AgentNode:
             scenario = scenario.with_options(shaping=options.shaping)
         self.scenario = scenario
         self.spec = scenario.robot(self.id)
+        self._phase_index = [r.id for r in scenario.robots].index(self.id)
         self.config = scenario.controller_config(self.id)
         self.n = scenario.model.n
         self.controller = Controller(self.config, n=self.n)
@@ -858,10 +861,11 @@ class AgentNode:
         pass while a cycle overruns are skipped.
         """
         period = self.options.period_s
-        slot = first_slot(time.monotonic(), period, self.id, self.options.phase_groups)
+        slot = first_slot(time.monotonic(), period, self._phase_index, self.options.phase_groups)
         self._next_metrics_s = slot + self.options.metrics_period_s
         if stop.wait(max(0.0, slot - time.monotonic())):
             return
+        self.stats.started_s, self.stats.cpu_at_start = time.monotonic(), cpu_seconds()
         while not stop.is_set():
             began = time.monotonic()
             self.cycle()
@@ -996,4 +1000,4 @@ def run_agent(scenario: Scenario, options: AgentOptions, settings: ZenohSettings
 
 
 __all__ = ["POSE_AGE_HISTOGRAM", "STATE_AGE_HISTOGRAM", "AgentNode", "AgentOptions",
-           "LoopStats", "run_agent"]
+           "LoopStats", "first_slot", "run_agent"]

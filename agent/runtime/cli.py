@@ -114,7 +114,8 @@ def register(commands: Any, bench: Any) -> None:
                        "(default: half the default radio range, at least 1)")
     agent.add_argument("--phase-groups", type=_non_negative_int, default=4,
                        help="the loops of one host cycle in this many phases of the period, "
-                            "by robot id (their states then reach each neighbour in bursts, "
+                            "by the robot's place in the scenario (their states then reach "
+                            "each neighbour in bursts, "
                             "which costs Zenoh less CPU); 0: the phase of the agent's start")
     agent.add_argument("--stale-after", type=_positive, default=0.5,
                        help="age [s] of a neighbour's state (by its stamp) after which it "
