@@ -1049,7 +1049,8 @@ def test_the_phase_group_is_the_robots_place_in_the_scenario_not_its_id() -> Non
 
 def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPatch) -> None:
     bus = MemoryBus()
-    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=1, phase_groups=4),
+    scenario = parse_scenario(SPREAD_IDS, source="ids.toml")  # robot 8 is the second
+    node = AgentNode(scenario, AgentOptions(robot_id=8, phase_groups=4),
                      MemoryTransport(bus), clock=FakeClock())  # fmt: skip
     period = node.options.period_s
     firsts: list[float] = []
