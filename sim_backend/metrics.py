@@ -147,8 +147,7 @@ def compute_metrics(trace: Trace) -> RunMetrics:
         qp_failures=int(np.count_nonzero(~trace.qp_success)),
         risk_time_share=risk_time_share(trace.risk),
         min_connectivity_h=min_connectivity_h(trace),
-        tasks_done_per_robot=tuple(int(v) for v in trace.tasks_done[-1])
-        if trace.tasks_done is not None and trace.tasks_done.shape[0] else (),
+        tasks_done_per_robot=_tasks_per_robot(trace),
     )
 
 
@@ -404,3 +403,13 @@ def _polygon_refiner(fp: FloatArray | None, P: FloatArray, H: FloatArray,
 
 def _finite_or_none(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def _tasks_per_robot(trace: Trace) -> tuple[int, ...]:
+    """Tasks each robot completed by the end: a station tour's visits, and a task that is
+    done (a goal reached, a formation held) as one. The agents' states and the batch
+    log count the same way, so ``unjam run`` and ``unjam sim`` report alike."""
+    if trace.tasks_done is None or not trace.tasks_done.shape[0]:
+        return ()
+    return tuple(max(int(t), int(d)) for t, d in zip(trace.tasks_done[-1], trace.done[-1],
+                                                      strict=True))  # fmt: skip

@@ -214,3 +214,18 @@ def test_final_arrivals_are_logged(tmp_path: Path) -> None:
     rows = log.table(RobotState).rows
     last = rows[rows["stamp_ns"] == end_ns]
     assert last["at_goal"].all() and (last["tasks_done"] == 1).all()
+
+
+def test_batch_and_distributed_metrics_count_a_reached_goal_as_one_task(tmp_path: Path) -> None:
+    from agent.runtime.fleet_metrics import fleet_metrics
+    from sim_backend.mcap_observer import McapObserver
+    from sim_backend.metrics import compute_metrics
+
+    out = tmp_path / "swap3.mcap"
+    scenario = load_scenario("swap3")
+    trace = run(scenario, observer=McapObserver(out))
+    assert trace.done[-1].all()
+    batch = compute_metrics(trace).tasks_done_per_robot
+    assert batch == (1, 1, 1)
+    # the distributed runs' metrics read the same count off the robots' states
+    assert fleet_metrics(out, scenario).tasks_done_per_robot == batch
