@@ -57,6 +57,13 @@ class TaskStatus:
         return float(np.linalg.norm(self.e))
 
 
+def tasks_counted(tasks_done: int, done: bool) -> int:
+    """The tasks a robot reports as completed: a station tour's visits, and a task that is
+    done (a goal reached, a formation held) as one. The agents' states and the batch
+    metrics count this way, so ``unjam run`` and ``unjam sim`` report alike."""
+    return max(int(tasks_done), int(done))
+
+
 class Task(Protocol):
     """What one robot is trying to do."""
 

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.control.types import RISK_LABELS
+from agent.tasks import tasks_counted
 
 from . import geometry
 from .runner import Trace
@@ -406,10 +407,8 @@ def _finite_or_none(x: float) -> float | None:
 
 
 def _tasks_per_robot(trace: Trace) -> tuple[int, ...]:
-    """Tasks each robot completed by the end: a station tour's visits, and a task that is
-    done (a goal reached, a formation held) as one. The agents' states and the batch
-    log count the same way, so ``unjam run`` and ``unjam sim`` report alike."""
+    """Tasks each robot completed by the end (:func:`~agent.tasks.tasks_counted`)."""
     if trace.tasks_done is None or not trace.tasks_done.shape[0]:
         return ()
-    return tuple(max(int(t), int(d)) for t, d in zip(trace.tasks_done[-1], trace.done[-1],
-                                                      strict=True))  # fmt: skip
+    return tuple(tasks_counted(t, d) for t, d in zip(trace.tasks_done[-1], trace.done[-1],
+                                                     strict=True))  # fmt: skip

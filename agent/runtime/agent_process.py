@@ -80,7 +80,7 @@ from agent.control.types import (
     RiskLevel,
 )
 from agent.errors import ConfigError, WireError
-from agent.tasks import Task
+from agent.tasks import Task, tasks_counted
 from agent.wire import keys
 from agent.wire.mcap_log import LogWriter
 from agent.wire.messages import (
@@ -817,7 +817,7 @@ class AgentNode:
             solve_time_us=min(int(out.solve_time_s * 1e6), 0xFFFF_FFFF),
             cycle_time_us=min(int(out.cycle_time_s * 1e6), 0xFFFF_FFFF),
             n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
-            tasks_done=max(self._tasks_done_now, int(self._at_goal_now)),
+            tasks_done=tasks_counted(self._tasks_done_now, self._at_goal_now),
             at_goal=self._at_goal_now,
             radius=self.spec.radius,
         )  # fmt: skip
