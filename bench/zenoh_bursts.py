@@ -1,7 +1,7 @@
 """CPU a Zenoh client spends per received message: single messages against bursts.
 
     python bench/zenoh_bursts.py [--pairs 2] [--burst 4] [--rate 150] [--seconds 8]
-                                 [--udp] [--json]
+                                 [--udp] [--keys] [--json]
 
 Why the agents of one host cycle in phases (``first_slot`` in
 ``agent/runtime/agent_process.py``). Each run has four processes besides this one:
@@ -16,6 +16,15 @@ The subscriber measures the CPU time of its Zenoh thread (``/proc/self/task/*/sc
 every thread but the main one) over ``--seconds``. It prints that time per message
 received. The arms alternate, single messages and then bursts of ``--burst`` puts back
 to back at the same mean rate; with ``--udp``, both arms also run over UDP links.
+
+With ``--keys`` the arms compare two key layouts instead, both in bursts of ``--burst``
+over TCP (why state keys name no robot: ``agent/wire/keys.py``):
+
+- ``wildcard``: each publisher puts on a key of its own inside a cell
+  (``bursts/<cx>/<cy>/<i>``) and the subscriber's cells are wildcards
+  (``bursts/<cx>/<cy>/*``), the layout of the state keys up to the ninth session;
+- ``exact``: the publishers of a cell share its key (``bursts/<cx>/<cy>``) and the
+  subscriber subscribes to each cell's exact key.
 """
 
 from __future__ import annotations
@@ -65,9 +74,15 @@ def _router(endpoint: str, seconds: float) -> None:
         time.sleep(seconds)
 
 
-def _publisher(endpoint: str, index: int, rate: float, burst: int, seconds: float) -> None:
+def _cell(i: int) -> str:
+    return f"bursts/{i % 5}/{i // 5}"
+
+
+def _publisher(endpoint: str, index: int, rate: float, burst: int, seconds: float,
+               layout: str) -> None:  # fmt: skip
     with zenoh.open(_config("client", "connect/endpoints", endpoint)) as session:
-        publisher = session.declare_publisher(f"bursts/{index % 5}/{index // 5}/{index}")
+        key = _cell(index) if layout == "exact" else f"{_cell(index)}/{index}"
+        publisher = session.declare_publisher(key)
         payload = bytes(RobotState.SIZE)
         t = time.monotonic()
         end = t + seconds
@@ -79,11 +94,11 @@ def _publisher(endpoint: str, index: int, rate: float, burst: int, seconds: floa
         publisher.undeclare()  # type: ignore[no-untyped-call]
 
 
-def _subscriber(endpoint: str, warmup: float, seconds: float) -> None:
+def _subscriber(endpoint: str, warmup: float, seconds: float, layout: str) -> None:
     with zenoh.open(_config("client", "connect/endpoints", endpoint)) as session:
-        subs = [session.declare_subscriber(f"bursts/{i % 5}/{i // 5}/*",
-                                           zenoh.handlers.RingChannel(64))
-                for i in range(CELLS)]  # fmt: skip
+        suffix = "" if layout == "exact" else "/*"
+        subs = [session.declare_subscriber(_cell(i) + suffix, zenoh.handlers.RingChannel(64))
+                for i in range(CELLS)]
 
         def drain() -> int:
             n = 0
@@ -107,7 +122,8 @@ def _subscriber(endpoint: str, warmup: float, seconds: float) -> None:
     print(json.dumps({"messages": n, "zenoh_cpu_us_per_message": cpu / 1e3 / max(n, 1)}))
 
 
-def run_arm(protocol: str, burst: int, rate: float, seconds: float) -> dict[str, Any]:
+def run_arm(protocol: str, burst: int, rate: float, seconds: float,
+            layout: str = "wildcard") -> dict[str, Any]:  # fmt: skip
     """One run: the router, the publishers and the subscriber as separate processes."""
     endpoint = f"{protocol}/127.0.0.1:{free_tcp_port()}"
     warmup = 2.0
@@ -118,8 +134,9 @@ def run_arm(protocol: str, burst: int, rate: float, seconds: float) -> dict[str,
     try:
         time.sleep(1.0)  # the router listens before its clients connect
         procs += [subprocess.Popen([*me, "pub", endpoint, str(i), str(rate), str(burst),
-                                    str(span)], env=env) for i in range(PUBLISHERS)]  # fmt: skip
-        sub = subprocess.run([*me, "sub", endpoint, str(warmup), str(seconds)], env=env,
+                                    str(span), layout], env=env)
+                  for i in range(PUBLISHERS)]  # fmt: skip
+        sub = subprocess.run([*me, "sub", endpoint, str(warmup), str(seconds), layout], env=env,
                              capture_output=True, text=True, timeout=span + 60,
                              check=True)  # fmt: skip
         result: dict[str, Any] = json.loads(sub.stdout.strip().splitlines()[-1])
@@ -130,20 +147,21 @@ def run_arm(protocol: str, burst: int, rate: float, seconds: float) -> dict[str,
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-    result.update(protocol=protocol, burst=burst, rate_per_publisher=rate,
+    result.update(protocol=protocol, burst=burst, layout=layout, rate_per_publisher=rate,
                   publishers=PUBLISHERS, seconds=seconds)  # fmt: skip
     return result
 
 
 def main() -> None:
     if len(sys.argv) > 2 and sys.argv[1] == "--role":
-        role, args = sys.argv[2], sys.argv[3:]
+        role, rest = sys.argv[2], sys.argv[3:]
         if role == "router":
-            _router(args[0], float(args[1]))
+            _router(rest[0], float(rest[1]))
         elif role == "pub":
-            _publisher(args[0], int(args[1]), float(args[2]), int(args[3]), float(args[4]))
+            _publisher(rest[0], int(rest[1]), float(rest[2]), int(rest[3]), float(rest[4]),
+                       rest[5])  # fmt: skip
         else:
-            _subscriber(args[0], float(args[1]), float(args[2]))
+            _subscriber(rest[0], float(rest[1]), float(rest[2]), rest[3])
         return
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=2, help="alternating single/burst pairs")
@@ -152,19 +170,23 @@ def main() -> None:
                         help="messages a second from each publisher")
     parser.add_argument("--seconds", type=float, default=8.0, help="measured time per run")
     parser.add_argument("--udp", action="store_true", help="also over UDP links")
+    parser.add_argument("--keys", action="store_true",
+                        help="compare key layouts (wildcard, exact) instead, in bursts")
     parser.add_argument("--json", action="store_true", help="print one JSON list of runs")
     args = parser.parse_args()
     protocols = ["tcp", "udp"] if args.udp else ["tcp"]
+    arms = [(p, burst, "wildcard") for p in protocols for burst in (1, args.burst)]
+    if args.keys:
+        arms = [("tcp", args.burst, layout) for layout in ("wildcard", "exact")]
     runs = []
     for _ in range(args.pairs):
-        for protocol in protocols:
-            for burst in (1, args.burst):
-                run = run_arm(protocol, burst, args.rate, args.seconds)
-                runs.append(run)
-                if not args.json:
-                    print(f"{protocol} burst {burst}: {run['zenoh_cpu_us_per_message']:.1f} us "
-                          f"of Zenoh-thread CPU per message ({run['messages']} messages)",
-                          flush=True)  # fmt: skip
+        for protocol, burst, layout in arms:
+            run = run_arm(protocol, burst, args.rate, args.seconds, layout)
+            runs.append(run)
+            if not args.json:
+                print(f"{protocol} burst {burst} {layout}: "
+                      f"{run['zenoh_cpu_us_per_message']:.1f} us of Zenoh-thread CPU per "
+                      f"message ({run['messages']} messages)", flush=True)  # fmt: skip
     if args.json:
         print(json.dumps(runs))
 

@@ -104,7 +104,7 @@ def _pose(net: MemoryTransport, clock: FakeClock, x: float, y: float, seq: int =
 
 def _publish_state(net: MemoryTransport, state: RobotState) -> None:
     cell = keys.cell_of(state.x, state.y, DEFAULT_CELL_SIZE)
-    net.publish(keys.state_key(FLEET, state.robot_id, cell), state.encode())
+    net.publish(keys.state_key(FLEET, cell), state.encode())
 
 
 def test_agent_stops_until_it_has_a_pose_then_publishes_command_and_state(setup: Setup) -> None:
@@ -319,8 +319,8 @@ def test_malformed_bytes_are_counted_never_raised(setup: Setup) -> None:
     _pose(net, clock, 0.0, 2.0)
     node.cycle()
     net.publish(keys.mocap_key(FLEET, 0), b"not an unjam message")
-    net.publish(keys.state_key(FLEET, 1, (0, 0)), b"UJ\x01\x01truncated")
-    net.publish(keys.state_key(FLEET, 1, (0, 0)), MocapPose(robot_id=1, stamp_ns=0, x=0,
+    net.publish(keys.state_key(FLEET, (0, 0)), b"UJ\x01\x01truncated")
+    net.publish(keys.state_key(FLEET, (0, 0)), MocapPose(robot_id=1, stamp_ns=0, x=0,
                                                             y=0).encode())  # fmt: skip
     assert node.malformed.count == 3
     assert net.callback_errors == 0 and node.transport.callback_errors == 0
@@ -564,7 +564,7 @@ def test_formation_error_and_links_come_from_graph_neighbours_states() -> None:
         if rid == 0:
             x += 0.3  # the leader moved ahead by 0.3 m
         state = _state(rid, x, y, clock())
-        net.publish(keys.state_key(FLEET, rid, keys.cell_of(x, y, DEFAULT_CELL_SIZE)),
+        net.publish(keys.state_key(FLEET, keys.cell_of(x, y, DEFAULT_CELL_SIZE)),
                     state.encode())
     out = node.cycle()
     obs = node.last_observation
@@ -638,7 +638,7 @@ def _line_node(robot_id: int, R_c: float = 1.6, **options: float) -> tuple[
 def _say(node: AgentNode, net: MemoryTransport, state: RobotState) -> None:
     """Publish ``state`` under the cell key of the node's fleet-wide cell size."""
     cell = keys.cell_of(state.x, state.y, node.cell_size)
-    net.publish(keys.state_key(FLEET, state.robot_id, cell), state.encode())
+    net.publish(keys.state_key(FLEET, cell), state.encode())
 
 
 def test_the_radio_covers_the_connectivity_radius_and_refuses_less() -> None:

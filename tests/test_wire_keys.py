@@ -26,7 +26,7 @@ coords = st.floats(-50, 50, allow_nan=False)
 
 
 def test_layout() -> None:
-    assert state_key("lab", 7, (-1, 2)) == "unjam/lab/state/-1/2/7"
+    assert state_key("lab", (-1, 2)) == "unjam/lab/state/-1/2"
     assert keys.cmd_key("lab", 7) == "unjam/lab/cmd/7"
     assert keys.mocap_key("lab", 0) == "unjam/lab/mocap/0"
     assert keys.event_key("lab", 3) == "unjam/lab/event/3"
@@ -35,23 +35,29 @@ def test_layout() -> None:
     assert keys.run_key("lab") == "unjam/lab/run"
     assert keys.alive_key("lab", 12) == "unjam/lab/alive/12"
     assert keys.fleet_expr("lab") == "unjam/lab/**"
-    for expr in (keys.all_states_expr("lab"), keys.robot_states_expr("lab", 7),
-                 keys.fleet_expr("lab"), keys.cell_states_expr("lab", (-1, 2))):  # fmt: skip
-        assert key_matches(expr, "unjam/lab/state/-1/2/7")
-    assert not key_matches(keys.robot_states_expr("lab", 8), "unjam/lab/state/-1/2/7")
-    assert not key_matches(keys.all_cmds_expr("lab"), "unjam/lab/state/-1/2/7")
+    for expr in (keys.all_states_expr("lab"), keys.fleet_expr("lab")):
+        assert key_matches(expr, "unjam/lab/state/-1/2")
+    assert not key_matches(keys.all_states_expr("lab"), "unjam/lab/cmd/7")
+    assert not key_matches(keys.all_cmds_expr("lab"), "unjam/lab/state/-1/2")
+
+
+def test_state_keys_hold_no_wildcard() -> None:
+    """An agent subscribes to each cell's exact key, whose route Zenoh keeps (keys.py)."""
+    for key in neighbour_cell_keys("lab", 0.3, -2.0, 2.2, 1.0):
+        assert "*" not in key and "$" not in key
+        assert parse_key(key).topic is Topic.STATE
 
 
 def test_every_key_is_a_valid_zenoh_key_expression() -> None:
     for key in (
-        state_key("a-b.c_1", 0, (-3, -4)), keys.all_states_expr("x"), keys.fleet_expr("x"),
+        state_key("a-b.c_1", (-3, -4)), keys.all_states_expr("x"), keys.fleet_expr("x"),
         keys.alive_key("x", 1), keys.event_key("x", None), *neighbour_cell_keys("x", 0, 0, 1, 1),
     ):  # fmt: skip
         assert str(zenoh.KeyExpr(key)) == key
 
 
 def test_parse_key_round_trips() -> None:
-    assert parse_key(state_key("f", 7, (-1, 3))) == KeyInfo("f", Topic.STATE, 7, (-1, 3))
+    assert parse_key(state_key("f", (-1, 3))) == KeyInfo("f", Topic.STATE, None, (-1, 3))
     assert parse_key(keys.cmd_key("f", 2)) == KeyInfo("f", Topic.CMD, 2, None)
     assert parse_key(keys.event_key("f", None)) == KeyInfo("f", Topic.EVENT, None, None)
     assert parse_key(keys.run_key("f")) == KeyInfo("f", Topic.RUN, None, None)
@@ -67,7 +73,8 @@ def test_parse_key_round_trips() -> None:
         ("unjam/f/cmd/x", "not a decimal"),
         ("unjam/f/cmd/01", "not a decimal"),
         ("unjam/f/cmd/fleet", "not a decimal"),
-        ("unjam/f/state/a/0/1", "cell coordinate"),
+        ("unjam/f/state/a/0", "cell coordinate"),
+        ("unjam/f/state/0/0/1", "5 chunks"),
         ("unjam/f/cmd/99999999999", "out of range"),
     ],
 )
@@ -122,11 +129,11 @@ def test_neighbour_keys_reach_exactly_the_robots_in_range() -> None:
     me = (0.3, 0.2)
     subs = neighbour_cell_keys("f", *me, radius, size)
     for i, (x, y) in enumerate([(1.0, 1.0), (-1.1, 0.1), (0.3, 1.6), (3.0, 0.0), (0.0, -3.0)]):
-        key = state_key("f", i, cell_of(x, y, size))
+        key = state_key("f", cell_of(x, y, size))
         received = any(key_matches(s, key) for s in subs)
         if math.dist(me, (x, y)) <= radius:
-            assert received, (x, y)
-    assert not any(key_matches(s, state_key("f", 9, cell_of(3.0, 0.0, size))) for s in subs)
+            assert received, (i, x, y)
+    assert not any(key_matches(s, state_key("f", cell_of(3.0, 0.0, size))) for s in subs)
 
 
 CHUNKS = ["a", "b", "c1", "*", "**", "a$*", "$*1"]

@@ -556,8 +556,8 @@ class AgentNode:
         for cell in [c for c in self._cells if c not in keep]:
             self._cells.pop(cell).undeclare()
         for cell in wanted - self._cells.keys():
-            expr = keys.cell_states_expr(self._fleet, cell)
-            self._cells[cell] = self.transport.subscribe(expr, self._on_state, queued=True,
+            key = keys.state_key(self._fleet, cell)
+            self._cells[cell] = self.transport.subscribe(key, self._on_state, queued=True,
                                                          remote=True)  # not its own states
 
     # -- control side ------------------------------------------------------------------
@@ -764,7 +764,7 @@ class AgentNode:
         cell = keys.cell_of(pose.x, pose.y, self.cell_size)
         key = self._state_key_cache.get(cell)
         if key is None:
-            key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, self.id, cell))
+            key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, cell))
         self._publish(key, state, now)
         events += self._transitions(out, now)
         for event in events:
