@@ -40,7 +40,9 @@ LivelinessCallback = Callable[[str, bool], None]
 """``callback(key, alive)``: a token appeared (``True``) or went away (``False``)."""
 
 QUEUE_CAPACITY = 64
-"""Samples a queued subscription holds between polls (the oldest go first)."""
+"""Samples a queued subscription holds between polls (the oldest go first). An agent's
+subscription to a cell's state key (shared by the robots in the cell) thus keeps the
+latest state of each of up to 64 robots in that cell, however late the poll."""
 
 log = logging.getLogger(__name__)
 
