@@ -54,7 +54,7 @@ class TaskStatus:
     @property
     def error_norm(self) -> float:
         """``||e||`` [m]."""
-        return float(np.linalg.norm(self.e))
+        return math.hypot(*self.e.tolist())
 
 
 def tasks_counted(tasks_done: int, done: bool) -> int:
@@ -119,8 +119,9 @@ class NavigationTask(_Alone):
     def evaluate(
         self, x: FloatArray, peer_positions: Mapping[int, FloatArray] | None = None
     ) -> TaskStatus:
-        e = np.asarray(x[:2], dtype=np.float64) - np.asarray(self.goal, dtype=np.float64)
-        return TaskStatus(e=e, u_bar=None, done=bool(np.hypot(e[0], e[1]) <= self.tolerance))
+        ex, ey = float(x[0]) - self.goal[0], float(x[1]) - self.goal[1]
+        return TaskStatus(e=np.array([ex, ey]), u_bar=None,
+                          done=math.hypot(ex, ey) <= self.tolerance)  # fmt: skip
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
