@@ -286,6 +286,27 @@ def test_a_second_agent_with_the_same_id_is_reported(
     assert len(said) == 1 and "unjam agent --id 0" in said[0]
 
 
+def test_a_state_on_the_older_key_layout_is_reported_once(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Agents of an older unjam (one state key per robot) and of this one do not hear each
+    other: the agent says so once, and lets the subscription go."""
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    older = f"{keys.state_key(FLEET, (0, 1))}/7"
+    with caplog.at_level(logging.ERROR, logger=agent_process.__name__):
+        _publish_state(net, _state(1, 0.0, 1.5, clock()))  # this layout: no complaint
+        node.cycle()
+        assert not [r for r in caplog.records if "older unjam" in r.getMessage()]
+        for _ in range(3):
+            net.publish(older, _state(7, 0.0, 1.5, clock()).encode())
+            node.cycle()
+    said = [r.getMessage() for r in caplog.records if "older unjam" in r.getMessage()]
+    assert len(said) == 1 and older in said[0]
+    assert node._older is None  # undeclared by the loop once said
+    assert 7 not in node.neighbour_ids()  # not taken for a neighbour either
+
+
 def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     node, net, _, clock = setup
     _pose(net, clock, 0.0, 2.0)

@@ -46,6 +46,8 @@ def test_state_keys_hold_no_wildcard() -> None:
     for key in neighbour_cell_keys("lab", 0.3, -2.0, 2.2, 1.0):
         assert "*" not in key and "$" not in key
         assert parse_key(key).topic is Topic.STATE
+        assert not key_matches(keys.older_states_expr("lab"), key)
+        assert key_matches(keys.older_states_expr("lab"), f"{key}/7")  # the layout before
 
 
 def test_every_key_is_a_valid_zenoh_key_expression() -> None:

@@ -372,6 +372,9 @@ class AgentNode:
         self._cells: dict[keys.Cell, Handle] = {}
         self._cells_at: tuple[float, float] | None = None
         self._handles: list[Handle] = []
+        self._older: Handle | None = None
+        """Subscription to the state keys of an older unjam, until one is heard of."""
+        self._older_said = False
         self._seq = 0
         self._risk = RiskLevel.COMPLETELY_FREE
         self._at_goal = False
@@ -416,6 +419,8 @@ class AgentNode:
         self._handles.append(t.subscribe_liveliness(keys.all_alive_expr(self._fleet),
                                                     self._on_alive))  # fmt: skip
         self._handles.append(t.declare_liveliness(keys.alive_key(self._fleet, self.id)))
+        self._older = t.subscribe(keys.older_states_expr(self._fleet), self._on_older_state,
+                                  queued=True)  # fmt: skip
         x, y = self.spec.start
         self._update_cells(x, y)
         self._emit(EventKind.AGENT_STARTED, detail=f"rate {self.options.rate_hz:g} Hz")
@@ -470,6 +475,17 @@ class AgentNode:
                 known.lost = False
             if rid in self._graph:
                 self._graph_states[rid] = self._neighbours[rid].state
+
+    def _on_older_state(self, key: str, payload: bytes) -> None:
+        """A state on the key layout of unjam before the tenth session: said once, then the
+        loop lets the subscription go (see :func:`keys.older_states_expr`)."""
+        if self._older_said:
+            return
+        self._older_said = True
+        log.error("agent %d: a state arrived on %s, the key layout of an older unjam (one "
+                  "key per robot); agents of that version and of this one do not hear each "
+                  "other's states, so run one version on the whole fleet %r", self.id, key,
+                  self._fleet)  # fmt: skip
 
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
@@ -705,6 +721,9 @@ class AgentNode:
         now = self.clock()
         self._flush_events(now)
         self._follow_liveliness()
+        if self._older_said and self._older is not None:  # said: no need to hear more
+            self._older.undeclare()
+            self._older = None
         own = self._pose
         dt = self.options.period_s
         if self._last_cycle_ns is not None:
@@ -974,9 +993,11 @@ class AgentNode:
             self._emit(EventKind.AGENT_STOPPED, value=float(self.stats.cycles))
             self._flush_events(now, reliable=True)
         finally:
-            for handle in [*self._dead.values(), *self._cells.values(),
+            older = [self._older] if self._older is not None else []
+            for handle in [*older, *self._dead.values(), *self._cells.values(),
                            *reversed(self._handles)]:  # fmt: skip
                 handle.undeclare()
+            self._older = None
             self._dead.clear()
             self._cells.clear()
             self._handles.clear()

@@ -147,6 +147,14 @@ def all_states_expr(fleet: str = DEFAULT_FLEET) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/state/*/*"
 
 
+def older_states_expr(fleet: str = DEFAULT_FLEET) -> str:
+    """The state keys of unjam agents before the tenth session, one per robot and cell
+    (``state/<cx>/<cy>/<id>``). Agents of the two layouts do not hear each other's
+    states, so an agent listens here only to say so (nothing matches in a fleet of one
+    version)."""
+    return f"{PREFIX}/{check_fleet(fleet)}/state/*/*/*"
+
+
 def cmd_key(fleet: str, robot_id: int) -> str:
     return f"{PREFIX}/{check_fleet(fleet)}/cmd/{_robot(robot_id)}"
 
@@ -294,6 +302,7 @@ __all__ = [
     "metrics_key",
     "mocap_key",
     "neighbour_cell_keys",
+    "older_states_expr",
     "parse_key",
     "run_key",
     "state_key",
