@@ -477,15 +477,15 @@ class AgentNode:
                 self._graph_states[rid] = self._neighbours[rid].state
 
     def _on_older_state(self, key: str, payload: bytes) -> None:
-        """A state on the key layout of unjam before the tenth session: said once, then the
+        """A state on the key layout of unjam before 0.2.0: said once, then the
         loop lets the subscription go (see :func:`keys.older_states_expr`)."""
         if self._older_said:
             return
         self._older_said = True
-        log.error("agent %d: a state arrived on %s, the key layout of an older unjam (one "
-                  "key per robot); agents of that version and of this one do not hear each "
-                  "other's states, so run one version on the whole fleet %r", self.id, key,
-                  self._fleet)  # fmt: skip
+        log.error("agent %d: a state arrived on %s, the key layout of an older unjam "
+                  "(before 0.2.0, one key per robot); agents of that version and of this "
+                  "one do not hear each other's states, so run one version on the whole "
+                  "fleet %r", self.id, key, self._fleet)  # fmt: skip
 
     def _on_alive(self, key: str, alive: bool) -> None:
         try:

@@ -20,7 +20,7 @@ with fleet size. It still filters by exact distance after receiving.
 Every robot in a cell publishes on the same key, the robot being named by the
 ``RobotState`` itself: an agent then subscribes to each cell's exact key. Zenoh keeps
 the route of a key that a subscription declares, while a sample on any other key (a
-robot's own key under a cell's wildcard, as up to the ninth session) is matched again
+robot's own key under a cell's wildcard, as before unjam 0.2.0) is matched again
 against every subscription of the receiving session. In a client receiving bursts of
 states, that was a third of its Zenoh thread's CPU per message
 (``bench/zenoh_bursts.py --keys``), and in a 50-agent fleet the agents' Zenoh threads
@@ -148,7 +148,7 @@ def all_states_expr(fleet: str = DEFAULT_FLEET) -> str:
 
 
 def older_states_expr(fleet: str = DEFAULT_FLEET) -> str:
-    """The state keys of unjam agents before the tenth session, one per robot and cell
+    """The state keys of unjam agents before 0.2.0, one per robot and cell
     (``state/<cx>/<cy>/<id>``). Agents of the two layouts do not hear each other's
     states, so an agent listens here only to say so (nothing matches in a fleet of one
     version)."""
