@@ -249,6 +249,20 @@ def test_a_state_stamped_in_the_future_does_not_hide_the_ones_after_it(setup: Se
         assert obs.neighbours.positions[0].tolist() == pytest.approx([0.0, 1.3 - 0.01 * k])
 
 
+def test_a_robot_stopped_for_want_of_a_pose_still_says_where_it_is(setup: Setup) -> None:
+    """Its state is its last measurement, stamped then, at rest: neighbours take it for a
+    stale obstacle there, and a restarted backend starts the robot there."""
+    node, net, tap, clock = setup
+    _pose(net, clock, 0.3, 1.7)
+    assert node.cycle() is not None
+    measured = clock()
+    clock.advance(1.0)  # no pose for a second: the robot stops
+    assert node.cycle() is None
+    state = tap.of(RobotState)[-1]
+    assert (state.x, state.y, state.vx, state.vy) == (0.3, 1.7, 0.0, 0.0)
+    assert state.stamp_ns == measured
+
+
 def test_pose_stops_say_each_time_whether_poses_stopped_or_came_late(
     setup: Setup, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -381,6 +395,79 @@ def test_backend_integrates_commands_and_stops_a_robot_whose_commands_stop() -> 
     assert [e.robot_id for e in tap.events(EventKind.WATCHDOG_STOP)] == [0]
     assert backend.physics.commands[0].tolist() == [0.0, 0.0, 0.0]
     backend.stop()
+
+
+def test_a_backend_started_in_a_new_run_puts_robots_at_their_starts(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    bus = MemoryBus()
+    scenario = load_scenario("swap3")
+    backend = BackendNode(scenario, BackendOptions(), MemoryTransport(bus))
+    with caplog.at_level(logging.WARNING):
+        assert backend.resume(wait_s=60.0) == []  # no agent alive: nothing to wait for
+        backend.start()
+    assert not [r for r in caplog.records if "started while" in r.getMessage()]
+    starts = np.array([r.start for r in scenario.robots])
+    np.testing.assert_allclose(backend.physics.poses()[:, :2], starts)
+    backend.stop()
+
+
+def _publishing(agents: MemoryTransport, where: dict[int, tuple[float, float]],
+                stop: threading.Event) -> threading.Thread:  # fmt: skip
+    """A thread publishing each robot's state in ``where``, every 10 ms until ``stop``."""
+
+    def publish() -> None:
+        while not stop.is_set():
+            for rid, (x, y) in where.items():
+                _publish_state(agents, _state(rid, x, y, time.time_ns()))
+            stop.wait(0.01)
+
+    thread = threading.Thread(target=publish)
+    thread.start()
+    return thread
+
+
+def test_a_restarted_backend_continues_the_robots_whose_agents_run(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Agents 0 and 1 are alive and publishing: their robots continue where their states
+    put them, and robot 2, whose agent is not running, starts at its start."""
+    bus = MemoryBus()
+    scenario = load_scenario("swap3")
+    agents = MemoryTransport(bus)
+    for rid in (0, 1):
+        agents.declare_liveliness(keys.alive_key(FLEET, rid))
+    where = {0: (0.7, 1.1), 1: (-1.2, -0.3)}
+    backend = BackendNode(scenario, BackendOptions(), MemoryTransport(bus))
+    stop = threading.Event()
+    thread = _publishing(agents, where, stop)
+    try:
+        with caplog.at_level(logging.WARNING):
+            assert backend.resume(wait_s=60.0) == [0, 1]  # returns once both are heard
+    finally:
+        stop.set()
+        thread.join()
+    poses = backend.physics.poses()[:, :2]
+    np.testing.assert_allclose(poses, [where[0], where[1], scenario.robots[2].start])
+    said = [r.getMessage() for r in caplog.records if "started while" in r.getMessage()]
+    assert len(said) == 1 and "2 robots continue" in said[0] and "not heard" not in said[0]
+
+
+def test_a_restarted_backend_starts_a_silent_agents_robot_at_its_start(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """An agent alive but silent (it publishes no state before it has a pose) leaves its
+    robot at its start, once the wait is over."""
+    bus = MemoryBus()
+    scenario = load_scenario("swap3")
+    MemoryTransport(bus).declare_liveliness(keys.alive_key(FLEET, 2))
+    backend = BackendNode(scenario, BackendOptions(), MemoryTransport(bus))
+    with caplog.at_level(logging.WARNING):
+        assert backend.resume(wait_s=0.05) == []
+    starts = np.array([r.start for r in scenario.robots])
+    np.testing.assert_allclose(backend.physics.poses()[:, :2], starts)
+    said = [r.getMessage() for r in caplog.records if "started while" in r.getMessage()]
+    assert len(said) == 1 and "robots [2] (not heard) at their starts" in said[0]
 
 
 def _clocked_backend(*, watchdog_s: float) -> tuple[BackendNode, MemoryBus, Tap, list[int]]:

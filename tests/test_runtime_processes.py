@@ -7,6 +7,7 @@ child is killed in a ``finally``.
 
 from __future__ import annotations
 
+import math
 import signal
 import socket
 import subprocess
@@ -182,6 +183,46 @@ def test_a_recorder_killed_with_sigkill_leaves_a_readable_log(fleet: Fleet,
     assert not contents.complete
     assert len(contents.table(MocapPose).rows) >= 30
     assert contents.scene is not None and len(contents.scene.robots) == 3
+
+
+def test_a_killed_backend_restarted_continues_the_robots_where_they_stood(
+    fleet: Fleet, tmp_path: Path
+) -> None:
+    """The backend (wheels and motion capture) dies mid-run: the robots stop; a new one
+    starts them where their agents last saw them, not at the scenario's starts, and the
+    run goes on to the goals."""
+    backend = _start(fleet, "sim-backend", tmp_path)
+    procs = [fleet.spawn("agent", "--id", str(i), "--scenario", "swap3") for i in range(3)]
+    poll(lambda: {0, 1, 2} <= fleet.alive, "three agents")
+
+    def latest(robot_id: int) -> RobotState | None:
+        with fleet.lock:
+            return fleet.states.get(robot_id)
+
+    def robot_0_halfway() -> bool:  # from (0, 2) toward (0, -2)
+        state = latest(0)
+        return state is not None and state.goal_error < 3.0
+
+    poll(robot_0_halfway, "robot 0 a metre on its way")
+    backend.kill()
+    backend.wait()
+    killed_ns = time.time_ns()
+    poll(lambda: (s := latest(0)) is not None and s.vy == 0.0, "robot 0 to stop")
+    stood = latest(0)
+    assert stood is not None and stood.stamp_ns < killed_ns  # its last measurement
+    restarted = fleet.spawn("sim-backend", "--scenario", "swap3")
+
+    def fresh_state() -> bool:
+        state = latest(0)
+        return state is not None and state.stamp_ns > killed_ns
+
+    poll(fresh_state, "robot 0 measured again", proc=restarted)
+    again = latest(0)
+    assert again is not None
+    assert math.hypot(again.x - stood.x, again.y - stood.y) < 0.3
+    assert math.hypot(again.x - 0.0, again.y - 2.0) > 0.7  # not back at its start
+    poll(lambda: fleet.at_goal(0, 1, 2), "every robot at its goal", deadline_s=90.0)
+    assert all(p.poll() is None for p in procs)
 
 
 def test_a_killed_agent_restarted_rejoins_and_everyone_arrives(

@@ -15,6 +15,9 @@ process. Each cycle (Fig. 6 of the paper, one robot):
 4. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
    ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics), plus events.
 
+A robot whose own pose is older than ``pose_timeout_s`` is stopped instead (a zero
+command), and its state says where it was last measured, stamped then, at rest.
+
 Network callbacks only store the latest value; the loop never waits on the network
 (puts drop rather than block). Poses and neighbour states queue on their subscriptions
 and are taken at the start of each cycle (``Transport.poll``). Neighbour states arrive
@@ -746,6 +749,14 @@ class AgentNode:
             stop = VelocityCommand(robot_id=self.id, stamp_ns=now, seq=self._seq, vx=0.0, vy=0.0)
             self._publish(self._cmd_key, stop, now)
             self._last_cmd = (0.0, 0.0, 0.0)
+            if own is not None:  # where it stopped, by its last measurement: neighbours
+                # take it for the stale obstacle it is, and a backend restarted meanwhile
+                # starts the robot there (backend_process.BackendNode.resume)
+                pose = own[0]
+                out = self.last_output if self.last_output is not None else self._hold()
+                state = self._state(pose.x, pose.y, pose.heading, pose.stamp_ns, out,
+                                    0.0, 0.0, 0.0)  # fmt: skip
+                self._publish(self._state_key(pose.x, pose.y), state, now)
             return None
         self._pose_stopped = False
         pose = own[0]
@@ -780,15 +791,19 @@ class AgentNode:
         stamp, sx, sy, sheading = self._carried(pose, self.clock())
         self._last_cmd = (vx, vy, omega)
         state = self._state(sx, sy, sheading, stamp, out, vx, vy, omega)
-        cell = keys.cell_of(pose.x, pose.y, self.cell_size)
-        key = self._state_key_cache.get(cell)
-        if key is None:
-            key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, cell))
-        self._publish(key, state, now)
+        self._publish(self._state_key(pose.x, pose.y), state, now)
         events += self._transitions(out, now)
         for event in events:
             self._publish(self._event_key, event, now)
         return out
+
+    def _state_key(self, x: float, y: float) -> str:
+        """The key of the cell holding ``(x, y)``, where the state goes."""
+        cell = keys.cell_of(x, y, self.cell_size)
+        key = self._state_key_cache.get(cell)
+        if key is None:
+            key = self._state_key_cache.setdefault(cell, keys.state_key(self._fleet, cell))
+        return key
 
     def _warn_pose_stop(self, own: tuple[MocapPose, int], now: int) -> bool:
         """Why the robot stopped for want of a fresh pose, at most every

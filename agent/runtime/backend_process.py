@@ -13,6 +13,13 @@ events when they begin.
 Commands are in the world frame (``VelocityCommand``); for the holonomic base the
 backend turns them into the body frame with the robot's true heading.
 
+A backend restarted while agents run (it crashed, or was restarted on purpose) does not
+put their robots back at the scenario's starts, where real robots would not be: before
+its first pose it listens, at most :data:`RESUME_WAIT_S`, for the ``RobotState`` of
+every robot whose agent is alive, and starts each of those robots, at rest, where its
+latest state puts it (the agent's estimate of its pose, the best there is once the
+backend's own is lost). Robots not heard from start at their starts, as in a new run.
+
 The physics (:class:`FleetPhysics`) knows nothing of the network; :class:`BackendNode`
 bridges it to a :class:`Transport`.
 """
@@ -29,9 +36,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from agent.errors import ConfigError
+from agent.errors import ConfigError, WireError
 from agent.wire import keys
-from agent.wire.messages import NO_ROBOT, Event, EventKind, MocapPose, VelocityCommand
+from agent.wire.messages import (
+    NO_ROBOT,
+    Event,
+    EventKind,
+    MocapPose,
+    RobotState,
+    VelocityCommand,
+)
 from sim_backend import geometry
 from sim_backend.models import Model, ModelState
 from sim_backend.scenario import Scenario
@@ -49,6 +63,12 @@ READY_DETAIL = "sim-backend"
 """``detail`` of the fleet-wide ``AGENT_STARTED`` event the backend sends when it runs."""
 MAX_CATCH_UP_STEPS = 10
 """Physics steps integrated at most per wake-up after a stall (then time is dropped)."""
+RESUME_WAIT_S = 1.0
+"""[s] At most this long, a backend started while agents run waits for their states
+(twenty periods of a 20 Hz agent, which keeps publishing its state while it is stopped
+for want of a pose; a new run, with no agent alive, does not wait)."""
+RESUME_QUERY_S = 2.0
+"""[s] At most this long, a starting backend asks which agents are alive."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -187,10 +207,52 @@ class BackendNode:
         self._fleet_event_key = keys.event_key(fleet, None)
 
     def start(self) -> None:
+        self.resume()
         self._handles.append(self.transport.subscribe(keys.all_cmds_expr(self.options.fleet),
                                                       self._on_cmd, queued=True))  # fmt: skip
         self.publish_mocap()
         self._event(NO_ROBOT, EventKind.AGENT_STARTED, detail=READY_DETAIL)
+
+    def resume(self, wait_s: float = RESUME_WAIT_S) -> list[int]:
+        """Start the robots whose agents are alive where their latest states put them
+        (see the module's docstring); the ids of those robots, sorted."""
+        fleet = self.options.fleet
+        alive: set[int] = set()
+        for key in self.transport.alive_tokens(keys.all_alive_expr(fleet), RESUME_QUERY_S):
+            try:
+                rid = keys.parse_key(key).robot_id
+            except WireError:
+                continue
+            if rid in self.physics.index:
+                alive.add(rid)
+        if not alive:
+            return []
+        latest: dict[int, RobotState] = {}
+
+        def on_state(key: str, payload: bytes) -> None:
+            state = decode_counted(RobotState, key, payload, self.malformed)
+            if state is not None and state.robot_id in alive:
+                latest[state.robot_id] = state
+
+        handle = self.transport.subscribe(keys.all_states_expr(fleet), on_state, queued=True)
+        deadline = time.monotonic() + wait_s
+        try:
+            while alive - latest.keys() and time.monotonic() < deadline:
+                self.transport.poll()
+                time.sleep(0.01)  # a state comes every period; nothing else runs yet
+            self.transport.poll()
+        finally:
+            handle.undeclare()
+        n = self.physics.scenario.model.n
+        for rid, state in latest.items():
+            i = self.physics.index[rid]
+            pose = np.array([state.x, state.y, state.heading][:n])
+            self.physics.states[i] = self.physics.models[i].initial(pose)
+        unheard = sorted(alive - latest.keys())
+        rest = f", robots {unheard} (not heard) at their starts" if unheard else ""
+        log.warning("sim-backend: started while %d agents run; %d robots continue where "
+                    "their states put them%s", len(alive), len(latest), rest)  # fmt: skip
+        return sorted(latest)
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         cmd = decode_counted(VelocityCommand, key, payload, self.malformed)
@@ -310,6 +372,7 @@ def run_backend(scenario: Scenario, options: BackendOptions, settings: ZenohSett
 __all__ = [
     "COLLISION_TOL_M",
     "READY_DETAIL",
+    "RESUME_WAIT_S",
     "BackendNode",
     "BackendOptions",
     "FleetPhysics",

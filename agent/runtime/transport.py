@@ -115,6 +115,16 @@ class Transport(ABC):
     ) -> Handle:
         """Follow tokens under ``key_expr``; ``history`` first reports those already alive."""
 
+    def alive_tokens(self, key_expr: str, timeout_s: float = 5.0) -> list[str]:
+        """The keys of the liveliness tokens alive under ``key_expr`` now, sorted (here:
+        those a history subscription reports at once, as the in-memory bus does)."""
+        found: list[str] = []
+        handle = self.subscribe_liveliness(
+            key_expr, lambda key, alive: found.append(key) if alive else None, history=True
+        )
+        handle.undeclare()
+        return sorted(found)
+
     @abstractmethod
     def close(self) -> None:
         """Undeclare everything declared here, then disconnect. Idempotent."""
@@ -428,6 +438,9 @@ class LossyLink(Transport):
         self, key_expr: str, callback: LivelinessCallback, *, history: bool = True
     ) -> Handle:
         return self.inner.subscribe_liveliness(key_expr, callback, history=history)
+
+    def alive_tokens(self, key_expr: str, timeout_s: float = 5.0) -> list[str]:
+        return self.inner.alive_tokens(key_expr, timeout_s)
 
     def subscribe(self, key_expr: str, callback: Callback, *, queued: bool = False,
                   remote: bool = False) -> Handle:  # fmt: skip
