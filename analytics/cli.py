@@ -71,6 +71,9 @@ def register(commands: Any, bench: Any) -> None:
                         help="congested at or below this speed [m/s] (default 0.05)")
     report.add_argument("--goal-error-min", type=_non_negative, default=0.1, metavar="M",
                         help="... and above this goal error [m] (default 0.1)")
+    report.add_argument("--speed-window", type=_non_negative, default=1.0, metavar="S",
+                        help="a robot's speed is its displacement over this window [s] "
+                             "(default 1.0); 0: its logged (commanded) velocity")
     report.set_defaults(func=_report)
 
     bench_analytics = bench.add_parser(
@@ -123,7 +126,8 @@ def _report(args: argparse.Namespace) -> int:
             interval_s=args.interval,
             cell_m=args.cell,
             thresholds=CongestionThresholds(speed_max=args.speed_max,
-                                            goal_error_min=args.goal_error_min),
+                                            goal_error_min=args.goal_error_min,
+                                            speed_window_s=args.speed_window or None),
         ),
     )
     with _printed_warnings():

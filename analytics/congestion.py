@@ -1,7 +1,10 @@
 """Congestion level of a fleet over time (Sec. VIII-A, Fig. 18).
 
 A robot is *congested* at a time step when it is (almost) stopped but not at its goal:
-``||v_i|| <= 0.05 m/s`` and ``||e_i|| > 0.1 m``. The fleet's *congestion level* at a
+``||v_i|| <= 0.05 m/s`` and ``||e_i|| > 0.1 m``. Its speed ``||v_i||`` is measured from
+its positions, as its displacement over one second (``speed_window_s``): a logged
+velocity is the command, and a robot stuck in a deadlock can chatter on the spot with
+commands of half a metre per second. The fleet's *congestion level* at a
 time step is the share of its robots that are congested; 1.0 (100%) is a system-wide
 deadlock. Fig. 18 averages the level over 1-minute intervals for each trial and shows,
 per interval, the mean across trials with the min-max range as error bars.
@@ -18,7 +21,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from analytics.frames import GOAL_ERROR, T_S, TRIAL, speed
-from analytics.timebase import STEP, on_common_steps, sample_period
+from analytics.timebase import STEP, measured_speed, on_common_steps, sample_period
 
 LEVEL = "level"
 """Share of congested robots [0, 1]."""
@@ -37,15 +40,22 @@ class CongestionThresholds:
     """When a robot counts as congested (Sec. VIII-A).
 
     ``speed_max`` [m/s]: at or below this speed the robot is stopped;
-    ``goal_error_min`` [m]: above this position error it has not reached its target.
+    ``goal_error_min`` [m]: above this position error it has not reached its target;
+    ``speed_window_s`` [s]: the speed is the displacement over this window
+    (:func:`analytics.timebase.measured_speed`); ``None``: the logged (commanded)
+    velocity.
     """
 
     speed_max: float = 0.05
     goal_error_min: float = 0.1
+    speed_window_s: float | None = 1.0
 
     def __post_init__(self) -> None:
         if self.speed_max < 0 or self.goal_error_min < 0:
             raise ValueError("congestion thresholds must be non-negative")
+        if self.speed_window_s is not None and not self.speed_window_s > 0:
+            raise ValueError(f"speed_window_s must be positive or None, got "
+                             f"{self.speed_window_s}")
 
 
 DEFAULT_THRESHOLDS = CongestionThresholds()
@@ -57,10 +67,13 @@ def congested(
 ) -> NDArray[np.bool_]:
     """[N] whether each states row is congested: ``||v|| <= v_max`` and ``||e|| > e_min``.
 
-    Comparisons allow ``1e-9`` of rounding, so a speed of exactly ``v_max`` counts.
+    ``states`` sorted by trial, robot, time. Comparisons allow ``1e-9`` of rounding, so a
+    speed of exactly ``v_max`` counts.
     """
     error = states[GOAL_ERROR].to_numpy(np.float64)
-    stopped = speed(states) <= thresholds.speed_max + _ROUNDING
+    window = thresholds.speed_window_s
+    v = speed(states) if window is None else measured_speed(states, window)
+    stopped = v <= thresholds.speed_max + _ROUNDING
     return stopped & (error > thresholds.goal_error_min + _ROUNDING)
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from analytics.frames import ROBOT, T_S, TRIAL
+from analytics.frames import ROBOT, T_S, TRIAL, X, Y, speed
 
 STEP = "step"
 """Column added by ``on_common_steps``: the slot index ``round(t_s / step_s)`` (int)."""
@@ -68,3 +68,36 @@ def on_common_steps(states: pd.DataFrame, step_s: float | None = None) -> pd.Dat
     if keep.all():
         return states.assign(**{STEP: slots})
     return states.loc[keep].assign(**{STEP: slots[keep]}).reset_index(drop=True)
+
+
+def measured_speed(states: pd.DataFrame, window_s: float) -> NDArray[np.float64]:
+    """[N] each row's speed [m/s] as the robot's displacement over a window of ``window_s``.
+
+    For a sample at ``t``: the straight-line distance between the robot's first sample at
+    or after ``t - window_s / 2`` and its last at or before ``t + window_s / 2``, over the
+    time between them (the window is cut at the ends of the robot's samples). A robot
+    that chatters on the spot has a high command and a speed near zero here. A row with
+    no other sample of its robot within the window keeps its logged velocity
+    (:func:`analytics.frames.speed`). ``states`` sorted by trial, robot, time.
+    """
+    if not window_s > 0:
+        raise ValueError(f"window_s must be positive, got {window_s}")
+    n = len(states)
+    if n == 0:
+        return np.zeros(0)
+    t = states[T_S].to_numpy(np.float64)
+    gid = np.cumsum(group_starts(states)) - 1
+    # One sorted key for all robots: each robot's times on a stretch of their own.
+    stride = float(t.max() - t.min()) + 2.0 * window_s + 1.0
+    key = (t - t.min()) + gid * stride
+    half = 0.5 * window_s
+    lo = np.searchsorted(key, key - half, side="left")
+    hi = np.searchsorted(key, key + half, side="right") - 1
+    span = t[hi] - t[lo]
+    x = states[X].to_numpy(np.float64)
+    y = states[Y].to_numpy(np.float64)
+    logged = speed(states)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        moved = np.hypot(x[hi] - x[lo], y[hi] - y[lo]) / span
+    result: NDArray[np.float64] = np.where(span > 0, moved, logged)
+    return result

@@ -30,11 +30,19 @@ from analytics.navigation import (
 )
 from analytics.occupancy import occupancy
 from analytics.synthetic import synthetic_run
+from analytics.timebase import measured_speed
 
 
 def _robot(robot: int, t: np.ndarray, **columns: object) -> pd.DataFrame:
-    data: dict[str, object] = {"t_s": t, "robot": robot, "x": float(robot), "y": 0.0}
+    """One robot's samples at times ``t``; unless ``x``/``y`` are given, it moves at its
+    logged velocity ``vx``, ``vy`` (default 0) from ``(robot, 0)``."""
+    data: dict[str, object] = {"t_s": t, "robot": robot}
     data.update(columns)
+    for pos, vel, start in (("x", "vx", float(robot)), ("y", "vy", 0.0)):
+        if pos not in columns:
+            v = np.broadcast_to(np.asarray(columns.get(vel, 0.0), dtype=float), t.shape)
+            steps = np.diff(t, prepend=t[0]) * np.r_[0.0, v[:-1]]  # v held from each sample
+            data[pos] = start + np.cumsum(steps)
     return pd.DataFrame(data, index=range(len(t)))
 
 
@@ -91,7 +99,10 @@ def _trial(trial: str, congested_per_interval: list[int], robots: int = 4) -> pd
 
 def test_interval_aggregation_has_mean_min_max_across_trials() -> None:
     states = pd.concat([_trial("a", [1, 3]), _trial("b", [2, 1])], ignore_index=True)
-    levels = congestion_levels(validate_states(states))
+    # robots stop or start at the full minute: by their logged velocities, each interval
+    # holds whole shares (their measured speed, over a 1 s window, changes over a second)
+    logged = CongestionThresholds(speed_window_s=None)
+    levels = congestion_levels(validate_states(states), thresholds=logged)
     per_trial = congestion_by_trial_interval(levels)
     assert per_trial.set_index(["trial", "interval"])["level"].to_dict() == {
         ("a", 0): 0.25, ("a", 1): 0.75, ("b", 0): 0.5, ("b", 1): 0.25,
@@ -102,6 +113,36 @@ def test_interval_aggregation_has_mean_min_max_across_trials() -> None:
     np.testing.assert_allclose(table["max"], [0.5, 0.75])
     np.testing.assert_allclose(table["start_s"], [0.0, 60.0])
     assert table["trials"].tolist() == [2, 2]
+
+
+def test_a_robot_chattering_on_the_spot_is_congested() -> None:
+    """Stuck in a deadlock, a robot can command +-0.5 m/s in turn and not move: its
+    speed is measured from its positions, so it counts as stopped."""
+    t = np.arange(0.0, 10.0, 0.05)
+    chatter = np.where(np.arange(t.size) % 2 == 0, 0.5, -0.5)
+    states = _states(_robot(0, t, vy=chatter, goal_error=1.0),  # +-2.5 cm about y = 0
+                     _robot(1, t, vx=0.3, goal_error=1.0))
+    np.testing.assert_allclose(congestion_levels(states)["level"], 0.5)
+    logged = CongestionThresholds(speed_window_s=None)
+    np.testing.assert_allclose(congestion_levels(states, thresholds=logged)["level"], 0.0)
+
+
+def test_measured_speed_is_each_robots_displacement_over_the_window() -> None:
+    t = np.arange(0.0, 4.0, 0.1)
+    states = _states(_robot(0, t, vx=0.3, vy=0.4),  # 0.5 m/s, to the ends of its samples
+                     _robot(1, t, vx=0.0, x=np.where(t < 2.0, 0.0, 1.0)),  # jumps 1 m at 2 s
+                     _robot(2, np.array([0.0, 5.0]), vx=0.2))  # samples 5 s apart
+    v = measured_speed(states, 1.0)
+    robot = states["robot"].to_numpy()
+    np.testing.assert_allclose(v[robot == 0], 0.5)
+    jump = v[robot == 1]
+    off = np.abs(t - 1.95)  # windows well over the jump: 1 m in about 1 s; well off it: 0
+    assert (jump[off < 0.4] > 0.9).all() and (jump[off > 0.6] == 0.0).all()
+    np.testing.assert_allclose(v[robot == 2], 0.2)  # alone in its windows: the logged speed
+    with pytest.raises(ValueError, match="window_s"):
+        measured_speed(states, 0.0)
+    with pytest.raises(ValueError, match="speed_window_s"):
+        CongestionThresholds(speed_window_s=-1.0)
 
 
 def test_interval_mean_averages_time_steps_within_the_interval() -> None:

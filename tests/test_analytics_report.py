@@ -285,6 +285,7 @@ def test_heatmap_colour_bar_says_what_the_share_is_of() -> None:
 @pytest.mark.parametrize(("option", "value"), [
     ("--cap", "0"), ("--cap", "1.5"), ("--interval", "0"), ("--cell", "0"),
     ("--speed-max", "-1"), ("--goal-error-min", "-0.1"), ("--cap", "nan"), ("--cell", "x"),
+    ("--speed-window", "-1"),
 ])  # fmt: skip
 def test_bad_report_options_are_usage_errors(
     option: str, value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
