@@ -165,3 +165,37 @@ def test_a_run_says_when_every_agent_vanishes_from_the_router_and_comes_back(
     assert len(said) == 2, said  # not before the fleet came up; once per outage
     assert "no agent of fleet 'default' is alive any more" in said[0]
     assert "alive on the router again" in said[1]
+
+
+def test_a_runs_summary_names_tasks_and_connectivity_where_the_task_has_them(
+    tmp_path: Path,
+) -> None:
+    from sim_backend.batch import simulate
+
+    metrics = simulate("swap3", steps=5)
+    result = RunResult(metrics=metrics, mcap=tmp_path / "run.mcap", reason="duration",
+                       clean=True, lost_agents=(), startup_s=1.0, elapsed_s=5.0)  # fmt: skip
+    plain = format_summary(result)
+    assert "robots at goal" in plain
+    assert "tasks per robot" not in plain and "connectivity" not in plain
+    toured = replace(metrics, tasks_done_per_robot=(2, 0, 5), min_connectivity_h=0.0123)
+    text = format_summary(replace(result, metrics=toured))
+    assert "tasks per robot: 2, 0, 5" in text
+    assert "min connectivity h: 0.0123 m^2" in text
+
+
+def test_live_progress_counts_a_workshops_tasks_not_robots_at_goal() -> None:
+    from types import SimpleNamespace
+
+    def monitor(*states: SimpleNamespace) -> SimpleNamespace:
+        return SimpleNamespace(lock=threading.Lock(), states=dict(enumerate(states)),
+                               alive={0, 1}, collisions=0)  # fmt: skip
+
+    robot = {"risk": 0, "at_goal": False}
+    touring = monitor(SimpleNamespace(tasks_done=3, **robot),
+                      SimpleNamespace(tasks_done=4, **robot))
+    line = orchestrator._progress(touring, load_scenario("workshop"), 5.0, 40.0)  # type: ignore[arg-type]
+    assert "tasks 7" in line and "at goal" not in line
+    arrived = monitor(SimpleNamespace(tasks_done=0, risk=0, at_goal=True))
+    line = orchestrator._progress(arrived, load_scenario("swap3"), 5.0, 40.0)  # type: ignore[arg-type]
+    assert "at goal 1/3" in line and "tasks" not in line

@@ -280,11 +280,14 @@ def _progress(monitor: _Monitor, scenario: Scenario, elapsed: float, rate: float
     with monitor.lock:
         states = list(monitor.states.values())
         alive, collisions = len(monitor.alive), monitor.collisions
-    at_goal = sum(s.at_goal for s in states)
+    if scenario.workshop is not None:  # a station tour has no goal to be at: its visits
+        task = f"tasks {sum(s.tasks_done for s in states)}"
+    else:
+        task = f"at goal {sum(s.at_goal for s in states)}/{len(scenario.robots)}"
     risk = [0, 0, 0, 0]
     for s in states:
         risk[int(s.risk)] += 1
-    return (f"t={elapsed:5.1f}s  at goal {at_goal}/{len(scenario.robots)}  alive {alive}  "
+    return (f"t={elapsed:5.1f}s  {task}  alive {alive}  "
             f"risk free/restricted/weak/strong {risk[0]}/{risk[1]}/{risk[2]}/{risk[3]}  "
             f"states {rate:5.0f}/s  collisions {collisions}")  # fmt: skip
 
@@ -589,6 +592,11 @@ def format_summary(result: RunResult) -> str:
                      f"{m.cycle_time_us.p50:.0f}/{m.cycle_time_us.p99:.0f} us")  # fmt: skip
         share = ", ".join(f"{k} {v:.1%}" for k, v in m.risk_time_share.items())
         lines.append(f"risk time share: {share}")
+        if m.min_connectivity_h is not None:
+            lines.append(f"min connectivity h: {m.min_connectivity_h:.4f} m^2 (eq. 49b, >= 0 "
+                         "keeps every link)")  # fmt: skip
+        if any(m.tasks_done_per_robot):
+            lines.append(f"tasks per robot: {', '.join(map(str, m.tasks_done_per_robot))}")
     loops = _loop_line(result.agent_metrics)
     if loops:
         lines.append(loops)
