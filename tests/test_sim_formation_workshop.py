@@ -234,3 +234,29 @@ def test_tiny_workshop_bench_reports_both_settings() -> None:
         assert set(s["tasks_per_robot"]) == {"mean", "min"}
         assert s["system_deadlock_trials"] == 0
         assert {"min_robot_gap_m", "min_obstacle_gap_m", "collisions"} <= set(s)
+
+
+def _reversals(trace: Trace) -> np.ndarray:
+    """[N] cycles in which a robot's applied velocity turned by more than 120 degrees from
+    the cycle before, both faster than 0.1 m/s: chatter."""
+    a, b = trace.velocities[1:], trace.velocities[:-1]
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    turned = (np.sum(a * b, axis=-1) < -0.5 * na * nb) & (np.minimum(na, nb) > 0.1)
+    result: np.ndarray = turned.sum(axis=0)
+    return result
+
+
+def test_an_escaped_shape_is_held_so_a_weak_deadlock_does_not_chatter() -> None:
+    """In the corridor, robot 2 sits in a weak deadlock against a wall. With every cycle
+    escaping anew (Algorithm 1 as written), the escapes alternate between two shapes and
+    the robot goes forward and back every cycle; holding the escaped shape while it moves
+    keeps it going."""
+    from dataclasses import replace
+
+    shaped = load_scenario("formation-corridor").with_options(shaping=True)
+    as_written = replace(shaped, controller=replace(shaped.controller, escape_hold_cycles=0))
+    chatter = run(as_written)
+    held = run(shaped)
+    assert compute_metrics(chatter).success and compute_metrics(held).success
+    assert int(_reversals(chatter)[2]) > 1000  # measured 1,286 of 2,442 cycles
+    assert int(_reversals(held).max()) < 0.2 * int(_reversals(chatter)[2])

@@ -69,7 +69,10 @@ class ControllerConfig:
     rebound gain ``k_rebound`` towards the user's shape ``(Q_r, S_r)``; scale bounds
     ``s_min``, ``s_max`` keep ``P`` positive definite and well conditioned (and bound
     how far ``grad_V`` can turn from ``e``); ``escape_overshoot_deg`` how far past a
-    boundary an escape turns ``q2``;
+    boundary an escape turns ``q2``; ``escape_hold_cycles``: for this many cycles after
+    an escape, a weak deadlock keeps the escaped shape while the QP still moves the
+    robot faster than ``escape_stall_share * v_max`` (0: every weak-deadlock cycle
+    escapes anew, as Algorithm 1 is written; see ``Controller._step``);
     ``detect_min_error`` [m] below which the robot counts as arrived (no detection);
     ``R_c`` communication radius of connectivity CBFs (eq. 49b) [m]; ``v_max`` [m/s]
     speed bound in the QP, as the regular polygon of ``speed_limit_polygon`` sides
@@ -96,6 +99,8 @@ class ControllerConfig:
     s_min: float = 0.05
     s_max: float = 20.0
     escape_overshoot_deg: float = 20.0
+    escape_hold_cycles: int = 10
+    escape_stall_share: float = 0.05
     max_shape_rate: float = 5.0
     user_theta: float = 0.0
     user_s: tuple[float, ...] = (1.0, 1.0)
@@ -127,6 +132,9 @@ class ControllerConfig:
         _check(self.k_rebound >= 0, "k_rebound", "must be >= 0")
         _check(0 < self.s_min < 1 < self.s_max, "s_min/s_max", "need 0 < s_min < 1 < s_max")
         _check(0 < self.escape_overshoot_deg < 90, "escape_overshoot_deg", "must be in (0, 90)")
+        _check(isinstance(self.escape_hold_cycles, int) and self.escape_hold_cycles >= 0,
+               "escape_hold_cycles", "must be a whole number >= 0")
+        _check(0 <= self.escape_stall_share < 1, "escape_stall_share", "must be in [0, 1)")
         _check(self.max_shape_rate > 0, "max_shape_rate", "must be > 0")
         _check(self.R_c > 0, "R_c", "must be > 0")
         _check(len(self.user_s) >= 1 and all(self.s_min <= s <= self.s_max for s in self.user_s),

@@ -108,6 +108,8 @@ class Controller:
         """Back to the user's CLF shape."""
         self._set_shape(self.Q_r.copy(), self.s_r.copy())
         self._user_shape = True
+        self._hold = 0
+        """Weak-deadlock cycles the last escape's shape may still be kept for."""
 
     # -- model -------------------------------------------------------------------------
     def _g(self, x: FloatArray) -> FloatArray:
@@ -237,6 +239,17 @@ class Controller:
         )
 
     def _step(self, obs: Observation, dt: float, t0: float) -> ControlOutput:
+        """Solve eq. (6), classify the risk (Sec. IV-B), then shape the CLF (Algorithm 1).
+
+        In a weak deadlock the shape jumps to an escape (lines 3-16) and the QP is solved
+        again with it. An escape leaves the cone of this cycle's active constraints; the
+        new shape can make a constraint active that was not, and the next cycle's escape
+        from that cone can turn back: robots then alternate between two shapes every
+        cycle, their commands reversing (the discrete-time loop of an instantaneous
+        rule). So for ``escape_hold_cycles`` cycles after an escape, a weak deadlock keeps
+        the escaped shape while the QP still moves the robot (faster than
+        ``escape_stall_share * v_max``); a stalled robot escapes anew.
+        """
         cfg, k = self.config, self.k
         x, e = np.asarray(obs.x, dtype=float), np.asarray(obs.e, dtype=float)
         if x.shape != (self.n,) or e.shape != (k,):
@@ -253,14 +266,19 @@ class Controller:
 
         det = self._detect(obs, rows, res, Pe, gamma_V, g, e)
         if cfg.shaping:
+            held, self._hold = self._hold, max(self._hold - 1, 0)
             if det.risk == RiskLevel.WEAK_DEADLOCK:
-                new = escape(det, e, self._prm)
-                if new is not None:
-                    self._set_shape(*canonical(new[0], new[1], self.Q_r, self.s_r))
-                    self._user_shape = False
-                    _, gamma_V, LgV = self._clf(e, g)
-                    res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
-                    solve_time += res.solve_time_s
+                if held > 0 and self._moving(res.u):
+                    pass  # the last escape's shape still moves the robot: keep it
+                else:
+                    new = escape(det, e, self._prm)
+                    if new is not None:
+                        self._set_shape(*canonical(new[0], new[1], self.Q_r, self.s_r))
+                        self._user_shape = False
+                        self._hold = cfg.escape_hold_cycles
+                        _, gamma_V, LgV = self._clf(e, g)
+                        res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
+                        solve_time += res.solve_time_s
             elif det.risk != RiskLevel.STRONG_DEADLOCK:
                 self._shape_step(det, e, dt)
         active = res.active.nonzero()[0]
@@ -270,6 +288,12 @@ class Controller:
             n_constraints=rows.count, solve_time_s=solve_time,
             cycle_time_s=time.perf_counter() - t0,
         )
+
+    def _moving(self, u: FloatArray) -> bool:
+        """Whether the QP's answer ``u`` moves the robot faster than
+        ``escape_stall_share * v_max`` (its translational part)."""
+        vx, vy = float(u[0]), float(u[1])
+        return math.sqrt(vx * vx + vy * vy) > self.config.escape_stall_share * self.config.v_max
 
     def _detect(self, obs: Observation, rows: BarrierRows, res: QpResult, Pe: FloatArray,
                 gamma_V: float, g: FloatArray, e: FloatArray) -> Detection:
