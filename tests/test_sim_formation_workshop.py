@@ -248,15 +248,16 @@ def _reversals(trace: Trace) -> np.ndarray:
 
 def test_an_escaped_shape_is_held_so_a_weak_deadlock_does_not_chatter() -> None:
     """In the corridor, robot 2 sits in a weak deadlock against a wall. With every cycle
-    escaping anew (Algorithm 1 as written), the escapes alternate between two shapes and
-    the robot goes forward and back every cycle; holding the escaped shape while it moves
-    keeps it going."""
+    escaping anew (Algorithm 1 as written, the default), the escapes alternate between two
+    shapes and the robot goes forward and back every cycle; holding the escaped shape
+    while it moves (``escape_hold_cycles``) keeps it going."""
     from dataclasses import replace
 
-    shaped = load_scenario("formation-corridor").with_options(shaping=True)
-    as_written = replace(shaped, controller=replace(shaped.controller, escape_hold_cycles=0))
+    as_written = load_scenario("formation-corridor").with_options(shaping=True)
+    assert as_written.controller.escape_hold_cycles == 0  # the default
+    hold = replace(as_written, controller=replace(as_written.controller, escape_hold_cycles=10))
     chatter = run(as_written)
-    held = run(shaped)
+    held = run(hold)
     assert compute_metrics(chatter).success and compute_metrics(held).success
     assert int(_reversals(chatter)[2]) > 1000  # measured 1,286 of 2,442 cycles
     assert int(_reversals(held).max()) < 0.2 * int(_reversals(chatter)[2])

@@ -71,8 +71,9 @@ class ControllerConfig:
     how far ``grad_V`` can turn from ``e``); ``escape_overshoot_deg`` how far past a
     boundary an escape turns ``q2``; ``escape_hold_cycles``: for this many cycles after
     an escape, a weak deadlock keeps the escaped shape while the QP still moves the
-    robot faster than ``escape_stall_share * v_max`` (0: every weak-deadlock cycle
-    escapes anew, as Algorithm 1 is written; see ``Controller._step``);
+    robot faster than ``escape_stall_share * v_max`` (default 0: every weak-deadlock
+    cycle escapes anew, as Algorithm 1 is written; 10 stops most of the chatter that
+    causes, see ``Controller._step`` and ``bench/RESULTS.md``);
     ``detect_min_error`` [m] below which the robot counts as arrived (no detection);
     ``R_c`` communication radius of connectivity CBFs (eq. 49b) [m]; ``v_max`` [m/s]
     speed bound in the QP, as the regular polygon of ``speed_limit_polygon`` sides
@@ -99,7 +100,7 @@ class ControllerConfig:
     s_min: float = 0.05
     s_max: float = 20.0
     escape_overshoot_deg: float = 20.0
-    escape_hold_cycles: int = 10
+    escape_hold_cycles: int = 0
     escape_stall_share: float = 0.05
     max_shape_rate: float = 5.0
     user_theta: float = 0.0

@@ -246,9 +246,11 @@ class Controller:
         new shape can make a constraint active that was not, and the next cycle's escape
         from that cone can turn back: robots then alternate between two shapes every
         cycle, their commands reversing (the discrete-time loop of an instantaneous
-        rule). So for ``escape_hold_cycles`` cycles after an escape, a weak deadlock keeps
-        the escaped shape while the QP still moves the robot (faster than
-        ``escape_stall_share * v_max``); a stalled robot escapes anew.
+        rule). With ``escape_hold_cycles`` > 0, for that many cycles after an escape a
+        weak deadlock keeps the escaped shape while the QP still moves the robot (faster
+        than ``escape_stall_share * v_max``); a stalled robot escapes anew. The default,
+        0, is Algorithm 1 as written: Table II's outcomes were measured with it, and a
+        hold trades them for smoother motion (``bench/RESULTS.md``, Navigation).
         """
         cfg, k = self.config, self.k
         x, e = np.asarray(obs.x, dtype=float), np.asarray(obs.e, dtype=float)
