@@ -109,7 +109,8 @@ class Controller:
         self._set_shape(self.Q_r.copy(), self.s_r.copy())
         self._user_shape = True
         self._hold = 0
-        """Weak-deadlock cycles the last escape's shape may still be kept for."""
+        """Cycles for which a weak deadlock still keeps the last escape's shape while it
+        moves the robot (``escape_hold_cycles``)."""
 
     # -- model -------------------------------------------------------------------------
     def _g(self, x: FloatArray) -> FloatArray:
@@ -270,17 +271,15 @@ class Controller:
         if cfg.shaping:
             held, self._hold = self._hold, max(self._hold - 1, 0)
             if det.risk == RiskLevel.WEAK_DEADLOCK:
-                if held > 0 and self._moving(res.u):
-                    pass  # the last escape's shape still moves the robot: keep it
-                else:
-                    new = escape(det, e, self._prm)
-                    if new is not None:
-                        self._set_shape(*canonical(new[0], new[1], self.Q_r, self.s_r))
-                        self._user_shape = False
-                        self._hold = cfg.escape_hold_cycles
-                        _, gamma_V, LgV = self._clf(e, g)
-                        res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
-                        solve_time += res.solve_time_s
+                # a held shape that still moves the robot is kept; otherwise escape
+                new = None if held > 0 and self._moving(res.u) else escape(det, e, self._prm)
+                if new is not None:
+                    self._set_shape(*canonical(new[0], new[1], self.Q_r, self.s_r))
+                    self._user_shape = False
+                    self._hold = cfg.escape_hold_cycles
+                    _, gamma_V, LgV = self._clf(e, g)
+                    res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
+                    solve_time += res.solve_time_s
             elif det.risk != RiskLevel.STRONG_DEADLOCK:
                 self._shape_step(det, e, dt)
         active = res.active.nonzero()[0]
