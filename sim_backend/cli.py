@@ -115,11 +115,7 @@ def format_run(m: RunMetrics) -> str:
         f"QP failures:         {m.qp_failures}",
         f"risk time share:     {risk}",
     ]
-    if m.min_connectivity_h is not None:
-        lines.append(f"min connectivity h:  {m.min_connectivity_h:.4f} m^2 (eq. 49b, >= 0 "
-                     "keeps every link)")
-    if m.tasks_done_per_robot and any(m.tasks_done_per_robot):
-        lines.append(f"tasks per robot:     {', '.join(map(str, m.tasks_done_per_robot))}")
+    lines += [f"{label + ':':<21}{text}" for label, text in m.task_figures()]
     return "\n".join(lines)
 
 

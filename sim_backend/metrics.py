@@ -95,6 +95,18 @@ class RunMetrics:
     min_connectivity_h: float | None = None
     tasks_done_per_robot: tuple[int, ...] = ()
 
+    def task_figures(self) -> list[tuple[str, str]]:
+        """``(label, text)`` of the task-specific figures the run has (a formation's
+        connectivity, a tour's task counts), for the text summaries of ``unjam sim`` and
+        ``unjam run``."""
+        figures = []
+        if self.min_connectivity_h is not None:
+            figures.append(("min connectivity h", f"{self.min_connectivity_h:.4f} m^2 "
+                            "(eq. 49b, >= 0 keeps every link)"))  # fmt: skip
+        if any(self.tasks_done_per_robot):
+            figures.append(("tasks per robot", ", ".join(map(str, self.tasks_done_per_robot))))
+        return figures
+
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict; field names are a contract (see the CLI)."""
         return {

@@ -592,11 +592,7 @@ def format_summary(result: RunResult) -> str:
                      f"{m.cycle_time_us.p50:.0f}/{m.cycle_time_us.p99:.0f} us")  # fmt: skip
         share = ", ".join(f"{k} {v:.1%}" for k, v in m.risk_time_share.items())
         lines.append(f"risk time share: {share}")
-        if m.min_connectivity_h is not None:
-            lines.append(f"min connectivity h: {m.min_connectivity_h:.4f} m^2 (eq. 49b, >= 0 "
-                         "keeps every link)")  # fmt: skip
-        if any(m.tasks_done_per_robot):
-            lines.append(f"tasks per robot: {', '.join(map(str, m.tasks_done_per_robot))}")
+        lines += [f"{label}: {text}" for label, text in m.task_figures()]
     loops = _loop_line(result.agent_metrics)
     if loops:
         lines.append(loops)
