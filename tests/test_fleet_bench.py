@@ -13,8 +13,10 @@ from agent.runtime.fleet_bench import (
     TARGET_AGE_P99_MS,
     TARGET_ON_TIME,
     FleetBenchResult,
+    format_result,
     largest_sustained,
     loop_figures,
+    shortfalls,
     sustained,
 )
 from agent.runtime.orchestrator import RunResult, format_summary
@@ -39,6 +41,24 @@ def test_the_target_needs_both_the_on_time_share_and_the_age() -> None:
     assert not sustained(_result(10, 1.0, 100.5))
     assert not sustained(_result(10, math.nan, 50.0))  # an unmeasured run is not a pass
     assert not sustained(_result(10, 1.0, math.nan))
+
+
+def test_the_text_and_the_json_say_whether_and_why_a_run_missed_the_target() -> None:
+    met = _result(50, 0.9938, 55.6)
+    assert shortfalls(met) == [] and met.to_json()["target_met"] is True
+    text = format_result(met)
+    assert text.startswith("50 agents, 20 s measured (steady): 20.00 Hz per agent, on time "
+                           "99.38%")  # fmt: skip
+    assert "p50/p99 30/56 ms (worst agent p99 106 ms)" in text
+    assert "controller step p50/p99 90/350 us" in text
+    assert text.endswith("target (>= 99% on time, p99 state age <= 100 ms): met")
+    slow = _result(50, 0.9733, 434.2)
+    assert slow.to_json()["target_met"] is False
+    assert format_result(slow).endswith(
+        "missed: on time 97.33% < 99%, p99 state age 434.2 ms > 100 ms")
+    assert shortfalls(_result(50, 1.0, 100.4)) == ["p99 state age 100.4 ms > 100 ms"]
+    assert shortfalls(_result(3, math.nan, math.nan)) == ["on time not measured",
+                                                          "state age not measured"]
 
 
 class Machine:

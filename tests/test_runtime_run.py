@@ -271,6 +271,7 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     met = (result["on_time_share"] >= TARGET_ON_TIME
            and result["state_age_ms"]["p99"] <= TARGET_AGE_P99_MS)  # fmt: skip
     assert out["largest_sustained"] == (3 if met else None)
+    assert result["target_met"] is met
     assert result["agents"] == 3 and result["agents_reporting"] == 3
     # Rates and ages are the machine's (a loaded one is slower), never beyond the loop's.
     assert 0.0 < result["rate_hz"] <= 20.0 * 1.05 and 0 <= result["on_time_share"] <= 1

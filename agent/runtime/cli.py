@@ -350,7 +350,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _bench_fleet(args: argparse.Namespace) -> int:
-    from .fleet_bench import FleetBenchResult, bench_fleet, largest_sustained
+    from .fleet_bench import FleetBenchResult, bench_fleet, format_result, largest_sustained
 
     _setup_logging(argparse.Namespace(log_level="WARNING"))
 
@@ -358,7 +358,7 @@ def _bench_fleet(args: argparse.Namespace) -> int:
         result = bench_fleet(n, duration_s=args.duration, rate_hz=args.rate,
                              mocap_hz=args.mocap_hz)  # fmt: skip
         if not args.json:
-            print(" ".join(f"{k}={v}" for k, v in result.to_json().items()), flush=True)
+            print(format_result(result), flush=True)
         return result
 
     measured = {n: measure(n) for n in args.agents}
@@ -370,7 +370,9 @@ def _bench_fleet(args: argparse.Namespace) -> int:
             out = {"runs": runs, "largest_sustained": largest}
         print(json.dumps(out, indent=2))
     elif args.largest:
-        print(f"largest_sustained={largest}")
+        sizes = ", ".join(map(str, sorted(measured)))
+        found = "none" if largest is None else f"{largest} agents"
+        print(f"largest size sustained: {found} (sizes run: {sizes})")
     return 0
 
 

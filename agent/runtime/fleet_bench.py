@@ -39,7 +39,9 @@ time while it stands still); ``controller_step_cpu_us`` ``p50`` and ``p99`` of t
 controller's CPU time per step in one trial of the Table II protocol, taken in this
 process just before the fleet starts (:func:`sim_backend.timing.controller_step_times`,
 ~1.5 s): how fast this machine ran at the time, which on a shared VM moves the fleet's
-figures more than most changes do.
+figures more than most changes do; ``target_met`` whether the run met the target
+(:data:`TARGET_ON_TIME` and :data:`TARGET_AGE_P99_MS`; the text output says by which
+figure it missed).
 """
 
 from __future__ import annotations
@@ -110,6 +112,7 @@ class FleetBenchResult:
             "agents_reporting": self.agents_reporting,
             "pose_stops": self.pose_stops,
             "controller_step_cpu_us": self.controller_step_cpu_us,
+            "target_met": sustained(self),
             "duration_s": self.duration_s,
             "window": self.window,
             "whole_run": self.whole_run,
@@ -207,8 +210,49 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
 
 def sustained(result: FleetBenchResult) -> bool:
     """Whether a run meets the target (:data:`TARGET_ON_TIME`, :data:`TARGET_AGE_P99_MS`)."""
-    return (result.on_time_share >= TARGET_ON_TIME
-            and result.state_age_p99_ms <= TARGET_AGE_P99_MS)  # False for NaN; fmt: skip
+    return not shortfalls(result)
+
+
+def shortfalls(result: FleetBenchResult) -> list[str]:
+    """What keeps a run from the target, one phrase per figure (empty: met). A figure
+    that was not measured (NaN: no agent reported it) falls short too."""
+    out = []
+    share, p99 = result.on_time_share, result.state_age_p99_ms
+    if not share >= TARGET_ON_TIME:  # NaN fails it
+        out.append("on time not measured" if math.isnan(share) else
+                   f"on time {100 * share:.2f}% < {100 * TARGET_ON_TIME:g}%")  # fmt: skip
+    if not p99 <= TARGET_AGE_P99_MS:
+        out.append("state age not measured" if math.isnan(p99) else
+                   f"p99 state age {p99:.1f} ms > {TARGET_AGE_P99_MS:g} ms")  # fmt: skip
+    return out
+
+
+def format_result(result: FleetBenchResult) -> str:
+    """The text of ``unjam bench fleet`` for one run: its figures, the machine's speed at
+    the time, and whether the run met the target (and by which figure it missed)."""
+    r, step = result, result.controller_step_cpu_us
+    missed = shortfalls(result)
+    verdict = "met" if not missed else "missed: " + ", ".join(missed)
+    worst = r.state_age_worst_agent_p99_ms
+    per_agent = r.agent_cpu_cores / r.agents_reporting if r.agents_reporting else math.nan
+    return "\n".join([
+        f"{r.agents} agents, {r.duration_s:g} s measured ({r.window}): "
+        f"{r.rate_hz:.2f} Hz per agent, on time {100 * r.on_time_share:.2f}%",
+        f"  neighbour-state age p50/p99 {r.state_age_p50_ms:.0f}/{r.state_age_p99_ms:.0f} ms "
+        f"(worst agent p99 {worst:.0f} ms), own pose age p50/p99 "
+        f"{r.pose_age_p50_ms:.0f}/{r.pose_age_p99_ms:.0f} ms",
+        f"  CPU {r.cpu_cores:.2f} cores in all (agents {r.agent_cpu_cores:.2f}, "
+        f"{per_agent:.3f} each), {r.rss_mb_per_agent:.1f} MB per agent, start-up "
+        f"{r.startup_s:.1f} s, pose stops {r.pose_stops}",
+        f"  machine speed: controller step p50/p99 {_us(step.get('p50'))}/"
+        f"{_us(step.get('p99'))} us (one Table II trial, just before)",
+        f"  target (>= {100 * TARGET_ON_TIME:g}% on time, p99 state age <= "
+        f"{TARGET_AGE_P99_MS:g} ms): {verdict}",
+    ])  # fmt: skip
+
+
+def _us(value: float | None) -> str:
+    return "?" if value is None or math.isnan(value) else f"{value:.0f}"
 
 
 def largest_sustained(measured: dict[int, FleetBenchResult],
@@ -294,5 +338,5 @@ def loop_figures(reports: list[dict[str, float]], prefix: str) -> dict[str, floa
 
 
 __all__ = ["AREA_PER_ROBOT_M2", "TARGET_AGE_P99_MS", "TARGET_ON_TIME", "FleetBenchResult",
-           "bench_fleet", "bench_scenario", "fleet_window", "largest_sustained", "loop_figures",
-           "sustained"]
+           "bench_fleet", "bench_scenario", "fleet_window", "format_result", "largest_sustained",
+           "loop_figures", "shortfalls", "sustained"]
