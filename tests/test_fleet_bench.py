@@ -50,7 +50,7 @@ def test_the_text_and_the_json_say_whether_and_why_a_run_missed_the_target() -> 
     assert text.startswith("50 agents, 20 s measured (steady): 20.00 Hz per agent, on time "
                            "99.38%")  # fmt: skip
     assert "p50/p99 30/56 ms (worst agent p99 106 ms)" in text
-    assert "controller step p50/p99 90/350 us" in text
+    assert "(the machine's speed): p50/p99 90/350 us" in text
     assert text.endswith("target (>= 99% on time, p99 state age <= 100 ms): met")
     slow = _result(50, 0.9733, 434.2)
     assert slow.to_json()["target_met"] is False

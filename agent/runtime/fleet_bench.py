@@ -244,8 +244,8 @@ def format_result(result: FleetBenchResult) -> str:
         f"  CPU {r.cpu_cores:.2f} cores in all (agents {r.agent_cpu_cores:.2f}, "
         f"{per_agent:.3f} each), {r.rss_mb_per_agent:.1f} MB per agent, start-up "
         f"{r.startup_s:.1f} s, pose stops {r.pose_stops}",
-        f"  machine speed: controller step p50/p99 {_us(step.get('p50'))}/"
-        f"{_us(step.get('p99'))} us (one Table II trial, just before)",
+        f"  controller step just before, one Table II trial (the machine's speed): p50/p99 "
+        f"{_us(step.get('p50'))}/{_us(step.get('p99'))} us",
         f"  target (>= {100 * TARGET_ON_TIME:g}% on time, p99 state age <= "
         f"{TARGET_AGE_P99_MS:g} ms): {verdict}",
     ])  # fmt: skip
