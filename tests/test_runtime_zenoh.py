@@ -390,6 +390,56 @@ def test_open_session_waits_for_a_router_that_starts_late() -> None:
         router.close()
 
 
+STUCK_NODE = textwrap.dedent(
+    """
+    import sys, threading
+    from agent.runtime.process_support import serve
+    from agent.runtime.zenoh_config import ZenohSettings, loopback_endpoint
+
+    class Stuck:
+        def start(self):
+            print("ready", file=sys.stderr, flush=True)  # stdout goes nowhere
+
+        def run(self, stop):
+            stuck_in_native_code(threading.Lock())
+
+        def stop(self):
+            pass
+
+    def stuck_in_native_code(lock):
+        lock.acquire()
+        lock.acquire()  # SIGTERM's handler runs and this acquire goes on: stuck for good
+
+    settings = ZenohSettings(mode="peer", listen=(loopback_endpoint(int(sys.argv[1])),))
+    serve(settings, lambda transport: Stuck())
+    """
+)
+
+
+def test_a_child_stuck_after_sigterm_leaves_its_stacks_in_its_log(tmp_path: Path) -> None:
+    """``unjam run`` sends a child that did not leave in time STACKS_SIGNAL, then SIGKILL:
+    its log says where it was stuck, even in native code where no Python handler runs."""
+    from agent.runtime.orchestrator import _Child
+
+    child = _Child("stuck", [sys.executable, "-c", STUCK_NODE, str(free_tcp_port())], tmp_path)
+    try:
+        log_file = tmp_path / "stuck.log"
+        deadline = time.monotonic() + 60
+        while child.alive() and time.monotonic() < deadline:  # until serve() has started
+            if "ready" in log_file.read_text():
+                break
+            time.sleep(0.05)
+        child.terminate()
+        code = child.wait_or_kill(time.monotonic() + 0.5)
+        assert code == -signal.SIGKILL and child.killed
+        text = log_file.read_text()
+        assert "Current thread 0x" in text and "in stuck_in_native_code" in text, text[-2000:]
+    finally:
+        if child.alive():
+            child.proc.kill()
+            child.proc.wait(timeout=30)
+
+
 def test_shutdown_signal_sets_the_event_then_interrupts() -> None:
     previous = signal.getsignal(signal.SIGTERM)
     with ShutdownSignal() as stop:

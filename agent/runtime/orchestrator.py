@@ -40,7 +40,7 @@ from sim_backend.scenario import Scenario, load_scenario, resolve
 
 from . import backend_process, recorder
 from .fleet_metrics import fleet_metrics
-from .process_support import PARENT_ENV, first_robots
+from .process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
 from .shutdown import ShutdownSignal
 from .transport import Handle, Transport
 from .zenoh_config import (
@@ -59,6 +59,9 @@ log = logging.getLogger(__name__)
 
 STOP_GRACE_S = 5.0
 """How long a child gets to leave after SIGTERM before SIGKILL [s]."""
+STACKS_WAIT_S = 1.0
+"""How long a child that did not leave gets, after :data:`STACKS_SIGNAL`, to write its
+threads' stacks to its log before SIGKILL [s] (it writes them at once)."""
 LAST_WORDS_S = 1.0
 """How long the agents' last statistics and ``AGENT_STOPPED`` events, sent reliably as
 they left, may take to arrive [s], before the recorder is stopped (the run's statistics
@@ -248,8 +251,15 @@ class _Child:
             return self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             self.killed = True
-            log.warning("%s (pid %d) did not stop in time after SIGTERM: killed (its log: "
-                        "%s)", self.name, self.proc.pid, self._stderr.name)  # fmt: skip
+            # where it is stuck, into its log (STACKS_SIGNAL), then SIGKILL
+            self.proc.send_signal(STACKS_SIGNAL)
+            try:
+                return self.proc.wait(timeout=STACKS_WAIT_S)  # it may leave now, or die
+            except subprocess.TimeoutExpired:
+                pass
+            log.warning("%s (pid %d) did not stop in time after SIGTERM: killed (its "
+                        "threads' stacks are in its log: %s)", self.name, self.proc.pid,
+                        self._stderr.name)  # fmt: skip
             self.proc.kill()
             return self.proc.wait()
         finally:

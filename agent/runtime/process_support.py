@@ -11,10 +11,12 @@
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import math
 import os
 import resource
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -116,6 +118,14 @@ class Node(Protocol):
     def stop(self) -> None: ...
 
 
+STACKS_SIGNAL = signal.SIGUSR1
+"""The signal on which a fleet process writes every thread's Python stack to stderr
+(:func:`serve`; ``kill -USR1 PID``). It is written from the signal itself, so it comes
+even from a process whose main thread is stuck in native code, where no Python signal
+handler runs and SIGTERM cannot stop it: ``unjam run`` sends it to a child that has not
+left in time before it kills it, and the stacks end up in the child's log."""
+
+
 def serve(settings: ZenohSettings, build: Callable[[Transport], Node], *,
           wrap: Callable[[Transport], Transport] | None = None) -> int:  # fmt: skip
     """Run the node ``build`` makes on a Zenoh session until SIGINT/SIGTERM.
@@ -124,6 +134,7 @@ def serve(settings: ZenohSettings, build: Callable[[Transport], Node], *,
     On every exit path the node stops (undeclaring what it declared) and then the
     transport closes, which undeclares the rest and closes the session.
     """
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
     with ShutdownSignal() as stop:
         watch_parent(stop.event)
         session = open_transport(settings, stop.event)
@@ -322,6 +333,7 @@ class DurationHistogram:
 __all__ = [
     "CONNECT_TIMEOUT_S",
     "PARENT_ENV",
+    "STACKS_SIGNAL",
     "DurationHistogram",
     "MalformedCounter",
     "Node",
