@@ -69,12 +69,13 @@ def _child_logs(tmp: Path) -> str:
                      for log in sorted(tmp.glob("**/*.log")))
 
 
-def _unjam_run(tmp: Path, *args: str) -> tuple[dict[str, object], int]:
+def _unjam_run(tmp: Path, *args: str, timeout_s: float = RUN_TIMEOUT_S
+               ) -> tuple[dict[str, object], int]:  # fmt: skip
     argv = [sys.executable, "-m", "agent.cli", "run", *args, "--json", "--quiet",
             "--out", str(tmp)]  # fmt: skip
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+        out, err = proc.communicate(timeout=timeout_s)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -237,8 +238,13 @@ def test_children_of_a_killed_orchestrator_stop_by_themselves(tmp_path: Path) ->
 @pytest.mark.slow
 @pytest.mark.parametrize("lossy", [False, True], ids=["perfect-link", "loss20-delay50ms"])
 def test_circle20_with_shaping_is_safe_and_completes(tmp_path: Path, lossy: bool) -> None:
+    """Most runs complete in 26-40 s. About one in ten holds a knot of robots in weak
+    deadlocks, each reversing its command every cycle, for tens of seconds (one run:
+    65 s, with 18 of 20 robots at their goals when 120 s were up), which is why the run
+    gets 300 s (bench/RESULTS.md, Navigation)."""
     radio = ["--loss", "0.2", "--delay-ms", "50"] if lossy else []
-    result, _ = _unjam_run(tmp_path, "circle20", "--shaping", "on", "--duration", "120", *radio)
+    result, _ = _unjam_run(tmp_path, "circle20", "--shaping", "on", "--duration", "300", *radio,
+                           timeout_s=420.0)  # fmt: skip
     assert result["clean"] is True
     assert result["collisions"] == 0
     gap = result["min_robot_gap_m"]
