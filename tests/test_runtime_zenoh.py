@@ -440,6 +440,30 @@ def test_a_child_stuck_after_sigterm_leaves_its_stacks_in_its_log(tmp_path: Path
             child.proc.wait(timeout=30)
 
 
+SIGNAL_INSIDE_WAIT = textwrap.dedent(
+    """
+    import signal
+    from agent.runtime.shutdown import ShutdownSignal
+
+    with ShutdownSignal() as stop:
+        # The signal comes while this thread holds the event's internal lock, as inside
+        # stop.wait() between its lock's acquire and release.
+        with stop.event._cond:
+            signal.raise_signal(signal.SIGTERM)  # its handler runs here
+        print("set" if stop.event.wait(20) else "not set", flush=True)
+    """
+)
+
+
+def test_a_signal_inside_the_events_wait_still_stops_the_process() -> None:
+    """The race behind an agent that ignored SIGTERM: a handler calling ``event.set()``
+    there waits for its own thread's lock forever."""
+    proc = subprocess.run([sys.executable, "-c", SIGNAL_INSIDE_WAIT], cwd=ROOT, text=True,
+                          capture_output=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "set"
+
+
 def test_shutdown_signal_sets_the_event_then_interrupts() -> None:
     previous = signal.getsignal(signal.SIGTERM)
     with ShutdownSignal() as stop:
