@@ -59,7 +59,7 @@ class ShutdownSignal:
         possibly inside ``event.wait()`` just as that thread holds the event's internal
         lock, which is not reentrant: ``event.set()`` here would then wait for its own
         thread forever, and the process would ignore SIGTERM (two agents of 20-agent
-        runs did so in about 1,500 stops, and were killed). A byte down a pipe takes no
+        runs did so in about 1,600 stops, and were killed). A byte down a pipe takes no
         lock.
         """
         del frame
