@@ -290,7 +290,7 @@ def test_bench_fleet_reports_its_fields(tmp_path: Path) -> None:
     for name in ("state_age_ms", "pose_age_ms"):
         ages = result[name]
         assert 0 <= ages["p50"] <= ages["p99"] and math.isfinite(ages["p99"])
-    assert result["state_age_worst_agent_p99_ms"] >= 0
+    assert math.isfinite(result["state_age_worst_agent_p99_ms"])  # every agent reported
     assert result["cpu_cores_per_agent"] == pytest.approx(result["agent_cpu_cores"] / 3,
                                                           abs=1e-3)  # fmt: skip
     for name in ("rss_mb_per_agent", "cpu_cores", "startup_s", "cpu_cores_per_agent"):

@@ -93,6 +93,11 @@ class FleetBenchResult:
     whole_run: dict[str, Any]
     controller_step_cpu_us: dict[str, float | None]
 
+    @property
+    def cpu_cores_per_agent(self) -> float:
+        """``agent_cpu_cores`` per agent process that reported (NaN: none did)."""
+        return self.agent_cpu_cores / self.agents_reporting if self.agents_reporting else math.nan
+
     def to_json(self) -> dict[str, Any]:
         return {
             "agents": self.agents,
@@ -107,8 +112,7 @@ class FleetBenchResult:
             "cpu_cores": _rounded(self.cpu_cores),
             "startup_s": _rounded(self.startup_s),
             "agent_cpu_cores": _rounded(self.agent_cpu_cores),
-            "cpu_cores_per_agent": _rounded(self.agent_cpu_cores / self.agents_reporting
-                                            if self.agents_reporting else math.nan),
+            "cpu_cores_per_agent": _rounded(self.cpu_cores_per_agent),
             "agents_reporting": self.agents_reporting,
             "pose_stops": self.pose_stops,
             "controller_step_cpu_us": self.controller_step_cpu_us,
@@ -234,7 +238,6 @@ def format_result(result: FleetBenchResult) -> str:
     missed = shortfalls(result)
     verdict = "met" if not missed else "missed: " + ", ".join(missed)
     worst = r.state_age_worst_agent_p99_ms
-    per_agent = r.agent_cpu_cores / r.agents_reporting if r.agents_reporting else math.nan
     return "\n".join([
         f"{r.agents} agents, {r.duration_s:g} s measured ({r.window}): "
         f"{r.rate_hz:.2f} Hz per agent, on time {100 * r.on_time_share:.2f}%",
@@ -242,7 +245,7 @@ def format_result(result: FleetBenchResult) -> str:
         f"(worst agent p99 {worst:.0f} ms), own pose age p50/p99 "
         f"{r.pose_age_p50_ms:.0f}/{r.pose_age_p99_ms:.0f} ms",
         f"  CPU {r.cpu_cores:.2f} cores in all (agents {r.agent_cpu_cores:.2f}, "
-        f"{per_agent:.3f} each), {r.rss_mb_per_agent:.1f} MB per agent, start-up "
+        f"{r.cpu_cores_per_agent:.3f} each), {r.rss_mb_per_agent:.1f} MB per agent, start-up "
         f"{r.startup_s:.1f} s, pose stops {r.pose_stops}",
         f"  controller step just before, one Table II trial (the machine's speed): p50/p99 "
         f"{_us(step.get('p50'))}/{_us(step.get('p99'))} us",

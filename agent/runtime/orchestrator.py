@@ -251,17 +251,16 @@ class _Child:
             return self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             self.killed = True
+            log.warning("%s (pid %d) did not stop in time after SIGTERM: killed (its "
+                        "threads' stacks are in its log: %s)", self.name, self.proc.pid,
+                        self._stderr.name)  # fmt: skip
             # where it is stuck, into its log (STACKS_SIGNAL), then SIGKILL
             self.proc.send_signal(STACKS_SIGNAL)
             try:
                 return self.proc.wait(timeout=STACKS_WAIT_S)  # it may leave now, or die
             except subprocess.TimeoutExpired:
-                pass
-            log.warning("%s (pid %d) did not stop in time after SIGTERM: killed (its "
-                        "threads' stacks are in its log: %s)", self.name, self.proc.pid,
-                        self._stderr.name)  # fmt: skip
-            self.proc.kill()
-            return self.proc.wait()
+                self.proc.kill()
+                return self.proc.wait()
         finally:
             self._stderr.close()
 
