@@ -114,6 +114,8 @@ def format_run(m: RunMetrics) -> str:
         f"collisions:          {m.collisions}",
         f"QP failures:         {m.qp_failures}",
         f"risk time share:     {risk}",
+        f"stalls:              {m.stalled_robot_s:.1f} robot-s stalled, longest "
+        f"{m.longest_stall_s:.1f} s",
     ]
     lines += [f"{label + ':':<21}{text}" for label, text in m.task_figures()]
     return "\n".join(lines)

@@ -12,7 +12,9 @@
 - formations: the smallest connectivity CBF value ``0.5 (R_c^2 - ||p_i - p_j||^2)``
   (eq. 49b, scaled as the controller's rows) over every recorded state and every edge
   of the topology (``None`` without a formation);
-- station tours: tasks completed per robot by the end of the run.
+- station tours: tasks completed per robot by the end of the run;
+- stalls (:mod:`agent.control.stall`): ``stalled_robot_s`` the robot-seconds spent
+  stalled, summed over robots, and ``longest_stall_s`` the longest single stall [s].
 
 Everything is a pure function of the trace's arrays.
 """
@@ -94,6 +96,8 @@ class RunMetrics:
     risk_time_share: dict[str, float] = field(default_factory=dict)
     min_connectivity_h: float | None = None
     tasks_done_per_robot: tuple[int, ...] = ()
+    stalled_robot_s: float = 0.0
+    longest_stall_s: float = 0.0
 
     def task_figures(self) -> list[tuple[str, str]]:
         """``(label, text)`` of the task-specific figures the run has (a formation's
@@ -130,6 +134,8 @@ class RunMetrics:
             "risk_time_share": dict(self.risk_time_share),
             "min_connectivity_h": self.min_connectivity_h,
             "tasks_done_per_robot": list(self.tasks_done_per_robot),
+            "stalled_robot_s": self.stalled_robot_s,
+            "longest_stall_s": self.longest_stall_s,
         }
 
 
@@ -139,6 +145,7 @@ def compute_metrics(trace: Trace) -> RunMetrics:
     lengths = path_lengths(trace.positions)
     clear = clearances(trace)
     done = trace.completion_step is not None
+    stalled_s, longest_s = stall_figures(trace.stalled, trace.dt)
     return RunMetrics(
         scenario=sc.name,
         seed=sc.seed,
@@ -161,7 +168,27 @@ def compute_metrics(trace: Trace) -> RunMetrics:
         risk_time_share=risk_time_share(trace.risk),
         min_connectivity_h=min_connectivity_h(trace),
         tasks_done_per_robot=_tasks_per_robot(trace),
+        stalled_robot_s=stalled_s,
+        longest_stall_s=longest_s,
     )
+
+
+def stall_figures(stalled: NDArray[np.bool_] | None, dt: float) -> tuple[float, float]:
+    """``(stalled_robot_s, longest_stall_s)`` of per-cycle stall flags ``stalled``
+    [T, N] with cycle length ``dt`` [s]: the robot-seconds stalled, and the longest run
+    of stalled cycles of any one robot [s]."""
+    if stalled is None or stalled.size == 0:
+        return 0.0, 0.0
+    flags = np.asarray(stalled, dtype=np.int8)
+    longest = 0
+    for col in flags.T:
+        if not col.any():
+            continue
+        # run lengths of ones: distance between a rising and the next falling edge
+        edges = np.diff(np.concatenate(([0], col, [0])))
+        runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+        longest = max(longest, int(runs.max()))
+    return float(flags.sum()) * dt, longest * dt
 
 
 def connectivity_h(trace: Trace) -> FloatArray | None:

@@ -78,7 +78,9 @@ class SimEvent:
     ``"entered_strong_deadlock"`` (``value`` = ``D``), ``"left_deadlock"`` (``value`` =
     the episode's length [s]), ``"goal_reached"`` (``value`` = goal error [m]),
     ``"task_completed"`` (``value`` = the robot's completed-task count; a station
-    tour's visits, Sec. VIII-A), ``"qp_failed"`` (``detail`` = solver status).
+    tour's visits, Sec. VIII-A), ``"qp_failed"`` (``detail`` = solver status),
+    ``"stall_started"`` (``value`` = the task error [m]) and
+    ``"stall_ended"`` (``value`` = the stall's length [s]; :mod:`agent.control.stall`).
     """
 
     time_ns: int
@@ -130,7 +132,8 @@ class Trace:
     ``shape_s`` [T, N, k]; ``delta`` [T, N] CLF slack; ``cycle_time_s``,
     ``solve_time_s`` [T, N] [s]; ``qp_success`` [T, N]; ``n_constraints`` [T, N];
     ``completion_step`` the first cycle at whose start every task was done, if any;
-    ``tasks_done`` [T+1, N] tasks completed so far (station tours; zeros otherwise).
+    ``tasks_done`` [T+1, N] tasks completed so far (station tours; zeros otherwise);
+    ``stalled`` [T, N] whether the robot's controller counted it stalled in cycle ``t``.
     """
 
     scenario: Scenario
@@ -153,6 +156,7 @@ class Trace:
     completion_step: int | None
     events: tuple[SimEvent, ...]
     tasks_done: NDArray[np.int64] | None = None
+    stalled: BoolArray | None = None
 
     @property
     def steps(self) -> int:
@@ -211,6 +215,7 @@ class Simulation:
         self._qp_ok = [True] * len(robots)
         self._deadlock_since = [0] * len(robots)
         self._tasks_done = [0] * len(robots)
+        self._stalled_since: list[int | None] = [None] * len(robots)
 
     @property
     def poses(self) -> FloatArray:
@@ -246,7 +251,8 @@ class Simulation:
             links = (P[[self._index[j] for j in link_ids]] if link_ids
                      else np.zeros((0, 2)))
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
-                                   obstacles=seen[i], u_bar=status.u_bar, links=links))
+                                   obstacles=seen[i], u_bar=status.u_bar, links=links,
+                                   done=status.done))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],
@@ -293,6 +299,15 @@ class Simulation:
                 events.append(SimEvent(time_ns=t, robot=rid, kind="qp_failed",
                                        detail=out.status))
             self._qp_ok[i] = out.success
+            since = self._stalled_since[i]
+            if out.stalled and since is None:
+                self._stalled_since[i] = t
+                events.append(SimEvent(time_ns=t, robot=rid, kind="stall_started",
+                                       value=status.error_norm))
+            elif not out.stalled and since is not None:
+                self._stalled_since[i] = None
+                events.append(SimEvent(time_ns=t, robot=rid, kind="stall_ended",
+                                       value=(t - since) * 1e-9))
         return events
 
     def time_ns(self) -> int:
@@ -369,6 +384,7 @@ class _Recorder:
         self.solve_time_s = np.zeros((T, N))
         self.qp_success = np.zeros((T, N), dtype=bool)
         self.n_constraints = np.zeros((T, N), dtype=np.int32)
+        self.stalled = np.zeros((T, N), dtype=bool)
 
     def state(self, t: int, poses: FloatArray, statuses: Sequence[TaskStatus]) -> None:
         self.poses[t] = poses
@@ -390,6 +406,7 @@ class _Recorder:
             self.solve_time_s[t, i] = o.solve_time_s
             self.qp_success[t, i] = o.success
             self.n_constraints[t, i] = o.n_constraints
+            self.stalled[t, i] = o.stalled
 
     def truncate(self, t: int) -> None:
         """Keep cycles ``< t`` and states ``<= t``."""
@@ -397,7 +414,8 @@ class _Recorder:
         for name in ("poses", "goal_error", "done", "tasks_done"):
             setattr(self, name, getattr(self, name)[: t + 1])
         for name in ("velocities", "commands", "risk", "D", "shape_theta", "shape_s", "delta",
-                     "cycle_time_s", "solve_time_s", "qp_success", "n_constraints"):
+                     "cycle_time_s", "solve_time_s", "qp_success", "n_constraints",
+                     "stalled"):
             setattr(self, name, getattr(self, name)[:t])
 
     def trace(self, scenario: Scenario, ids: NDArray[np.int64], completion: int | None,
@@ -409,5 +427,5 @@ class _Recorder:
             shape_s=self.shape_s, delta=self.delta, cycle_time_s=self.cycle_time_s,
             solve_time_s=self.solve_time_s, qp_success=self.qp_success,
             n_constraints=self.n_constraints, completion_step=completion, events=events,
-            tasks_done=self.tasks_done,
+            tasks_done=self.tasks_done, stalled=self.stalled,
         )

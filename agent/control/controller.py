@@ -38,6 +38,7 @@ from .shaping import (
     user_rotation,
     virtual_cbf_rates,
 )
+from .stall import StallMonitor, StallParams
 from .types import BarrierKind, BarrierRows, ControlOutput, Observation, Polygon, RiskLevel
 
 FloatArray = NDArray[np.float64]
@@ -95,6 +96,12 @@ class Controller:
         self._eye2 = np.eye(2)
         self._eye2.flags.writeable = False
         self._P_cache: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self.stall = StallMonitor(StallParams(window_s=config.stall_window_s,
+                                              margin_m=config.stall_margin_m))
+        """Whether this robot makes progress on its task (:mod:`.stall`), on the
+        controller's own clock ``time_s``."""
+        self.time_s = 0.0
+        """Time the controller has been stepped [s] (the sum of the steps' ``dt``)."""
         self.reset()
 
     def _set_shape(self, Q: FloatArray, s: FloatArray) -> None:
@@ -225,10 +232,13 @@ class Controller:
     def step(self, obs: Observation, dt: float | None = None) -> ControlOutput:
         """Compute this cycle's command and diagnostics; ``dt`` [s] advances the shape."""
         t0 = time.perf_counter()
+        dt = self.config.dt if dt is None else dt
         try:
-            return self._step(obs, self.config.dt if dt is None else dt, t0)
+            return self._step(obs, dt, t0)
         except Exception as exc:  # the control loop must never raise: stop safely
             return self._stop(f"controller error: {exc!r}", t0)
+        finally:
+            self.time_s += dt
 
     def _stop(self, why: str, t0: float) -> ControlOutput:
         """A safe stop (zero command) that says why."""
@@ -236,7 +246,7 @@ class Controller:
             u=np.zeros(self.n), success=False, status=why, delta=0.0,
             risk=RiskLevel.COMPLETELY_FREE, D=math.inf, Q=self.Q.copy(), s=self.s.copy(),
             active=np.zeros(0, dtype=np.int64), n_constraints=0, solve_time_s=0.0,
-            cycle_time_s=time.perf_counter() - t0,
+            cycle_time_s=time.perf_counter() - t0, stalled=self.stall.stalled,
         )
 
     def _step(self, obs: Observation, dt: float, t0: float) -> ControlOutput:
@@ -260,6 +270,8 @@ class Controller:
                               f"({k},)", t0)
         if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
             return self._stop("non-finite state or task error", t0)
+        err = math.sqrt(float(e @ e))
+        stalled = self.stall.update(self.time_s, err, obs.done or err <= cfg.detect_min_error)
         g = self._g(x)
         rows = self.rows(obs)
         Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
@@ -287,7 +299,7 @@ class Controller:
             u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
             D=det.D, Q=self.Q, s=self.s, active=active,
             n_constraints=rows.count, solve_time_s=solve_time,
-            cycle_time_s=time.perf_counter() - t0,
+            cycle_time_s=time.perf_counter() - t0, stalled=stalled,
         )
 
     def _moving(self, u: FloatArray) -> bool:

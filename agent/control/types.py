@@ -142,7 +142,8 @@ class Observation:
     paper's ``x`` of eq. 29: ``p - p_d`` for navigation, eqs. 47-48 for formations,
     the stand-off error for the workshop). ``u_bar`` optional nominal input [m].
     ``links`` [L, 2] positions of graph neighbours whose distance must stay below the
-    communication radius (connectivity CBFs, eq. 49b).
+    communication radius (connectivity CBFs, eq. 49b). ``done`` whether the task counts
+    as done (the stall monitor then counts no stall).
     """
 
     x: FloatArray
@@ -151,6 +152,7 @@ class Observation:
     obstacles: Obstacles = field(default_factory=Obstacles)
     u_bar: FloatArray | None = None
     links: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    done: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,7 +166,8 @@ class ControlOutput:
     ``Q`` [k, k] and ``s`` [k] the CLF shape ``P = Q diag(s) Q^T`` used for the command;
     ``active`` indices of the active CBF rows; ``n_constraints`` CBF rows in the QP;
     ``solve_time_s`` the QP's time (PIQP, or its closed form when no row but the CLF's
-    binds), ``cycle_time_s`` the whole step (rows built, QP, detection, shaping).
+    binds), ``cycle_time_s`` the whole step (rows built, QP, detection, shaping);
+    ``stalled`` whether the robot makes no progress on its task (:mod:`.stall`).
     """
 
     u: FloatArray
@@ -179,6 +182,7 @@ class ControlOutput:
     n_constraints: int
     solve_time_s: float
     cycle_time_s: float
+    stalled: bool = False
 
     @property
     def theta(self) -> float:
