@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.errors import ConfigError
+from agent.route import Route
 
 FloatArray = NDArray[np.float64]
 
@@ -50,6 +51,9 @@ class TaskStatus:
     done: bool
     tasks_done: int = 0
     """Tasks completed so far (a station tour counts its visits; others stay 0)."""
+    progress_m: float | None = None
+    """What progress is measured on [m] when it is not ``||e||``: a routed navigation's
+    remaining route length (the stall monitor watches it)."""
 
     @property
     def error_norm(self) -> float:
@@ -122,6 +126,51 @@ class NavigationTask(_Alone):
         ex, ey = float(x[0]) - self.goal[0], float(x[1]) - self.goal[1]
         return TaskStatus(e=np.array([ex, ey]), u_bar=None,
                           done=math.hypot(ex, ey) <= self.tolerance)  # fmt: skip
+
+
+class RoutedNavigationTask(_Alone):
+    """Go to ``goal`` (eq. 45), around static obstacles once the robot has stalled.
+
+    Until :meth:`engage` is called, ``e = p - p_goal`` exactly as eq. 45. After it (the
+    caller engages the route when the robot stalls), ``e = p - carrot`` where the carrot
+    is the farthest point of the shortest route to the goal that is in line of sight
+    (:mod:`agent.route`); that is the goal itself whenever the goal is in sight, so the
+    route changes the motion only where a wall stands between the robot and its goal.
+    The route stays engaged to the end.
+
+    Engaging only on a stall is a measured choice: aimed at the route from the start, the
+    Table II fleet funnels into the same gaps between obstacles (10 seeds: 90% success,
+    mean completion 40.1 s, against 100% and 29.2 s for eq. 45).
+
+    Done when ``||p - p_goal|| <= tolerance`` [m]; ``progress_m`` is the route's length
+    from ``p``, what the stall monitor watches.
+    """
+
+    __slots__ = ("engaged", "goal", "route", "tolerance")
+
+    def __init__(self, *, goal: tuple[float, float], route: Route,
+                 tolerance: float = GOAL_TOLERANCE_M) -> None:
+        if len(goal) != 2 or not all(math.isfinite(g) for g in goal):
+            raise ConfigError(field="goal", problem="must be two finite numbers [x, y]")
+        if not (math.isfinite(tolerance) and tolerance > 0):
+            raise ConfigError(field="tolerance", problem="must be > 0")
+        self.goal = (float(goal[0]), float(goal[1]))
+        self.route = route
+        self.tolerance = tolerance
+        self.engaged = False
+
+    def engage(self) -> None:
+        """Aim at the route's carrot from now on."""
+        self.engaged = True
+
+    def evaluate(
+        self, x: FloatArray, peer_positions: Mapping[int, FloatArray] | None = None
+    ) -> TaskStatus:
+        px, py = float(x[0]), float(x[1])
+        cx, cy = self.route.carrot(px, py) if self.engaged else self.goal
+        done = math.hypot(px - self.goal[0], py - self.goal[1]) <= self.tolerance
+        return TaskStatus(e=np.array([px - cx, py - cy]), u_bar=None, done=done,
+                          progress_m=self.route.distance_m(px, py))
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -26,7 +26,7 @@ A :class:`RunObserver` sees every cycle as a :class:`StepFrame`, so a log writer
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -40,7 +40,9 @@ from agent.control.types import (
     Polygon,
     RiskLevel,
 )
-from agent.tasks import Task, TaskStatus
+from agent.route import Route
+from agent.tasks import RoutedNavigationTask, Task, TaskStatus
+from agent.yielding import Peer, RightOfWay
 
 from . import sensing
 from .models import Model, ModelState
@@ -216,6 +218,14 @@ class Simulation:
         self._deadlock_since = [0] * len(robots)
         self._tasks_done = [0] * len(robots)
         self._stalled_since: list[int | None] = [None] * len(robots)
+        self._stalled = [False] * len(robots)
+        # stall resolution (routes, right of way) belongs to the deadlock-aware controller:
+        # with shaping off the fleet is the plain CLF-CBF-QP baseline
+        routes = {int(r.id): t.route for r, t in zip(robots, self.tasks, strict=True)
+                  if isinstance(t, RoutedNavigationTask) and scenario.shaping}
+        self.right_of_way: list[RightOfWay | None] = [
+            RightOfWay(int(r.id), r.radius, routes[int(r.id)], self._route_of)
+            if int(r.id) in routes else None for r in robots]
 
     @property
     def poses(self) -> FloatArray:
@@ -229,6 +239,45 @@ class Simulation:
         for task, state in zip(self.tasks, self.states, strict=True):
             peers = {pid: poses[self._index[pid], :2] for pid in task.peers}
             out.append(task.evaluate(state.x, peers))
+        if any(row is not None for row in self.right_of_way):
+            out = self._give_way(poses, out)
+        return out
+
+    def _route_of(self, robot_id: int) -> Route | None:
+        """The route robot ``robot_id`` follows now: its refuge while it yields."""
+        k = self._index.get(robot_id)
+        if k is None:
+            return None
+        row = self.right_of_way[k]
+        if row is not None and row.refuge is not None:
+            return row.refuge
+        task = self.tasks[k]
+        return task.route if isinstance(task, RoutedNavigationTask) else None
+
+    def _give_way(self, poses: FloatArray, statuses: list[TaskStatus]) -> list[TaskStatus]:
+        """Right of way (:mod:`agent.yielding`): a yielding robot aims at its refuge."""
+        P = poses[:, :2]
+        near = sensing.neighbour_mask(P, self._radii, self._sensing)
+        ranks = [row.rank if row is not None else float(i)
+                 for row, i in zip(self.right_of_way, self.ids, strict=True)]
+        t_s = self.step_index * self.dt
+        out = list(statuses)
+        for i, row in enumerate(self.right_of_way):
+            if row is None:
+                continue
+            peers = [Peer(id=int(self.ids[j]), p=(float(P[j, 0]), float(P[j, 1])),
+                          radius=float(self._radii[j]), rank=ranks[j], stalled=self._stalled[j])
+                     for j in np.flatnonzero(near[i]).tolist()]
+            p = (float(P[i, 0]), float(P[i, 1]))
+            if self._stalled[i]:
+                task = self.tasks[i]
+                if isinstance(task, RoutedNavigationTask) and not task.engaged:
+                    task.engage()
+                    out[i] = task.evaluate(self.states[i].x, {})
+            refuge = row.update(t_s, p, self._stalled[i], statuses[i].done, peers)
+            if refuge is not None:
+                cx, cy = refuge.carrot(*p)
+                out[i] = replace(statuses[i], e=np.array([p[0] - cx, p[1] - cy]))
         return out
 
     def observations(self, statuses: Sequence[TaskStatus]) -> list[Observation]:
@@ -252,7 +301,7 @@ class Simulation:
                      else np.zeros((0, 2)))
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
                                    obstacles=seen[i], u_bar=status.u_bar, links=links,
-                                   done=status.done))
+                                   done=status.done, progress_m=status.progress_m))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],
@@ -299,6 +348,7 @@ class Simulation:
                 events.append(SimEvent(time_ns=t, robot=rid, kind="qp_failed",
                                        detail=out.status))
             self._qp_ok[i] = out.success
+            self._stalled[i] = out.stalled
             since = self._stalled_since[i]
             if out.stalled and since is None:
                 self._stalled_since[i] = t

@@ -91,6 +91,7 @@ streams), so ``seed = trial index`` reproduces a Monte Carlo trial exactly.
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 import types
@@ -107,7 +108,15 @@ from numpy.typing import NDArray
 from agent.control.config import ControllerConfig, PerKind, RobotBody
 from agent.control.types import Obstacles, Polygon
 from agent.errors import ConfigError
-from agent.tasks import FormationTask, NavigationTask, Station, StationTour, Task
+from agent.route import ClearanceMap, Route, RouteParams, half_width
+from agent.tasks import (
+    FormationTask,
+    NavigationTask,
+    RoutedNavigationTask,
+    Station,
+    StationTour,
+    Task,
+)
 
 from . import geometry
 from .models import Actuation, HolonomicBase, Model, SingleIntegrator
@@ -285,7 +294,13 @@ class Scenario:
                                tolerance=ws.tolerance,
                                heading_tolerance=ws.heading_tolerance,
                                heading_gain=ws.heading_gain)
-        return NavigationTask(goal=r.goal)
+        route = Route(_clearance_map(self.circles, self.polygons, self.world.bounds_rect,
+                                     tuple(q.start for q in self.robots)
+                                     + tuple(q.goal for q in self.robots)),
+                      r.goal, half_width(r.radius, r.footprint_array()))
+        if not route.reachable[route.map.cell_of(*r.start)]:
+            return NavigationTask(goal=r.goal)  # no route on the map: straight at the goal
+        return RoutedNavigationTask(goal=r.goal, route=route)
 
     def first_station(self, robot_id: int) -> int:
         """Index of the station ``robot_id`` visits first: drawn from the seed, its own
@@ -342,6 +357,19 @@ class Scenario:
 
 
 # --------------------------------------------------------------------------- loading
+@functools.lru_cache(maxsize=8)
+def _clearance_map(circles: tuple[CircleObstacle, ...], polygons: tuple[PolygonObstacle, ...],
+                   bounds: tuple[float, float, float, float] | None,
+                   points: tuple[Point, ...]) -> ClearanceMap:
+    """The static map of a scenario, rasterised once for all its robots' routes."""
+    obstacles = Obstacles(
+        circles=np.array([[*c.center, c.radius] for c in circles], dtype=float).reshape(-1, 3),
+        polygons=tuple(Polygon(p.array()) for p in polygons), bounds=bounds)
+    params = RouteParams()
+    return ClearanceMap(obstacles, ClearanceMap.extent_of(obstacles, points, params.margin_m),
+                        params)
+
+
 def list_scenarios() -> tuple[str, ...]:
     """Names of the scenarios shipped in ``sim_backend/scenarios``."""
     root = resources.files(__package__).joinpath(SCENARIO_DIR)

@@ -271,7 +271,8 @@ class Controller:
         if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
             return self._stop("non-finite state or task error", t0)
         err = math.sqrt(float(e @ e))
-        stalled = self.stall.update(self.time_s, err, obs.done or err <= cfg.detect_min_error)
+        stalled = self.stall.update(self.time_s, err if obs.progress_m is None else obs.progress_m,
+                                    obs.done or err <= cfg.detect_min_error)
         g = self._g(x)
         rows = self.rows(obs)
         Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I

@@ -143,7 +143,8 @@ class Observation:
     the stand-off error for the workshop). ``u_bar`` optional nominal input [m].
     ``links`` [L, 2] positions of graph neighbours whose distance must stay below the
     communication radius (connectivity CBFs, eq. 49b). ``done`` whether the task counts
-    as done (the stall monitor then counts no stall).
+    as done (the stall monitor then counts no stall); ``progress_m`` what the stall
+    monitor watches when it is not ``||e||`` (a routed navigation's route length) [m].
     """
 
     x: FloatArray
@@ -153,6 +154,7 @@ class Observation:
     u_bar: FloatArray | None = None
     links: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     done: bool = False
+    progress_m: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
