@@ -5,12 +5,17 @@ The benchmark writes a synthetic fleet log (``analytics.synthetic``; 20 robots, 
 ``agent.wire.mcap_log.LogWriter``, caches it under the system temp directory (writing
 it takes a minute), then times
 
-* ``bare_read_s``: a loop over ``mcap.reader.make_reader(f).iter_messages()`` that
-  decodes nothing, the floor for the format in Python;
+* every way this project or the mcap library reads all the file's messages without
+  decoding a payload (:data:`BARE_READERS`): the mcap library's
+  ``make_reader(f).iter_messages()`` (``bare_read_s``, kept under that name), its
+  ``StreamReader(f).records``, and this project's ``agent.wire.mcap_log.read_log``;
+  the fastest of them is the floor, ``floor_s`` (``floor_reader`` names it);
 * ``analytics_s``: ``load_logs`` plus ``analyse`` (every metric of the report), run in
   a fresh child process whose peak resident memory (``VmHWM``) is ``peak_rss_mb``.
 
-``ratio = analytics_s / bare_read_s``; the target is at most 2, with peak RSS < 2 GB.
+``ratio = analytics_s / floor_s``; the target is at most 2, with peak RSS < 2 GB.
+Each timing is the best of ``repeat`` rounds, and every round runs each reader and the
+analytics one after the other, so a change in the machine's speed reaches them alike.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +54,8 @@ class BenchResult:
     rate_hz: float
     file_mb: float
     bare_read_s: float
+    floor_s: float
+    floor_reader: str
     analytics_s: float
     load_s: float
     metrics_s: float
@@ -55,6 +63,8 @@ class BenchResult:
     peak_rss_mb: float
     bare_msgs_per_s: float
     log: str
+    reads_s: dict[str, float] = field(default_factory=dict)
+    """Seconds of each of :data:`BARE_READERS` (best of the rounds)."""
 
 
 def write_synthetic_log(
@@ -99,6 +109,37 @@ def bare_read(path: str | Path) -> tuple[int, float]:
         for _ in make_reader(stream).iter_messages():
             count += 1
     return count, time.perf_counter() - start
+
+
+def stream_read(path: str | Path) -> tuple[int, float]:
+    """Messages and seconds for the mcap library's ``StreamReader`` (file order, no index)."""
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    start = time.perf_counter()
+    count = 0
+    with open(path, "rb") as stream:
+        for record in StreamReader(stream).records:
+            count += isinstance(record, Message)
+    return count, time.perf_counter() - start
+
+
+def unjam_read(path: str | Path) -> tuple[int, float]:
+    """Messages and seconds for ``read_log``, which analytics loads with: every message's
+    times and payload bytes per channel, no payload decoded."""
+    from agent.wire.mcap_log import read_log
+
+    start = time.perf_counter()
+    count = read_log(path).message_count
+    return count, time.perf_counter() - start
+
+
+BARE_READERS: dict[str, Callable[[str | Path], tuple[int, float]]] = {
+    "mcap iter_messages": bare_read,
+    "mcap StreamReader": stream_read,
+    "unjam read_log": unjam_read,
+}
+"""Every reader of the floor: name -> function giving (messages, seconds)."""
 
 
 def peak_rss_mb() -> float:
@@ -146,18 +187,24 @@ def run_benchmark(*, robots: int = 20, minutes: float = 60.0, rate_hz: float = 2
     """Generate (or reuse) the log, then time the bare read and the analytics (best of
     ``repeat``); the analytics run in a child process so that its peak RSS is its own."""
     path = cached_log(robots=robots, minutes=minutes, rate_hz=rate_hz, cache_dir=cache_dir)
-    bare = math.inf
+    reads = dict.fromkeys(BARE_READERS, math.inf)
     child: dict[str, float] = {}
     messages = 0
     for _ in range(max(1, repeat)):
-        messages, seconds = bare_read(path)
-        bare = min(bare, seconds)
+        for name, reader in BARE_READERS.items():
+            count, seconds = reader(path)
+            if messages and count != messages:
+                raise RuntimeError(f"{name} read {count} messages of {path}, another {messages}")
+            messages = count
+            reads[name] = min(reads[name], seconds)
         code = f"from analytics.benchmark import _child; _child({str(path)!r})"
         out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                              text=True)  # fmt: skip
         result = json.loads(out.stdout.strip().splitlines()[-1])
         if not child or result["analytics_s"] < child["analytics_s"]:
             child = result
+    floor_reader = min(reads, key=reads.__getitem__)
+    floor = reads[floor_reader]
     return BenchResult(
         messages=messages,
         state_messages=int(child["state_messages"]),
@@ -165,14 +212,17 @@ def run_benchmark(*, robots: int = 20, minutes: float = 60.0, rate_hz: float = 2
         minutes=minutes,
         rate_hz=rate_hz,
         file_mb=path.stat().st_size / 1e6,
-        bare_read_s=bare,
+        bare_read_s=reads["mcap iter_messages"],
+        floor_s=floor,
+        floor_reader=floor_reader,
         analytics_s=child["analytics_s"],
         load_s=child["load_s"],
         metrics_s=child["metrics_s"],
-        ratio=child["analytics_s"] / bare,
+        ratio=child["analytics_s"] / floor,
         peak_rss_mb=child["peak_rss_mb"],
-        bare_msgs_per_s=messages / bare,
+        bare_msgs_per_s=messages / reads["mcap iter_messages"],
         log=str(path),
+        reads_s=reads,
     )
 
 
@@ -181,14 +231,17 @@ def as_json(result: BenchResult) -> str:
 
 
 def as_text(result: BenchResult) -> str:
+    reads = [f"  {name + ':':22s}{seconds:7.2f} s  ({result.messages / seconds / 1e3:.0f} k "
+             "messages/s)" for name, seconds in result.reads_s.items()]  # fmt: skip
     return "\n".join([
         f"log: {result.log} ({result.file_mb:.1f} MB, {result.messages} messages, "
         f"{result.state_messages} robot states; {result.robots} robots, "
         f"{result.minutes:g} min at {result.rate_hz:g} Hz)",
-        f"bare mcap read:  {result.bare_read_s:7.2f} s  ({result.bare_msgs_per_s / 1e3:.0f} k "
-        "messages/s)",
+        "every message read, no payload decoded:",
+        *reads,
+        f"floor:           {result.floor_s:7.2f} s  ({result.floor_reader})",
         f"load + metrics:  {result.analytics_s:7.2f} s  (load {result.load_s:.2f} s, metrics "
         f"{result.metrics_s:.2f} s)",
-        f"ratio:           {result.ratio:7.2f}  (target <= 2)",
+        f"ratio:           {result.ratio:7.2f}  (analytics / floor, target <= 2)",
         f"peak RSS:        {result.peak_rss_mb:7.0f} MB (target < 2048)",
     ])  # fmt: skip

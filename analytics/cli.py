@@ -78,9 +78,10 @@ def register(commands: Any, bench: Any) -> None:
 
     bench_analytics = bench.add_parser(
         "analytics",
-        help="load + every metric of a synthetic fleet log vs a bare mcap read",
+        help="load + every metric of a synthetic fleet log vs the fastest bare read",
         description="Write (once, cached) a synthetic fleet log with the real MCAP writer, "
-        "then time a bare loop over the mcap reader and load + every metric.",
+        "then time every reader that reads its messages without decoding them (the "
+        "fastest is the floor) and load + every metric.",
     )
     bench_analytics.add_argument("--robots", type=int, default=20)
     bench_analytics.add_argument("--minutes", type=float, default=60.0)

@@ -172,8 +172,12 @@ def test_bench_analytics_emits_the_promised_json(
             "--cache-dir", str(tmp_path)]  # fmt: skip
     assert main(args) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ("messages", "analytics_s", "bare_read_s", "ratio", "peak_rss_mb"):
+    for key in ("messages", "analytics_s", "bare_read_s", "floor_s", "ratio", "peak_rss_mb"):
         assert result[key] > 0, key
+    reads = result["reads_s"]
+    assert set(reads) == {"mcap iter_messages", "mcap StreamReader", "unjam read_log"}
+    assert result["floor_s"] == min(reads.values()) == reads[result["floor_reader"]]
+    assert result["ratio"] == pytest.approx(result["analytics_s"] / result["floor_s"])
     assert result["state_messages"] == 2 * 120
     assert result["messages"] > result["state_messages"]  # run info, scene, task events
     assert len(list(tmp_path.glob("*.mcap"))) == 1  # cached for the next run

@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
-from mcap.records import Chunk, Message
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Attachment as McapAttachment
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from agent.control.types import RiskLevel
 from agent.errors import ConfigError, LogError
@@ -128,6 +129,70 @@ def test_files_are_standard_mcap(tmp_path: Path) -> None:
     assert json.loads(fox.data)["properties"]["entities"]["type"] == "array"
     assert channels[SCENE_ROBOTS_TOPIC].message_encoding == "json"
     assert len(summary.chunk_indexes) > 1
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_the_reader_gives_what_the_mcap_library_reads(compression: str) -> None:
+    """Every message (topic, log and publish times, bytes, in file order per channel),
+    channel, metadata record and attachment of an intact file agrees with the mcap
+    library's stream reader."""
+    buf = io.BytesIO()
+    with LogWriter(buf, source="test", scene=SCENE, run=RUN, chunk_size=4096,
+                   compression=compression, scene_hz=10.0) as log:  # fmt: skip
+        for i in range(400):
+            for robot in (0, 1):
+                s = state(i, robot)
+                log.write(s, log_time_ns=s.stamp_ns + 7 * robot)
+                log.write(VelocityCommand(robot_id=robot, stamp_ns=s.stamp_ns, seq=i, vx=0.1,
+                                          vy=-0.1), log_time_ns=s.stamp_ns + 3)  # fmt: skip
+        log.add_attachment("scenario.toml", b'name = "swap"\n', media_type="application/toml",
+                           log_time_ns=5)  # fmt: skip
+        log.add_metadata("extra", {"k": "v"})
+    data = buf.getvalue()
+    ours = read_log(io.BytesIO(data))
+    assert ours.complete and ours.problems == ()
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: dict[str, list[tuple[int, int, bytes]]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments = []
+    for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            topic = channels[record.channel_id].topic
+            messages.setdefault(topic, []).append(
+                (record.log_time, record.publish_time, record.data)
+            )
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, McapAttachment):
+            attachments.append((record.name, record.media_type, record.log_time, record.data))
+
+    assert sum(len(m) for m in messages.values()) == ours.message_count == 1805
+    assert set(ours.topics()) == set(messages) >= {SCENE_MAP_TOPIC, SCENE_ROBOTS_TOPIC}
+    for topic, expected in messages.items():
+        got = ours.channel(topic)
+        assert got is not None
+        assert list(zip(got.log_time_ns.tolist(), got.publish_time_ns.tolist(), got.payloads,
+                        strict=True)) == expected, topic  # fmt: skip
+    for channel_id, channel in channels.items():
+        info = ours.channels[channel_id].channel
+        schema = schemas[channel.schema_id]
+        assert (info.topic, info.message_encoding, dict(info.metadata)) == (
+            channel.topic, channel.message_encoding, dict(channel.metadata))  # fmt: skip
+        assert (info.schema_name, info.schema_encoding) == (schema.name, schema.encoding)
+    assert ours.metadata == metadata
+    assert [tuple(a) for a in ours.attachments] == attachments
+    assert ours.profile == "unjam"
+    ordered = [(m.topic, m.log_time_ns) for m in ours.messages()]
+    with_library = [(c.topic, m.log_time) for _, c, m in make_reader(io.BytesIO(data))
+                    .iter_messages(log_time_order=True)]  # fmt: skip
+    assert sorted(ordered) == sorted(with_library)
+    assert [t for _, t in ordered] == sorted(t for _, t in with_library)
 
 
 def test_foxglove_scene_updates() -> None:
