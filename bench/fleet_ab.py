@@ -2,8 +2,8 @@
 
     python bench/fleet_ab.py --a HEAD~1 [--b .] [--agents 50] [--pairs 3] [--json]
 
-This VM's speed drifts by 40-80% over minutes, more than most changes move the fleet's
-figures, so runs of two versions only compare when they alternate (A B B A A B ...,
+A shared machine's speed can drift by 40-80% over minutes, more than most changes move
+the fleet's figures, so runs of two versions only compare when they alternate (A B B A A B ...,
 the order flipped every pair so that neither arm always runs second). ``--a`` and
 ``--b`` are git revisions of this repository (checked out into temporary worktrees) or
 directories holding a checkout; ``.`` is the working tree as it is. Each run is

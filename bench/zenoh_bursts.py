@@ -22,7 +22,7 @@ over TCP (why state keys name no robot: ``agent/wire/keys.py``):
 
 - ``wildcard``: each publisher puts on a key of its own inside a cell
   (``bursts/<cx>/<cy>/<i>``) and the subscriber's cells are wildcards
-  (``bursts/<cx>/<cy>/*``), the layout of the state keys up to the ninth session;
+  (``bursts/<cx>/<cy>/*``), the layout of the state keys before unjam 0.2.0;
 - ``exact``: the publishers of a cell share its key (``bursts/<cx>/<cy>``) and the
   subscriber subscribes to each cell's exact key.
 """

@@ -1,7 +1,7 @@
 """``unjam sim``, ``unjam bench navigation`` and ``unjam bench workshop``: thin parsers
 over :mod:`sim_backend.batch` and :mod:`sim_backend.workshop_bench`.
 
-JSON field names printed here are a contract (see ``issues show 2``).
+JSON field names printed here are a contract: scripts read them, so they do not change.
 """
 
 from __future__ import annotations

@@ -6,9 +6,9 @@ one core, and times every ``Controller.step`` twice: wall clock (``perf_counter`
 which leaves out the time the process waited for a core. A cycle is everything the
 controller does: CBF rows built, QP solved, detection and shaping.
 
-This virtual machine's speed drifts by tens of percent over minutes, so ``unjam bench
-fleet`` takes one trial of it (about 1.5 s) before each fleet run, and its p50 says how
-fast the machine was then (``bench/controller_timing.py`` prints the same figures).
+A shared or virtual machine's speed can drift by tens of percent over minutes, so
+``unjam bench fleet`` takes one trial of it (about 1.5 s) before each fleet run, and its
+p50 says how fast the machine was then (``bench/controller_timing.py`` prints the same figures).
 """
 
 from __future__ import annotations

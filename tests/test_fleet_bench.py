@@ -1,11 +1,16 @@
-"""The fleet benchmark's target and its search for the largest sustained size (no processes)."""
+"""The fleet benchmark's verdict, its search for the largest sustained size, and a fleet
+that cannot start all its agents."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from agent.runtime.agent_process import POSE_AGE_HISTOGRAM, STATE_AGE_HISTOGRAM
@@ -13,6 +18,7 @@ from agent.runtime.fleet_bench import (
     TARGET_AGE_P99_MS,
     TARGET_ON_TIME,
     FleetBenchResult,
+    bench_fleet,
     format_result,
     largest_sustained,
     loop_figures,
@@ -32,6 +38,7 @@ def _result(agents: int, on_time: float, p99_ms: float) -> FleetBenchResult:
         rss_mb_per_agent=60.0, cpu_cores=1.0, startup_s=1.0, agent_cpu_cores=0.5,
         agents_reporting=agents, pose_stops=0, duration_s=20.0, window="steady",
         whole_run={}, controller_step_cpu_us={"p50": 90.0, "p99": 350.0},
+        lost_agents=(), clean=True, run_reason="duration",
     )  # fmt: skip
 
 
@@ -51,7 +58,8 @@ def test_the_text_and_the_json_say_whether_and_why_a_run_missed_the_target() -> 
                            "99.38%")  # fmt: skip
     assert "p50/p99 30/56 ms (worst agent p99 106 ms)" in text
     assert "(the machine's speed): p50/p99 90/350 us" in text
-    assert text.endswith("target (>= 99% on time, p99 state age <= 100 ms): met")
+    assert text.endswith("p99 state age <= 100 ms): met")
+    assert met.to_json()["verdict_reasons"] == []
     slow = _result(50, 0.9733, 434.2)
     assert slow.to_json()["target_met"] is False
     assert format_result(slow).endswith(
@@ -59,6 +67,66 @@ def test_the_text_and_the_json_say_whether_and_why_a_run_missed_the_target() -> 
     assert shortfalls(_result(50, 1.0, 100.4)) == ["p99 state age 100.4 ms > 100 ms"]
     assert shortfalls(_result(3, math.nan, math.nan)) == ["on time not measured",
                                                           "state age not measured"]
+
+
+def test_a_run_whose_agents_died_or_stood_still_misses_whatever_its_figures() -> None:
+    """Good figures from the agents that reported do not make a run met: each of the
+    other conditions fails it alone and is named."""
+    good = _result(10, 1.0, 50.0)
+    assert sustained(good)
+    cases = {
+        "2 of 10 agents did not report": dataclasses.replace(good, agents_reporting=8),
+        "agents lost: [3, 7]": dataclasses.replace(good, lost_agents=(3, 7)),
+        "the stop was not clean": dataclasses.replace(good, clean=False),
+        "4 pose stops": dataclasses.replace(good, pose_stops=4),
+        "the run did not go its full length (failed: the sim backend did not start)":
+            dataclasses.replace(good, run_reason="failed: the sim backend did not start"),
+    }  # fmt: skip
+    for reason, result in cases.items():
+        assert shortfalls(result) == [reason]
+        assert result.to_json()["target_met"] is False
+        assert result.to_json()["verdict_reasons"] == [reason]
+        assert format_result(result).endswith(f"missed: {reason}")
+    worst = dataclasses.replace(good, agents_reporting=9, lost_agents=(4,), on_time_share=0.5)
+    assert shortfalls(worst) == ["1 of 10 agents did not report", "agents lost: [4]",
+                                 "on time 50.00% < 99%"]  # fmt: skip
+
+
+FAILING_PYTHON = """#!{python}
+import os, sys
+argv = sys.argv[1:]
+if "agent" in argv and argv[argv.index("--id") + 1] == "{bad}":
+    sys.exit("this agent cannot start")
+os.execv({python!r}, [{python!r}, *argv])
+"""
+
+
+
+
+def test_a_fleet_with_an_agent_that_cannot_start_is_missed_and_says_why(tmp_path: Path) -> None:
+    """Three agents, one of which exits at once: the run stops, every process is gone, and
+    the verdict is "missed" naming the agent that did not report and was lost."""
+    python = tmp_path / "python"
+    python.write_text(FAILING_PYTHON.format(python=sys.executable, bad=1), encoding="utf-8")
+    python.chmod(0o755)
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    scratch = Path(tempfile.gettempdir())
+    dirs = set(scratch.glob("unjam-bench-*"))
+    result = bench_fleet(3, duration_s=5.0, python=str(python))
+    out = result.to_json()
+    assert out["target_met"] is False
+    assert result.lost_agents == (1,)
+    reasons = out["verdict_reasons"]
+    assert "agents lost: [1]" in reasons
+    assert f"{3 - result.agents_reporting} of 3 agents did not report" in reasons
+    assert result.agents_reporting <= 2
+    assert any(r.startswith("the run did not go its full length (failed: not every agent "
+                            "came up") for r in reasons)  # fmt: skip
+    assert format_result(result).splitlines()[-1].split(": ", 1)[1].startswith("missed: ")
+    left = [p for p in psutil.Process().children(recursive=True) if p.pid not in before]
+    _, alive = psutil.wait_procs(left, timeout=30.0)
+    assert alive == [], f"left behind: {alive}"
+    assert set(scratch.glob("unjam-bench-*")) == dirs  # its scenario and logs are gone
 
 
 class Machine:

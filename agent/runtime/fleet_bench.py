@@ -38,16 +38,22 @@ the pose timeout (they run no controller, so a fleet that falls far behind can l
 time while it stands still); ``controller_step_cpu_us`` ``p50`` and ``p99`` of the
 controller's CPU time per step in one trial of the Table II protocol, taken in this
 process just before the fleet starts (:func:`sim_backend.timing.controller_step_times`,
-~1.5 s): how fast this machine ran at the time, which on a shared VM moves the fleet's
-figures more than most changes do; ``target_met`` whether the run met the target
-(:data:`TARGET_ON_TIME` and :data:`TARGET_AGE_P99_MS`; the text output says by which
-figure it missed).
+~1.5 s): how fast this machine ran at the time, which on a shared machine moves the fleet's
+figures more than most changes do; ``lost_agents`` ids of the agents that died during
+the run, ``clean`` whether every process stopped by itself when asked, ``run_reason`` how
+the run ended (``duration`` for a run that went its full length); ``target_met`` whether
+the run met the target and ``verdict_reasons`` what kept it from the target (empty when
+met). A run meets it only when every agent reported, none was lost, the run went its
+full length and stopped cleanly, no cycle stopped its robot for a stale pose, and the
+figures meet :data:`TARGET_ON_TIME` and :data:`TARGET_AGE_P99_MS`: a fleet whose agents
+died or stood still cannot pass on the figures of the others.
 """
 
 from __future__ import annotations
 
 import math
 import resource
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -92,6 +98,9 @@ class FleetBenchResult:
     window: str
     whole_run: dict[str, Any]
     controller_step_cpu_us: dict[str, float | None]
+    lost_agents: tuple[int, ...]
+    clean: bool
+    run_reason: str
 
     @property
     def cpu_cores_per_agent(self) -> float:
@@ -116,7 +125,11 @@ class FleetBenchResult:
             "agents_reporting": self.agents_reporting,
             "pose_stops": self.pose_stops,
             "controller_step_cpu_us": self.controller_step_cpu_us,
+            "lost_agents": list(self.lost_agents),
+            "clean": self.clean,
+            "run_reason": self.run_reason,
             "target_met": sustained(self),
+            "verdict_reasons": shortfalls(self),
             "duration_s": self.duration_s,
             "window": self.window,
             "whole_run": self.whole_run,
@@ -158,9 +171,11 @@ def _mean(values: list[float]) -> float:
 
 
 def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
-                mocap_hz: float = 25.0) -> FleetBenchResult:  # fmt: skip
+                mocap_hz: float = 25.0,
+                python: str = sys.executable) -> FleetBenchResult:  # fmt: skip
     """Time the controller (``controller_step_cpu_us``), then run ``agents`` agent
-    processes for ``duration_s`` and measure them."""
+    processes (each ``python -m agent.runtime.cli agent ...``) for ``duration_s`` and
+    measure them."""
     from sim_backend.timing import controller_step_times
 
     step = controller_step_times(1)["cpu_us"]
@@ -170,7 +185,7 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         path.write_text(bench_scenario(agents), encoding="utf-8")
         options = RunOptions(scenario=str(path), duration_s=duration_s, out_dir=Path(tmp),
                              rate_hz=rate_hz, progress=False, stop_when_done=False,
-                             record=False, mocap_hz=mocap_hz)  # fmt: skip
+                             record=False, mocap_hz=mocap_hz, python=python)  # fmt: skip
         cpu0 = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN)
         t0 = time.monotonic()
         result = run_fleet(options)
@@ -209,18 +224,34 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
             "agent_cpu_cores": _rounded(whole["agent_cpu_cores"]),
         },
         controller_step_cpu_us=step_us,
+        lost_agents=result.lost_agents,
+        clean=result.clean,
+        run_reason=result.reason,
     )  # fmt: skip
 
 
 def sustained(result: FleetBenchResult) -> bool:
-    """Whether a run meets the target (:data:`TARGET_ON_TIME`, :data:`TARGET_AGE_P99_MS`)."""
+    """Whether a run meets the target: every agent reported, none was lost, the run went
+    its full length and stopped cleanly, no pose stops, and the figures
+    (:data:`TARGET_ON_TIME`, :data:`TARGET_AGE_P99_MS`)."""
     return not shortfalls(result)
 
 
 def shortfalls(result: FleetBenchResult) -> list[str]:
-    """What keeps a run from the target, one phrase per figure (empty: met). A figure
-    that was not measured (NaN: no agent reported it) falls short too."""
+    """What keeps a run from the target, one phrase each (empty: met). A figure that was
+    not measured (NaN: no agent reported it) falls short too."""
     out = []
+    if result.agents_reporting < result.agents:
+        out.append(f"{result.agents - result.agents_reporting} of {result.agents} agents "
+                   "did not report")  # fmt: skip
+    if result.lost_agents:
+        out.append(f"agents lost: {list(result.lost_agents)}")
+    if result.run_reason != "duration":
+        out.append(f"the run did not go its full length ({result.run_reason})")
+    if not result.clean:
+        out.append("the stop was not clean")
+    if result.pose_stops:
+        out.append(f"{result.pose_stops} pose stops")
     share, p99 = result.on_time_share, result.state_age_p99_ms
     if not share >= TARGET_ON_TIME:  # NaN fails it
         out.append("on time not measured" if math.isnan(share) else
@@ -249,7 +280,8 @@ def format_result(result: FleetBenchResult) -> str:
         f"{r.startup_s:.1f} s, pose stops {r.pose_stops}",
         f"  controller step just before, one Table II trial (the machine's speed): p50/p99 "
         f"{_us(step.get('p50'))}/{_us(step.get('p99'))} us",
-        f"  target (>= {100 * TARGET_ON_TIME:g}% on time, p99 state age <= "
+        f"  target (every agent reported and none lost, full length, clean stop, no pose "
+        f"stops, >= {100 * TARGET_ON_TIME:g}% on time, p99 state age <= "
         f"{TARGET_AGE_P99_MS:g} ms): {verdict}",
     ])  # fmt: skip
 

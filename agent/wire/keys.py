@@ -24,7 +24,7 @@ robot's own key under a cell's wildcard, as before unjam 0.2.0) is matched again
 against every subscription of the receiving session. In a client receiving bursts of
 states, that was a third of its Zenoh thread's CPU per message
 (``bench/zenoh_bursts.py --keys``), and in a 50-agent fleet the agents' Zenoh threads
-took 0.36-0.40 cores instead of 0.53-0.55 (bench/RESULTS.md, tenth session).
+took 0.36-0.40 cores instead of 0.53-0.55 (``bench/fleet_ab.py``, 50 agents).
 """
 
 from __future__ import annotations
