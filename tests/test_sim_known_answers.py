@@ -13,6 +13,11 @@ from agent.control.types import RiskLevel
 from sim_backend import compute_metrics, load_scenario, run
 
 CENTRES = np.array([[-1.5, 1.0], [-2.5, 0.5]])
+CIRCLE20_SEED_1_PATH_M = 14.1985
+"""Mean path [m] of circle20 seed 1, shaping on, as recorded (``unjam sim circle20 --seed
+1 --json``, 2026-12-18; 29.9 s to complete). The 50 seeds of Table II give 14.28 ± 0.31 m
+(``bench/navigation-50.json``). The run is deterministic: a path off by more than 5 cm
+is another trajectory."""
 
 
 def _cli_json(capsys: pytest.CaptureFixture[str], *argv: str) -> dict[str, object]:
@@ -90,7 +95,7 @@ def test_circle20_is_safe_and_completes_with_shaping_on(
     data = _cli_json(capsys, "sim", "circle20", "--seed", "1", "--json")
     _assert_safe(data)
     assert data["success"] is True
-    assert isinstance(data["path_length_m"], float) and 12.0 < data["path_length_m"] < 16.0
+    assert data["path_length_m"] == pytest.approx(CIRCLE20_SEED_1_PATH_M, abs=0.05)
 
 
 @pytest.mark.slow
@@ -103,3 +108,19 @@ def test_circle20_is_safe_in_every_trial(capsys: pytest.CaptureFixture[str], see
     _assert_safe(data)
     if shaping == "off":  # the deadlocks show: not one trial of 50 succeeds without shaping
         assert data["success"] is False
+
+
+@pytest.mark.slow
+def test_table_ii_over_ten_seeds_meets_the_figures_the_readme_states(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``unjam bench navigation --trials 10``: with shaping on every trial succeeds, the
+    mean completion time is at most 31 s and the mean path at most 14.9 m (the paper's
+    Table II: 100%, 33.07 s, 14.75 m); with shaping off none succeeds; no collision."""
+    data = _cli_json(capsys, "bench", "navigation", "--trials", "10", "--json")
+    on, off = data["shaping_on"], data["shaping_off"]
+    assert isinstance(on, dict) and isinstance(off, dict)
+    assert on["trials"] == 10 and on["success_rate"] == 1.0, on["failed_seeds"]
+    assert on["completion_time_s"]["mean"] <= 31.0
+    assert on["path_length_m"]["mean"] <= 14.9
+    assert off["trials"] == 10 and off["success_rate"] == 0.0
+    assert on["collisions"] == off["collisions"] == 0

@@ -1,4 +1,25 @@
-"""READER_DOC"""
+"""Reading unjam MCAP logs (the layout is in :mod:`agent.wire.mcap_layout`), keeping
+whatever is intact in a truncated or corrupt file and saying what was lost.
+
+:func:`read_log` makes one pass over the file's records (memory-mapped) and gathers every
+message's log and publish times and payload bytes per channel, decoding no payload;
+:meth:`LogContents.table` then decodes a whole class in one ``np.frombuffer``.
+
+Why a reader of its own, beside the mcap library that writes the files: it is faster,
+and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
+analytics`` (2 cores, AMD EPYC, 2026-12-18), every message read and none decoded took
+3.3 s here, 9.8 s with the library's ``StreamReader(f).records`` and 22.7 s with its
+``make_reader(f).iter_messages()`` (``reads_s`` of ``unjam bench analytics --repeat 3
+--json``). The library builds a record object per message and copies each chunk through
+a stream; this reader slices the decompressed chunk in place. The library's stream
+reader stops at the first chunk that does not decompress, and raises at a file cut off
+mid-write; per-chunk tolerance with it takes a loop of one's own over its chunks
+(``emit_chunks=True``, ``breakup_chunk`` for each, failures caught), which is what this
+reader does: it skips a chunk that does not decompress or fails its CRC and reads on,
+and keeps every complete chunk of a truncated file. That it reads what the library
+reads (every message's topic, times and bytes, channels, metadata, attachments) is
+tested on intact files of each compression (``tests/test_wire_mcap_log.py``).
+"""
 
 from __future__ import annotations
 
