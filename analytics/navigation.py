@@ -9,9 +9,9 @@ and return tidy DataFrames keyed by ``trial`` and ``robot``:
 * ``compute_times`` — per-cycle QP solve and cycle time, mean / p50 / p99 [ms] (``T_c``);
 * ``robot_clearances`` / ``obstacle_clearances`` — minimum surface-to-surface distances
   [m] (negative: overlap) between robots and from robots to obstacles: discs, or the
-  robots' footprint polygons where the trial's map has them (computed by the
-  simulator's own ``sim_backend.metrics.min_gaps_per_robot``, so that the report and
-  ``unjam sim`` agree);
+  robots' footprint polygons where the trial's map has them (computed with the
+  clearance code of the simulator's metrics, :mod:`agent.scenario.clearance`, so that
+  the report and ``unjam sim`` agree);
 * ``risk_shares`` — share of samples in each risk level of Sec. IV-B;
 * ``episodes`` — contiguous runs of weak/strong deadlock or congestion: when, where,
   how long;
@@ -28,6 +28,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from agent.control.types import RiskLevel
+from agent.scenario.clearance import Bodies, min_gaps_per_robot
 from analytics.congestion import DEFAULT_THRESHOLDS, CongestionThresholds, congested
 from analytics.frames import (
     AT_GOAL,
@@ -48,7 +49,6 @@ from analytics.frames import (
     Y,
 )
 from analytics.timebase import STEP, group_starts, on_common_steps
-from sim_backend.metrics import Bodies, min_gaps_per_robot
 
 FloatArray = NDArray[np.float64]
 EpisodeKind = Literal["deadlock", "congestion"]

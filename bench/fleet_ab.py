@@ -7,7 +7,7 @@ figures, so runs of two versions only compare when they alternate (A B B A A B .
 the order flipped every pair so that neither arm always runs second). ``--a`` and
 ``--b`` are git revisions of this repository (checked out into temporary worktrees) or
 directories holding a checkout; ``.`` is the working tree as it is. Each run is
-``python -m agent.runtime.cli bench fleet --agents N --json`` with that version first on
+``python -m agent.cli bench fleet --agents N --json`` with that version first on
 ``PYTHONPATH``, run from a scratch directory (so that this checkout's editable install
 does not mask it); the agents and the backend inherit the path.
 
@@ -51,7 +51,7 @@ def run_once(code: Path, agents: int, duration_s: float, cwd: Path) -> dict[str,
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(code), *filter(None, [os.environ.get("PYTHONPATH")])]))  # fmt: skip
     out = subprocess.run(
-        [sys.executable, "-m", "agent.runtime.cli", "bench", "fleet", "--agents", str(agents),
+        [sys.executable, "-m", "agent.cli", "bench", "fleet", "--agents", str(agents),
          "--duration", f"{duration_s:g}", "--json"],
         cwd=cwd, env=env, capture_output=True, text=True, check=False,
     )  # fmt: skip

@@ -1,15 +1,16 @@
-"""Batch simulation: kinematic models, TOML scenarios, a deterministic runner, metrics.
+"""The world the robots act in: kinematic models, a deterministic batch runner, metrics,
+the live ``unjam sim-backend`` process and ``unjam run``'s fleet (:mod:`sim_backend.fleet`).
 
-The public API::
+The batch API::
 
-    from sim_backend import load_scenario, run, compute_metrics
+    from agent.scenario import load_scenario
+    from sim_backend import run, compute_metrics
     scenario = load_scenario("circle20", seed=3).with_options(shaping=False)
     trace = run(scenario)                 # per-step arrays (Trace)
     metrics = compute_metrics(trace)      # RunMetrics; .to_json() for `unjam sim --json`
 
-Scenarios (:mod:`sim_backend.scenario`) are also what the distributed runtime reads:
-``scenario.robot(id)``, ``scenario.controller_config(id)``, ``scenario.task(id)``,
-``scenario.make_model(id)``, ``scenario.initial_pose(id)``, ``scenario.obstacles()``.
+Scenarios (:mod:`agent.scenario`) are what every agent reads too; the simulator adds
+each robot's motion model, :func:`~sim_backend.models.model_of`.
 The MCAP writer for batch runs is :class:`sim_backend.mcap_observer.McapObserver`
 (imported on demand, so this package loads without MCAP).
 """
@@ -33,6 +34,7 @@ from .models import (
     ModelState,
     PerfectTracking,
     SingleIntegrator,
+    model_of,
 )
 from .runner import (
     ControllerFactory,
@@ -45,39 +47,22 @@ from .runner import (
     default_controller,
     run,
 )
-from .scenario import (
-    CircleObstacle,
-    ModelSpec,
-    PolygonObstacle,
-    RobotSpec,
-    Scenario,
-    World,
-    list_scenarios,
-    load_scenario,
-    parse_scenario,
-)
-from .sensing import neighbour_mask, sensed_obstacles
 
 __all__ = [
     "COLLISION_TOL_M",
     "Actuation",
-    "CircleObstacle",
     "Clearances",
     "ControllerFactory",
     "ControllerLike",
     "HolonomicBase",
     "MeanStd",
     "Model",
-    "ModelSpec",
     "ModelState",
     "NavigationBenchmark",
     "Percentiles",
     "PerfectTracking",
-    "PolygonObstacle",
-    "RobotSpec",
     "RunMetrics",
     "RunObserver",
-    "Scenario",
     "SettingSummary",
     "SimEvent",
     "Simulation",
@@ -85,16 +70,11 @@ __all__ = [
     "StepFrame",
     "Trace",
     "TrialResult",
-    "World",
     "compute_metrics",
     "default_controller",
-    "list_scenarios",
-    "load_scenario",
+    "model_of",
     "navigation_benchmark",
-    "neighbour_mask",
-    "parse_scenario",
     "run",
     "run_trial",
-    "sensed_obstacles",
     "simulate",
 ]

@@ -24,9 +24,10 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from agent.scenario import Scenario, load_scenario
+
 from .metrics import Percentiles, RunMetrics, compute_metrics
 from .runner import RunObserver, run
-from .scenario import Scenario, load_scenario
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[int, int], None]

@@ -11,10 +11,11 @@ import json
 import sys
 from typing import IO, Any
 
+from agent.scenario import list_scenarios
+
 from .batch import NavigationBenchmark, SettingSummary, format_mean_std, navigation_benchmark
 from .batch import simulate as simulate_run
 from .metrics import RunMetrics
-from .scenario import list_scenarios
 
 
 def register(commands: Any, bench: Any) -> None:

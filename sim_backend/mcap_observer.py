@@ -30,13 +30,13 @@ from typing import Any
 import numpy as np
 
 from agent.control.types import RiskLevel
+from agent.scenario import Scenario, scene
 from agent.wire.mcap_log import LogWriter
 from agent.wire.messages import Event, EventKind, Metrics, RobotState, RunInfo, VelocityCommand
-from agent.wire.scene import LogScene, SceneRobot, Station
+from agent.wire.scene import LogScene
 
 from .metrics import compute_metrics
 from .runner import StepFrame, Trace
-from .scenario import Scenario
 
 
 def run_id(scenario: Scenario, token: str | None = None) -> str:
@@ -46,30 +46,11 @@ def run_id(scenario: Scenario, token: str | None = None) -> str:
     return f"{scenario.name}-seed{scenario.seed}-shaping-{shaping}-{token}"
 
 
-def scene_stations(scenario: Scenario) -> tuple[Station, ...]:
-    """The workshop's stations with their stand-off circles (none without a workshop)."""
-    if scenario.workshop is None:
-        return ()
-    return tuple(Station(name=s.name, x=s.center[0], y=s.center[1], radius=s.radius)
-                 for s in scenario.workshop.stations)
-
-
 def log_scene(scenario: Scenario) -> LogScene:
     """The scenario's map and robots as the log's ``LogScene``."""
-    robots = tuple(
-        SceneRobot(id=r.id, radius=r.radius, start=r.start, goal=r.goal, footprint=r.footprint)
-        for r in scenario.robots
-    )
-    return LogScene(
-        name=scenario.name,
-        bounds=scenario.world.bounds_rect,
-        circles=tuple((c.center[0], c.center[1], c.radius) for c in scenario.circles),
-        polygons=tuple(p.vertices for p in scenario.polygons),
-        robots=robots,
-        stations=scene_stations(scenario),
-        extra={"dt_s": scenario.world.dt, "steps": scenario.world.steps,
-               "model": scenario.model.kind, "description": scenario.description},
-    )
+    return scene.log_scene(scenario, extra={
+        "dt_s": scenario.world.dt, "steps": scenario.world.steps,
+        "model": scenario.model.kind, "description": scenario.description})
 
 
 class McapObserver:

@@ -9,7 +9,8 @@ disturbed by optional seeded Gaussian noise, then integrated over ``dt``.
 - :class:`HolonomicBase` ``x_dot = [R(theta) [vx, vy], omega]`` (Sec. VIII-A), state
   ``[px, py, theta]``, input ``[vx, vy, omega]`` in the BODY frame [m/s, rad/s].
 
-:class:`PerfectTracking` applies every command exactly and is the test double.
+:class:`PerfectTracking` applies every command exactly and is the test double;
+:func:`model_of` builds the model a scenario gives one of its robots.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.errors import ConfigError
+from agent.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -214,6 +216,18 @@ class PerfectTracking:
     def world_velocity(self, state: ModelState) -> FloatArray:
         return np.asarray(state.v[:2], dtype=np.float64)
 
+
+
+def model_of(scenario: Scenario, robot_id: int) -> Model:
+    """The motion model of ``robot_id`` in ``scenario``: its limits, the lag and seeded
+    noise (its own stream per robot id)."""
+    r = scenario.robot(robot_id)
+    seed = int(np.random.SeedSequence([scenario.seed, 2, r.id]).generate_state(1)[0])
+    act = Actuation(u_max=r.u_max, speed_max=r.v_max, lag_s=scenario.model.lag_s,
+                    noise_std=scenario.model.noise_std, seed=seed)
+    if scenario.model.kind == "holonomic":
+        return HolonomicBase(act)
+    return SingleIntegrator(act)
 
 def _wrap(angle: float) -> float:
     """``angle`` in ``[-pi, pi)``."""

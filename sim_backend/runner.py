@@ -6,7 +6,7 @@ command, then every robot's model advances by ``dt``. No robot sees another's co
 of the same cycle, and nothing depends on wall-clock time, so the same scenario and
 seed give the same trajectories, bit for bit.
 
-Sensing (what goes into each robot's :class:`Observation`, :mod:`sim_backend.sensing`):
+Sensing (what goes into each robot's :class:`Observation`, :mod:`agent.sensing`):
 
 - neighbours: every other robot whose centre lies within
   ``sensing_radius + own radius + its radius`` of the robot's centre, i.e. whose
@@ -32,6 +32,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from agent import sensing
 from agent.control.config import ControllerConfig
 from agent.control.types import (
     ControlOutput,
@@ -40,11 +41,10 @@ from agent.control.types import (
     Polygon,
     RiskLevel,
 )
+from agent.scenario import Scenario
 from agent.tasks import Task, TaskStatus
 
-from . import sensing
-from .models import Model, ModelState
-from .scenario import Scenario
+from .models import Model, ModelState, model_of
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -188,7 +188,7 @@ class Simulation:
         self.n = scenario.model.n
         self.dt = scenario.world.dt
         self._dt_ns = round(self.dt * 1e9)
-        self.models: list[Model] = [scenario.make_model(r.id) for r in robots]
+        self.models: list[Model] = [model_of(scenario, r.id) for r in robots]
         self.tasks: list[Task] = [scenario.task(r.id) for r in robots]
         configs = [scenario.controller_config(r.id) for r in robots]
         self.controllers = [factory(c, self.n) for c in configs]
@@ -227,7 +227,7 @@ class Simulation:
         return out
 
     def observations(self, statuses: Sequence[TaskStatus]) -> list[Observation]:
-        """What each robot senses now (rules in :mod:`sim_backend.sensing`)."""
+        """What each robot senses now (rules in :mod:`agent.sensing`)."""
         poses = self.poses
         P = poses[:, :2]
         headings = poses[:, 2] if self.n >= 3 else np.zeros(len(P))

@@ -21,9 +21,9 @@ import numpy as np
 from agent.control.config import ControllerConfig
 from agent.control.controller import Controller
 from agent.control.types import ControlOutput, Observation
+from agent.scenario import load_scenario
 
 from .runner import ControllerLike, run
-from .scenario import load_scenario
 
 PROTOCOL_SCENARIO = "circle20"
 

@@ -26,10 +26,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agent.scenario import load_scenario
+
 from .batch import on_off_jobs, run_jobs
 from .metrics import compute_metrics
 from .runner import Trace, run
-from .scenario import load_scenario
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agent.runtime.process_support import DurationHistogram
+from agent.runtime.histogram import DurationHistogram
 
 W = DurationHistogram.BIN_MS
 durations = st.lists(st.floats(min_value=0.0, max_value=DurationHistogram.LIMIT_MS - 1e-9),

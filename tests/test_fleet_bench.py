@@ -8,19 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.runtime.agent_process import POSE_AGE_HISTOGRAM, STATE_AGE_HISTOGRAM
-from agent.runtime.fleet_bench import (
+from agent.runtime.histogram import DurationHistogram
+from agent.runtime.loop_stats import POSE_AGE_HISTOGRAM, STATE_AGE_HISTOGRAM
+from sim_backend.fleet.fleet_bench import (
     TARGET_AGE_P99_MS,
     TARGET_ON_TIME,
     FleetBenchResult,
     format_result,
     largest_sustained,
-    loop_figures,
     shortfalls,
     sustained,
 )
-from agent.runtime.orchestrator import RunResult, format_summary
-from agent.runtime.process_support import DurationHistogram
+from sim_backend.fleet.loop_figures import loop_figures
+from sim_backend.fleet.orchestrator import RunResult, format_summary
 
 
 def _result(agents: int, on_time: float, p99_ms: float) -> FleetBenchResult:

@@ -14,12 +14,12 @@ import pytest
 
 from agent.cli import build_parser
 from agent.errors import ConfigError
-from agent.runtime import orchestrator
 from agent.runtime.agent_process import AgentOptions
-from agent.runtime.orchestrator import RunOptions, RunResult, format_summary
 from agent.runtime.process_support import first_robots
 from agent.runtime.zenoh_config import ZenohSettings, zenoh_problem
-from sim_backend.scenario import load_scenario
+from agent.scenario import load_scenario
+from sim_backend.fleet import orchestrator
+from sim_backend.fleet.orchestrator import RunOptions, RunResult, format_summary
 
 
 def test_unjam_run_without_arguments_is_swap3_with_shaping() -> None:

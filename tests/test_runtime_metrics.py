@@ -8,11 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.runtime.fleet_metrics import _Bodies, _min_robot_gap, fleet_metrics
+from agent.scenario import Scenario, geometry, load_scenario, parse_scenario
 from agent.wire.mcap_log import LogWriter
 from agent.wire.messages import MocapPose, RunInfo
-from sim_backend import geometry
-from sim_backend.scenario import Scenario, load_scenario, parse_scenario
+from sim_backend.fleet.fleet_metrics import _Bodies, _min_robot_gap, fleet_metrics
 
 SECOND = 1_000_000_000
 

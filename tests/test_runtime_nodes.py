@@ -23,11 +23,10 @@ from agent.runtime.agent_process import (
     AgentNode,
     AgentOptions,
 )
-from agent.runtime.backend_process import BackendNode, BackendOptions, FleetPhysics
-from agent.runtime.orchestrator import read_agent_stats
-from agent.runtime.process_support import DurationHistogram
+from agent.runtime.histogram import DurationHistogram
 from agent.runtime.recorder import Recorder
 from agent.runtime.transport import MemoryBus, MemoryTransport
+from agent.scenario import load_scenario, parse_scenario
 from agent.tasks import StationTour
 from agent.wire import keys
 from agent.wire.mcap_log import LogWriter, read_log
@@ -40,8 +39,9 @@ from agent.wire.messages import (
     VelocityCommand,
     decode,
 )
+from sim_backend.backend_process import BackendNode, BackendOptions, FleetPhysics
+from sim_backend.fleet.orchestrator import read_agent_stats
 from sim_backend.models import ModelState
-from sim_backend.scenario import load_scenario, parse_scenario
 
 FLEET = keys.DEFAULT_FLEET
 M = TypeVar("M")

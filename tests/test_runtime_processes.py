@@ -87,7 +87,8 @@ class Fleet:
             (self.alive.add if alive else self.alive.discard)(rid)
 
     def spawn(self, *args: str, zenoh: bool = True) -> subprocess.Popen[bytes]:
-        argv = [sys.executable, "-m", "agent.runtime.cli", *args]
+        module = "sim_backend.fleet.cli" if args[0] == "sim-backend" else "agent.runtime.cli"
+        argv = [sys.executable, "-m", module, *args]
         if zenoh:
             argv += self.client.to_args()
         log = open(self.tmp / f"child-{len(self.children)}.log", "wb")

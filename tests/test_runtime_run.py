@@ -20,8 +20,6 @@ from pathlib import Path
 
 import pytest
 
-from agent.runtime.fleet_bench import TARGET_AGE_P99_MS, TARGET_ON_TIME
-from agent.runtime.orchestrator import RunOptions, RunResult, run_fleet
 from agent.runtime.process_support import PARENT_ENV
 from agent.runtime.zenoh_config import (
     ZenohSettings,
@@ -34,6 +32,8 @@ from agent.runtime.zenoh_transport import ZenohTransport
 from agent.wire import keys
 from agent.wire.mcap_log import read_log
 from agent.wire.messages import EventKind, MocapPose, RobotState
+from sim_backend.fleet.fleet_bench import TARGET_AGE_P99_MS, TARGET_ON_TIME
+from sim_backend.fleet.orchestrator import RunOptions, RunResult, run_fleet
 
 RUN_TIMEOUT_S = 150.0
 

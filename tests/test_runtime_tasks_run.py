@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from agent.runtime.orchestrator import RunOptions, run_fleet
 from agent.wire.mcap_log import read_log
 from agent.wire.messages import EventKind
+from sim_backend.fleet.orchestrator import RunOptions, run_fleet
 
 
 @pytest.mark.slow

@@ -355,7 +355,7 @@ def test_a_fleet_command_started_on_its_own_runs_zenoh_on_one_thread(router_port
     ``$ZENOH_RUNTIME`` takes the fleet's one-thread runtime, as in ``unjam run``: no
     link threads of Zenoh's default runtime (``rx-*``, ``tx-*``, ``net-*``)."""
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    argv = [sys.executable, "-m", "agent.runtime.cli", "sim-backend", "--scenario", "swap3",
+    argv = [sys.executable, "-m", "sim_backend.fleet.cli", "sim-backend", "--scenario", "swap3",
             "--mode", "client", "--connect", loopback_endpoint(router_port)]  # fmt: skip
     with client(router_port) as watcher:
         poses: list[bytes] = []
@@ -419,7 +419,7 @@ STUCK_NODE = textwrap.dedent(
 def test_a_child_stuck_after_sigterm_leaves_its_stacks_in_its_log(tmp_path: Path) -> None:
     """``unjam run`` sends a child that did not leave in time STACKS_SIGNAL, then SIGKILL:
     its log says where it was stuck, even in native code where no Python handler runs."""
-    from agent.runtime.orchestrator import _Child
+    from sim_backend.fleet.orchestrator import _Child
 
     child = _Child("stuck", [sys.executable, "-c", STUCK_NODE, str(free_tcp_port())], tmp_path)
     try:

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from agent.errors import ConfigError
-from sim_backend import geometry
-from sim_backend.scenario import list_scenarios, load_scenario, parse_scenario
+from agent.scenario import geometry, list_scenarios, load_scenario, parse_scenario
 
 CONTRACT_NAMES = {"example1", "swap3", "circle20", "narrow-passage", "polygons"}
 

@@ -12,10 +12,10 @@ import pytest
 
 from agent.cli import main
 from agent.errors import ConfigError
+from agent.scenario import list_scenarios, load_scenario, parse_scenario
 from agent.tasks import FormationTask, StationTour
 from sim_backend import compute_metrics, run
 from sim_backend.runner import Trace
-from sim_backend.scenario import list_scenarios, load_scenario, parse_scenario
 from sim_backend.workshop_bench import trace_states, workshop_benchmark
 
 NEW_SCENARIOS = {"formation-obstacle", "formation-corridor", "formation-transition",

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_backend import compute_metrics, load_scenario, run
+from agent.scenario import load_scenario
+from sim_backend import compute_metrics, run
 from sim_backend.workshop_bench import run_workshop_trial
 
 FORMATIONS = ("formation-obstacle", "formation-corridor", "formation-transition")

@@ -10,7 +10,8 @@ import pytest
 
 from agent.cli import main
 from agent.control.types import RiskLevel
-from sim_backend import compute_metrics, load_scenario, run
+from agent.scenario import load_scenario
+from sim_backend import compute_metrics, run
 
 CENTRES = np.array([[-1.5, 1.0], [-2.5, 0.5]])
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agent.control.types import RISK_LABELS, RiskLevel
+from agent.scenario import Scenario, parse_scenario
 from sim_backend.metrics import (
     Percentiles,
     clearances,
@@ -16,7 +17,6 @@ from sim_backend.metrics import (
     risk_time_share,
 )
 from sim_backend.runner import Trace
-from sim_backend.scenario import Scenario, parse_scenario
 
 TWO_DISCS = """
 name = "hand"

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from sim_backend import compute_metrics, load_scenario, run
+from agent.scenario import load_scenario
+from sim_backend import compute_metrics, run
 
 
 def test_polygon_robots_all_arrive_without_contact_with_shaping() -> None:

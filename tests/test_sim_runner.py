@@ -10,10 +10,10 @@ import pytest
 
 from agent.control.config import ControllerConfig
 from agent.control.types import ControlOutput, Observation, RiskLevel
+from agent.scenario import Scenario, load_scenario, parse_scenario
 from agent.wire.mcap_log import read_log
 from agent.wire.messages import EventKind, RobotState
 from sim_backend.runner import ControllerLike, StepFrame, Trace, run
-from sim_backend.scenario import Scenario, load_scenario, parse_scenario
 
 SENSING = """
 [world]
@@ -217,7 +217,7 @@ def test_final_arrivals_are_logged(tmp_path: Path) -> None:
 
 
 def test_batch_and_distributed_metrics_count_a_reached_goal_as_one_task(tmp_path: Path) -> None:
-    from agent.runtime.fleet_metrics import fleet_metrics
+    from sim_backend.fleet.fleet_metrics import fleet_metrics
     from sim_backend.mcap_observer import McapObserver
     from sim_backend.metrics import compute_metrics
 

@@ -83,6 +83,8 @@ from agent.control.types import (
     RiskLevel,
 )
 from agent.errors import ConfigError, WireError
+from agent.scenario import Scenario
+from agent.sensing import sensed_obstacles
 from agent.tasks import Task, tasks_counted
 from agent.wire import keys
 from agent.wire.mcap_log import LogWriter
@@ -95,12 +97,10 @@ from agent.wire.messages import (
     RobotState,
     VelocityCommand,
 )
-from sim_backend.scenario import Scenario
-from sim_backend.sensing import sensed_obstacles
 
+from .histogram import DurationHistogram
 from .process_support import (
     CLOCK_AHEAD_NS,
-    DurationHistogram,
     MalformedCounter,
     cpu_seconds,
     decode_counted,

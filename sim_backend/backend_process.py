@@ -37,6 +37,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.errors import ConfigError, WireError
+from agent.runtime.process_support import (
+    CLOCK_AHEAD_NS,
+    MalformedCounter,
+    decode_counted,
+    overtaken,
+    serve,
+)
+from agent.runtime.transport import Handle, Transport
+from agent.runtime.zenoh_config import ZenohSettings
+from agent.scenario import Scenario, geometry
 from agent.wire import keys
 from agent.wire.messages import (
     NO_ROBOT,
@@ -46,13 +56,7 @@ from agent.wire.messages import (
     RobotState,
     VelocityCommand,
 )
-from sim_backend import geometry
-from sim_backend.models import Model, ModelState
-from sim_backend.scenario import Scenario
-
-from .process_support import CLOCK_AHEAD_NS, MalformedCounter, decode_counted, overtaken, serve
-from .transport import Handle, Transport
-from .zenoh_config import ZenohSettings
+from sim_backend.models import Model, ModelState, model_of
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -102,7 +106,7 @@ class FleetPhysics:
         robots = scenario.robots
         self.ids = [r.id for r in robots]
         self.index = {rid: i for i, rid in enumerate(self.ids)}
-        self.models: list[Model] = [scenario.make_model(rid) for rid in self.ids]
+        self.models: list[Model] = [model_of(scenario, rid) for rid in self.ids]
         self.states: list[ModelState] = [
             m.initial(scenario.initial_pose(rid)) for m, rid in zip(self.models, self.ids,
                                                                    strict=True)

@@ -31,12 +31,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from agent.scenario import Scenario, geometry
 from agent.tasks import StationTour
 from agent.wire.mcap_log import LogContents, read_log
 from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo, ran_a_cycle
-from sim_backend import geometry
 from sim_backend.metrics import Percentiles, RunMetrics, risk_time_share
-from sim_backend.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

@@ -12,7 +12,7 @@ previous one is listening, so the log holds the whole run. The run ends when eve
 robot reports being at its goal, when the duration ends, or on SIGINT/SIGTERM. Children
 are then stopped in reverse order with SIGTERM (SIGKILL only for one that has not left
 after :data:`STOP_GRACE_S`), the monitoring session and the router close, and the
-metrics are computed from the recorder's log (:mod:`agent.runtime.fleet_metrics`).
+metrics are computed from the recorder's log (:mod:`sim_backend.fleet.fleet_metrics`).
 Children also stop by themselves if the orchestrator dies (``UNJAM_PARENT_PID``).
 """
 
@@ -33,17 +33,11 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from agent.errors import ConfigError
-from agent.wire import keys
-from agent.wire.messages import NO_ROBOT, Event, EventKind, Metrics, RobotState, RunInfo
-from sim_backend.metrics import RunMetrics
-from sim_backend.scenario import Scenario, load_scenario, resolve
-
-from . import backend_process, recorder
-from .fleet_metrics import fleet_metrics
-from .process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
-from .shutdown import ShutdownSignal
-from .transport import Handle, Transport
-from .zenoh_config import (
+from agent.runtime import recorder
+from agent.runtime.process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
+from agent.runtime.shutdown import ShutdownSignal
+from agent.runtime.transport import Handle, Transport
+from agent.runtime.zenoh_config import (
     FLEET_LINK_CFG,
     FLEET_ZENOH_RUNTIME,
     ZenohSettings,
@@ -51,9 +45,17 @@ from .zenoh_config import (
     loopback_endpoint,
     open_router,
 )
+from agent.scenario import Scenario, load_scenario, resolve
+from agent.wire import keys
+from agent.wire.messages import NO_ROBOT, Event, EventKind, Metrics, RobotState, RunInfo
+from sim_backend import backend_process
+from sim_backend.metrics import RunMetrics
+
+from .fleet_metrics import fleet_metrics
+from .loop_figures import fleet_window, loop_figures
 
 if TYPE_CHECKING:
-    from .zenoh_transport import ZenohTransport
+    from agent.runtime.zenoh_transport import ZenohTransport
 
 log = logging.getLogger(__name__)
 
@@ -339,6 +341,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     endpoints = options.connect or (loopback_endpoint(port),)
     client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
+    world = [options.python, "-m", "sim_backend.fleet.cli"]
 
     def fleet_args(cfg: tuple[tuple[str, str], ...] = ()) -> list[str]:
         return ["--fleet", options.fleet, *ZenohSettings.client_of(*endpoints, cfg=cfg).to_args()]
@@ -353,8 +356,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     codes: dict[str, int | None] = {}
     router = None if options.connect else open_router(port)
     try:
-        from .zenoh_config import open_session
-        from .zenoh_transport import ZenohTransport
+        from agent.runtime.zenoh_config import open_session
+        from agent.runtime.zenoh_transport import ZenohTransport
 
         # The monitor subscribes on the embedded router's own session. A client of it
         # here would share this process's one Zenoh thread (FLEET_ZENOH_RUNTIME), and
@@ -379,7 +382,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
                               stop, also=children):  # fmt: skip
                     raise _Abort("the recorder did not start")
-            backend = [*base, "sim-backend", "--scenario", str(path), "--mocap-hz",
+            backend = [*world, "sim-backend", "--scenario", str(path), "--mocap-hz",
                        f"{options.mocap_hz:g}", *robots, *common]  # fmt: skip
             children.append(_Child("sim-backend", backend, log_dir))
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
@@ -566,8 +569,6 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
 def _loop_line(agent_metrics: dict[int, dict[str, float]]) -> str:
     """The agents' loops in one line: on time, neighbour-state and own-pose ages, over
     the fleet's steady state when every agent reached it ("" without statistics)."""
-    from .fleet_bench import fleet_window, loop_figures  # (it imports this module)
-
     reports = list(agent_metrics.values())
     if not reports:
         return ""

@@ -55,9 +55,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .agent_process import POSE_AGE_HISTOGRAM, STATE_AGE_HISTOGRAM
+from .loop_figures import fleet_window, loop_figures, mean_of
 from .orchestrator import RunOptions, run_fleet
-from .process_support import DurationHistogram
 
 AREA_PER_ROBOT_M2 = 4.0
 """Workspace area per robot [m^2]: local density stays the same as the fleet grows."""
@@ -152,11 +151,6 @@ def _cpu_s(who: int) -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _mean(values: list[float]) -> float:
-    clean = [v for v in values if not math.isnan(v)]
-    return sum(clean) / len(clean) if clean else math.nan
-
-
 def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
                 mocap_hz: float = 25.0) -> FleetBenchResult:  # fmt: skip
     """Time the controller (``controller_step_cpu_us``), then run ``agents`` agent
@@ -191,7 +185,7 @@ def bench_fleet(agents: int, *, duration_s: float = 20.0, rate_hz: float = 20.0,
         pose_age_p99_ms=loop["pose_age_p99_ms"],
         pose_age_worst_agent_p99_ms=loop["pose_age_worst_agent_p99_ms"],
         agents_pooled=int(loop["agents_pooled"]),
-        rss_mb_per_agent=_mean([r.get("rss_mb", math.nan) for r in reports]),
+        rss_mb_per_agent=mean_of([r.get("rss_mb", math.nan) for r in reports]),
         cpu_cores=cpu / wall if wall > 0 else math.nan,
         startup_s=result.startup_s,
         agent_cpu_cores=loop["agent_cpu_cores"],
@@ -295,51 +289,6 @@ def _p50_p99(p50: float, p99: float) -> dict[str, float | None]:
     return {"p50": _rounded(p50), "p99": _rounded(p99)}
 
 
-def fleet_window(reports: list[dict[str, float]]) -> str:
-    """The metrics prefix of the window the fleet's figures cover: ``"steady_"`` when every
-    agent reached its steady state, else ``""`` (each agent's whole run)."""
-    steady = bool(reports) and all(r.get("steady_cycles", math.nan) > 0 for r in reports)
-    return "steady_" if steady else ""
-
-
-def loop_figures(reports: list[dict[str, float]], prefix: str) -> dict[str, float]:
-    """The fleet's loop figures from the agents' last statistics: ``prefix`` ``""`` for
-    each agent's whole run, ``"steady_"`` for the steady state (see the module doc)."""
-
-    def each(name: str) -> list[float]:
-        return [r.get(prefix + name, math.nan) for r in reports]
-
-    scheduled = sum(c + s for c, s in zip(each("cycles"), each("skipped"), strict=True)
-                    if not math.isnan(c + s))  # fmt: skip
-    on_time = sum(x for x in each("on_time") if not math.isnan(x))
-
-    def worst(name: str) -> float:
-        return max((x for x in each(name) if not math.isnan(x)), default=math.nan)
-
-    state_ages, pose_ages, pooled = DurationHistogram(), DurationHistogram(), 0
-    for r in reports:
-        ages = DurationHistogram.from_values(r, prefix + STATE_AGE_HISTOGRAM)
-        poses = DurationHistogram.from_values(r, prefix + POSE_AGE_HISTOGRAM)
-        if ages is not None and poses is not None:
-            state_ages.merge(ages)
-            pose_ages.merge(poses)
-            pooled += 1
-    age_p50, age_p99 = state_ages.percentiles((50, 99))
-    pose_p50, pose_p99 = pose_ages.percentiles((50, 99))
-    return {
-        "rate_hz": _mean(each("rate_hz")),
-        "on_time_share": on_time / scheduled if scheduled else math.nan,
-        "state_age_p50_ms": age_p50,
-        "state_age_p99_ms": age_p99,
-        "state_age_worst_agent_p99_ms": worst("state_age_p99_ms"),
-        "pose_age_p50_ms": pose_p50,
-        "pose_age_p99_ms": pose_p99,
-        "pose_age_worst_agent_p99_ms": worst("pose_age_p99_ms"),
-        "agents_pooled": float(pooled),
-        "agent_cpu_cores": sum(x for x in each("cpu_cores") if not math.isnan(x)),
-    }
-
-
 __all__ = ["AREA_PER_ROBOT_M2", "TARGET_AGE_P99_MS", "TARGET_ON_TIME", "FleetBenchResult",
-           "bench_fleet", "bench_scenario", "fleet_window", "format_result", "largest_sustained",
-           "loop_figures", "shortfalls", "sustained"]
+           "bench_fleet", "bench_scenario", "format_result", "largest_sustained", "shortfalls",
+           "sustained"]

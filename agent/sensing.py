@@ -17,8 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.control.types import Obstacles
-
-from . import geometry
+from agent.scenario import geometry
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
