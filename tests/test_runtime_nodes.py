@@ -16,14 +16,10 @@ import pytest
 
 from agent.control.types import RiskLevel
 from agent.errors import ConfigError
-from agent.runtime import agent_process
-from agent.runtime.agent_process import (
-    DEFAULT_CELL_SIZE,
-    STATE_AGE_HISTOGRAM,
-    AgentNode,
-    AgentOptions,
-)
+from agent.runtime import agent_log, agent_process, observation, own_pose
+from agent.runtime.agent_process import DEFAULT_CELL_SIZE, AgentNode, AgentOptions
 from agent.runtime.histogram import DurationHistogram
+from agent.runtime.loop_stats import STATE_AGE_HISTOGRAM
 from agent.runtime.recorder import Recorder
 from agent.runtime.transport import MemoryBus, MemoryTransport
 from agent.scenario import load_scenario, parse_scenario
@@ -129,7 +125,7 @@ def test_an_agent_without_a_pose_says_where_it_waits_for_one_once(
     node, _, _, _ = setup
     with caplog.at_level(logging.WARNING, logger=agent_process.__name__):
         node.cycle()  # just started: quiet
-        node.stats.started_s -= agent_process.NO_POSE_WARN_S + 1.0  # as if started long ago
+        node.stats.started_s -= own_pose.NO_POSE_WARN_S + 1.0  # as if started long ago
         node.cycle()
         node.cycle()
     warned = [r.getMessage() for r in caplog.records if "no motion-capture pose" in r.message]
@@ -276,7 +272,7 @@ def test_pose_stops_say_each_time_whether_poses_stopped_or_came_late(
         assert node.cycle() is None and node.cycle() is None  # one stretch, said once
         _pose(net, clock, 0.0, 2.0, seq=2)
         assert node.cycle() is not None
-        node._pose_warned_at = -math.inf  # (the log's rate limit, 10 s, has passed)
+        node.pose.warned_at = -math.inf  # (the log's rate limit, 10 s, has passed)
         late = MocapPose(robot_id=0, stamp_ns=clock() - int(0.7 * SECOND), seq=3, x=0.0,
                          y=2.0)  # fmt: skip
         net.publish(keys.mocap_key(FLEET, 0), late.encode())
@@ -317,7 +313,7 @@ def test_a_state_on_the_older_key_layout_is_reported_once(
             node.cycle()
     said = [r.getMessage() for r in caplog.records if "older unjam" in r.getMessage()]
     assert len(said) == 1 and older in said[0]
-    assert node._older is None  # undeclared by the loop once said
+    assert not node.radio.listens_to_older  # undeclared by the loop once said
     assert 7 not in node.neighbour_ids()  # not taken for a neighbour either
 
 
@@ -813,7 +809,7 @@ def test_graph_neighbours_are_carried_forward_and_kept_where_they_fell_silent(
     obs = node.last_observation
     assert obs is not None
     # its link stays at its last known place, carried at most the prediction horizon
-    ahead = agent_process.PREDICTION_HORIZON_S
+    ahead = observation.PREDICTION_HORIZON_S
     assert obs.links.tolist() == [[pytest.approx(x0 + 0.5 * ahead), 0.0], [-3.0, 0.0]]
     assert obs.obstacles.circles.shape[0] == 0
     stale = [m for m in heard if isinstance(m, Event) and m.kind == EventKind.STALE_NEIGHBOUR]
@@ -1014,7 +1010,7 @@ def test_a_stats_file_half_written_leaves_nothing_behind(
         out.write("{")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(agent_process.json, "dump", disk_full)
+    monkeypatch.setattr(agent_log.json, "dump", disk_full)
     node.stop()
     assert list(tmp_path.iterdir()) == []
 
@@ -1108,7 +1104,7 @@ def test_a_stretch_of_pose_stops_within_the_log_limit_is_said_when_it_may_be(
         node.cycle()
         clock.advance(1.0)
         node.cycle()  # a second stretch, within 10 s of the first word: not yet
-        node._pose_warned_at = -math.inf  # the limit has passed, the stretch goes on
+        node.pose.warned_at = -math.inf  # the limit has passed, the stretch goes on
         node.cycle()
     said = [r.getMessage() for r in caplog.records if "stopping" in r.getMessage()]
     assert len(said) == 2
@@ -1151,7 +1147,7 @@ def test_the_phase_group_is_the_robots_place_in_the_scenario_not_its_id() -> Non
     for rid in (4, 8):  # both multiples of 4: by id they would share one phase
         node = AgentNode(scenario, AgentOptions(robot_id=rid), MemoryTransport(bus),
                          clock=FakeClock())  # fmt: skip
-        slots.append(agent_process.first_slot(100.0, 0.05, node._phase_index, 4))
+        slots.append(agent_process.first_slot(100.0, 0.05, node.phase_index, 4))
     assert slots[1] - slots[0] == pytest.approx(0.05 / 4)
 
 

@@ -63,13 +63,23 @@ class LoopStatistics:
     cycle used it (the measurement behind the state it publishes).
     """
 
-    __slots__ = ("ages", "pose_ages", "stats", "steady")
+    __slots__ = ("_last_cycle_ns", "ages", "pose_ages", "stats", "steady")
 
     def __init__(self) -> None:
         self.stats = LoopStats()
         self.steady: LoopStats | None = None
         self.ages = DurationHistogram()
         self.pose_ages = DurationHistogram()
+        self._last_cycle_ns: int | None = None
+
+    def dt(self, now: int, period_s: float) -> float:
+        """The time step [s] of a cycle starting at ``now`` [ns]: since the last cycle,
+        within 1 ms and five periods (``period_s`` for the first)."""
+        dt = period_s
+        if self._last_cycle_ns is not None:
+            dt = min(max((now - self._last_cycle_ns) / 1e9, 1e-3), 5 * period_s)
+        self._last_cycle_ns = now
+        return dt
 
     def begin(self, now_s: float, cpu_s: float) -> None:
         """The whole-run window starts now."""

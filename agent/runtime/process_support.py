@@ -34,6 +34,10 @@ from .zenoh_config import ZenohSettings, zenoh_problem
 log = logging.getLogger(__name__)
 _M = TypeVar("_M", bound=WireMessage)
 
+Clock = Callable[[], int]
+"""Fleet clock [ns] (``time.time_ns`` in distributed runs: stamps are compared across
+processes on one host or on hosts kept in sync by NTP/PTP)."""
+
 CONNECT_TIMEOUT_S = 15.0
 """How long a process keeps trying to reach its router before giving up [s]."""
 
@@ -214,6 +218,7 @@ __all__ = [
     "CONNECT_TIMEOUT_S",
     "PARENT_ENV",
     "STACKS_SIGNAL",
+    "Clock",
     "MalformedCounter",
     "Node",
     "cpu_seconds",

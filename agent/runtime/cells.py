@@ -1,0 +1,81 @@
+"""The spatial cells an agent hears states in, and the one it publishes its own in.
+
+States go to the key of the cell holding the robot (:func:`keys.state_key`); an agent
+subscribes to every cell that intersects its communication disc, remote only (never its
+own states), and follows the disc as the robot moves.
+"""
+
+from __future__ import annotations
+
+import math
+
+from agent.wire import keys
+
+from .transport import Callback, Handle, Transport
+
+CELL_SLACK_M = 0.2
+"""[m] Padding of the subscribed disc, so cells are recomputed only every 10 cm of travel."""
+
+
+class CellSubscriptions:
+    """The state subscriptions of the cells around the robot, and its state keys.
+
+    ``comm_radius`` [m] the disc to cover; ``cell_size`` [m] the fleet-wide side of a
+    cell; ``on_state`` the callback of every cell's states.
+    """
+
+    __slots__ = ("_at", "_fleet", "_keys", "cell_size", "cells", "comm_radius", "on_state",
+                 "transport")  # fmt: skip
+
+    def __init__(self, transport: Transport, fleet: str, comm_radius: float, cell_size: float,
+                 on_state: Callback) -> None:  # fmt: skip
+        self.transport = transport
+        self._fleet = fleet
+        self.comm_radius = comm_radius
+        self.cell_size = cell_size
+        self.on_state = on_state
+        self.cells: dict[keys.Cell, Handle] = {}
+        self._at: tuple[float, float] | None = None
+        self._keys: dict[keys.Cell, str] = {}
+
+    def follow(self, x: float, y: float) -> None:
+        """Follow the cells that intersect the communication disc around ``(x, y)``.
+
+        The disc is padded by :data:`CELL_SLACK_M` and only recomputed after the robot
+        has moved half that far, so the subscription always covers the true disc; a cell
+        is let go only once it is a further slack away (hysteresis: a robot moving along
+        a cell boundary does not declare and undeclare the same subscriptions).
+        """
+        last = self._at
+        if last is not None and math.hypot(x - last[0], y - last[1]) < 0.5 * CELL_SLACK_M:
+            return
+        self._at = (x, y)
+        size = self.cell_size
+        wanted = set(keys.cells_within(x, y, self.comm_radius + CELL_SLACK_M, size))
+        if wanted <= self.cells.keys() and len(self.cells) <= len(wanted) + 8:
+            return
+        keep = set(keys.cells_within(x, y, self.comm_radius + 2 * CELL_SLACK_M, size))
+        for cell in [c for c in self.cells if c not in keep]:
+            self.cells.pop(cell).undeclare()
+        for cell in wanted - self.cells.keys():
+            key = keys.state_key(self._fleet, cell)
+            self.cells[cell] = self.transport.subscribe(key, self.on_state, queued=True,
+                                                        remote=True)  # not its own states
+
+    def state_key(self, x: float, y: float) -> str:
+        """The key of the cell holding ``(x, y)``, where the robot's state goes."""
+        cell = keys.cell_of(x, y, self.cell_size)
+        key = self._keys.get(cell)
+        if key is None:
+            key = self._keys.setdefault(cell, keys.state_key(self._fleet, cell))
+        return key
+
+    @property
+    def subscribed(self) -> list[keys.Cell]:
+        return sorted(self.cells)
+
+    def close(self) -> None:
+        """Let every cell go."""
+        for handle in self.cells.values():
+            handle.undeclare()
+        self.cells.clear()
