@@ -44,8 +44,9 @@ from numpy.typing import NDArray
 from agent.control.types import Obstacles, Polygon
 from agent.errors import LogError
 from agent.wire.mcap_log import LogContents, LogDamagedWarning, read_log
-from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand, ran_a_cycle
+from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand
 from agent.wire.scene import LogScene
+from agent.wire.state_rows import ran_a_cycle
 from analytics.frames import (
     AT_GOAL,
     CYCLE_TIME_US,
@@ -255,7 +256,7 @@ def _trial_start(files: Sequence[LogFile], stamps: NDArray[np.int64]) -> int:
 def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64]) -> dict[str, NDArray[Any]]:
     """States columns of ``rows[index]``, one copy per column (no intermediate table).
 
-    As ``agent.wire.messages.robot_state_columns``: flags become bool and shape scales
+    As ``agent.wire.state_rows.robot_state_columns``: flags become bool and shape scales
     beyond the message's ``s_count`` are NaN.
     """
     count = rows["s_count"][index]

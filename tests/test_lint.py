@@ -1,4 +1,5 @@
-"""The suite lints and type-checks the code it tests (ruff, mypy --strict)."""
+"""The suite lints and type-checks the code it tests (ruff, mypy --strict) and holds the
+layers to their contracts (import-linter, ``[tool.importlinter]`` in pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -33,6 +34,26 @@ def test_controller_math_imports_no_transport_or_io() -> None:
         "import sys, agent.control as c, agent.control.controller\n"
         "bad = [m for m in ('zenoh', 'mcap', 'pandas', 'matplotlib') if m in sys.modules]\n"
         "print(','.join(bad))\n"
+    )
+    result = _run(sys.executable, "-c", code)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == ""
+
+
+def test_the_layers_keep_their_contracts() -> None:
+    """STYLE rule 15: layers point one way and no two sibling modules import each other."""
+    lint_imports = shutil.which("lint-imports")
+    assert lint_imports is not None, "import-linter is not installed (pip install -e .[test])"
+    result = _run(lint_imports, "--no-cache")
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_an_agent_process_loads_neither_the_world_nor_the_analysis() -> None:
+    """A robot's agent (``unjam agent``) imports no simulator, analytics, pandas or matplotlib."""
+    code = (
+        "import sys, agent.runtime.agent_process\n"
+        "bad = ('sim_backend', 'analytics', 'pandas', 'matplotlib')\n"
+        "print(','.join(m for m in bad if m in sys.modules))\n"
     )
     result = _run(sys.executable, "-c", code)
     assert result.returncode == 0, result.stderr

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
+from typing import cast
 
 import numpy as np
 import pytest
@@ -31,8 +32,8 @@ from agent.wire.messages import (
     decode,
     decode_batch,
     decode_concatenated,
-    robot_state_columns,
 )
+from agent.wire.state_rows import robot_state_columns
 
 SETTINGS = settings(deadline=None, max_examples=150, suppress_health_check=[HealthCheck.too_slow])
 
@@ -346,10 +347,12 @@ def _unchecked(cls: type, values: dict[str, object]) -> object:
     return obj
 
 
-def _sound(obj: object) -> None:
+def _sound(obj: FixedMessage) -> None:
     """The quick check may only accept what every field's check accepts."""
-    if obj._plainly_valid():  # type: ignore[attr-defined]
-        obj._check_each()  # type: ignore[attr-defined]
+    check = obj.VALIDATION
+    values = check.values(obj)
+    if check.ok(*values):
+        check.explain(dict(zip(check.fields, values, strict=True)))
 
 
 @SETTINGS
@@ -364,7 +367,7 @@ def test_the_quick_robot_state_check_accepts_only_valid_states(
         values[name] = data.draw(_odd)
     if data.draw(st.booleans()):
         values["s"] = tuple(data.draw(st.lists(_odd, max_size=4)))
-    _sound(_unchecked(RobotState, values))
+    _sound(cast(RobotState, _unchecked(RobotState, values)))
 
 
 @SETTINGS
@@ -373,5 +376,5 @@ def test_the_quick_triple_check_accepts_only_valid_messages(
     cls: type[MocapPose] | type[VelocityCommand], odd: list[object]
 ) -> None:
     names = ["robot_id", "stamp_ns", "seq", *cls.FLOATS]
-    _sound(_unchecked(cls, dict(zip(names, odd, strict=True))))
-    _sound(_unchecked(cls, dict(zip(names, [1, 5, 2, *odd[3:]], strict=True))))
+    _sound(cast(FixedMessage, _unchecked(cls, dict(zip(names, odd, strict=True)))))
+    _sound(cast(FixedMessage, _unchecked(cls, dict(zip(names, [1, 5, 2, *odd[3:]], strict=True)))))

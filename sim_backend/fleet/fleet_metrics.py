@@ -34,7 +34,8 @@ from numpy.typing import NDArray
 from agent.scenario import Scenario, geometry
 from agent.tasks import StationTour
 from agent.wire.mcap_log import LogContents, read_log
-from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo, ran_a_cycle
+from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo
+from agent.wire.state_rows import ran_a_cycle
 from sim_backend.metrics import Percentiles, RunMetrics, risk_time_share
 
 FloatArray = NDArray[np.float64]

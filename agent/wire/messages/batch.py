@@ -1,0 +1,65 @@
+"""Many fixed-size payloads decoded at once, into one structured array (no per-message
+objects): what logs are read with."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.errors import WireError
+
+from .base import Buffer
+from .fixed import FixedMessage
+
+
+class Batch(NamedTuple):
+    """Fixed-size messages decoded together.
+
+    ``rows`` a structured array with the class's ``DTYPE`` (one row per valid payload;
+    its fields are the layout's names); ``valid`` [N] which input payloads were valid
+    (index other per-message arrays such as log times with it).
+    """
+
+    rows: NDArray[np.void]
+    valid: NDArray[np.bool_]
+
+    @property
+    def rejected(self) -> int:
+        return int(self.valid.size - np.count_nonzero(self.valid))
+
+
+def decode_batch(cls: type[FixedMessage], payloads: Sequence[Buffer]) -> Batch:
+    """Decode many payloads of one fixed-size class at once (vectorised, no per-message objects).
+
+    Payloads of the wrong size, with a foreign header or with fields :meth:`decode` would
+    reject are left out and marked in ``valid``; nothing raises.
+    """
+    size = cls.SIZE
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+    sized = lengths == size
+    if sized.all():
+        buffer = b"".join(payloads)
+    else:
+        buffer = b"".join(p for p, ok in zip(payloads, sized, strict=True) if ok)
+    rows = np.frombuffer(buffer, dtype=cls.DTYPE)
+    good = cls.valid_rows(rows)
+    valid = sized.copy()
+    valid[sized] = good
+    if not good.all():
+        rows = rows[good]
+    return Batch(rows=rows, valid=valid)
+
+
+def decode_concatenated(cls: type[FixedMessage], buffer: Buffer) -> Batch:
+    """Like :func:`decode_batch` for payloads already laid end to end in one buffer."""
+    if len(buffer) % cls.SIZE:
+        raise WireError(
+            problem=f"{cls.__name__}: {len(buffer)} bytes is not a whole number of "
+            f"{cls.SIZE}-byte payloads"
+        )
+    rows = np.frombuffer(buffer, dtype=cls.DTYPE)
+    good = cls.valid_rows(rows)
+    return Batch(rows=rows if good.all() else rows[good], valid=good)
