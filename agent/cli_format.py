@@ -1,13 +1,17 @@
 """The parser class of every ``unjam`` command: its help states each option's default.
 
 Subparsers take the class of the parser they are added to, so building the top-level
-parser with :class:`Parser` is enough for every subcommand.
+parser with :class:`Parser` is enough for every subcommand. :func:`run_commands` is the
+``main`` of a module that runs only its own subcommands (``python -m agent.runtime.cli``).
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable, Sequence
 from typing import Any
+
+from agent.errors import UnjamError
 
 
 class DefaultsFormatter(argparse.HelpFormatter):
@@ -31,4 +35,21 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
-__all__ = ["DefaultsFormatter", "Parser"]
+def run_commands(register: Callable[[Any, Any], None], description: str,
+                 argv: Sequence[str] | None, *, bench: bool = False) -> int:
+    """Parse ``argv`` for the subcommands ``register(commands, bench)`` adds (and ``bench``
+    benchmarks if ``bench``) and run the chosen one; exit 2 on an :class:`UnjamError`."""
+    parser = Parser(prog="unjam", description=description)
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    benchmarks = None
+    if bench:
+        benchmarks = commands.add_parser("bench").add_subparsers(dest="bench", required=True)
+    register(commands, benchmarks)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UnjamError as exc:
+        parser.exit(2, f"unjam: error: {exc}\n")
+
+
+__all__ = ["DefaultsFormatter", "Parser", "run_commands"]

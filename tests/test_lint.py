@@ -28,16 +28,22 @@ def test_mypy_strict_is_clean() -> None:
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_controller_math_imports_no_transport_or_io() -> None:
-    """STYLE rule 1: agent.control imports no zenoh, mcap, pandas or logging."""
+def _loaded(imports: str, modules: tuple[str, ...]) -> str:
+    """Which of ``modules`` a fresh interpreter has loaded after ``import {imports}``."""
     code = (
-        "import sys, agent.control as c, agent.control.controller\n"
-        "bad = [m for m in ('zenoh', 'mcap', 'pandas', 'matplotlib') if m in sys.modules]\n"
-        "print(','.join(bad))\n"
+        f"import sys, {imports}\n"
+        f"print(','.join(m for m in {modules!r} if m in sys.modules))\n"
     )
     result = _run(sys.executable, "-c", code)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == ""
+    return result.stdout.strip()
+
+
+def test_controller_math_imports_no_transport_or_io() -> None:
+    """STYLE rule 1: agent.control imports no zenoh, mcap, pandas or logging."""
+    loaded = _loaded("agent.control as c, agent.control.controller",
+                     ("zenoh", "mcap", "pandas", "matplotlib"))  # fmt: skip
+    assert loaded == ""
 
 
 def test_the_layers_keep_their_contracts() -> None:
@@ -50,11 +56,6 @@ def test_the_layers_keep_their_contracts() -> None:
 
 def test_an_agent_process_loads_neither_the_world_nor_the_analysis() -> None:
     """A robot's agent (``unjam agent``) imports no simulator, analytics, pandas or matplotlib."""
-    code = (
-        "import sys, agent.runtime.agent_process\n"
-        "bad = ('sim_backend', 'analytics', 'pandas', 'matplotlib')\n"
-        "print(','.join(m for m in bad if m in sys.modules))\n"
-    )
-    result = _run(sys.executable, "-c", code)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == ""
+    loaded = _loaded("agent.runtime.agent_process",
+                     ("sim_backend", "analytics", "pandas", "matplotlib"))  # fmt: skip
+    assert loaded == ""

@@ -22,8 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agent.cli_format import Parser
-from agent.errors import ConfigError, UnjamError
+from agent.cli_format import run_commands
+from agent.errors import ConfigError
 from agent.wire import keys
 
 from .zenoh_config import FLEET_ZENOH_RUNTIME, add_zenoh_args, settings_from_args
@@ -234,14 +234,7 @@ def _router(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m agent.runtime.cli``: only this package's commands (a light start-up)."""
-    parser = Parser(prog="unjam", description="unjam fleet runtime")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    register(commands, None)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args))
-    except UnjamError as exc:
-        parser.exit(2, f"unjam: error: {exc}\n")
+    return run_commands(register, "unjam fleet runtime", argv)
 
 
 if __name__ == "__main__":

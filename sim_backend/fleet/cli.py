@@ -19,8 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agent.cli_format import Parser
-from agent.errors import UnjamError
+from agent.cli_format import run_commands
 from agent.runtime.cli import (
     add_fleet_args,
     fleet_runtime,
@@ -185,15 +184,7 @@ def _bench_fleet(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m sim_backend.fleet.cli``: only these commands (a light start-up)."""
-    parser = Parser(prog="unjam", description="unjam simulated fleet")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    bench = commands.add_parser("bench").add_subparsers(dest="bench", required=True)
-    register(commands, bench)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args))
-    except UnjamError as exc:
-        parser.exit(2, f"unjam: error: {exc}\n")
+    return run_commands(register, "unjam simulated fleet", argv, bench=True)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,6 @@ from agent.errors import ConfigError
 from agent.runtime import recorder
 from agent.runtime.process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
 from agent.runtime.shutdown import ShutdownSignal
-from agent.runtime.transport import Handle, Transport
 from agent.runtime.zenoh_config import (
     FLEET_LINK_CFG,
     FLEET_ZENOH_RUNTIME,
@@ -47,12 +46,13 @@ from agent.runtime.zenoh_config import (
 )
 from agent.scenario import Scenario, load_scenario, resolve
 from agent.wire import keys
-from agent.wire.messages import NO_ROBOT, Event, EventKind, Metrics, RobotState, RunInfo
+from agent.wire.messages import NO_ROBOT, Event, EventKind, RunInfo
 from sim_backend import backend_process
 from sim_backend.metrics import RunMetrics
 
 from .fleet_metrics import fleet_metrics
 from .loop_figures import fleet_window, loop_figures
+from .monitor import FleetMonitor
 
 if TYPE_CHECKING:
     from agent.runtime.zenoh_transport import ZenohTransport
@@ -149,86 +149,6 @@ class RunResult:
         return out
 
 
-class _Monitor:
-    """What the orchestrator follows: readiness events, latest states, liveliness."""
-
-    def __init__(self, transport: Transport, fleet: str, robot_ids: Sequence[int], *,
-                 follow_states: bool = True) -> None:  # fmt: skip
-        self.lock = threading.Lock()
-        self.ready: set[str] = set()
-        self.states: dict[int, RobotState] = {}
-        self.alive: set[int] = set()
-        self.stopped: set[int] = set()
-        self.final: set[int] = set()
-        """Agents whose last statistics (``final`` metrics) arrived."""
-        self.collisions = 0
-        self.received = 0
-        self.metrics: dict[int, dict[str, float]] = {}
-        self.handles: list[Handle] = [
-            transport.subscribe(keys.all_events_expr(fleet), self._on_event),
-            transport.subscribe_liveliness(keys.all_alive_expr(fleet), self._on_alive),
-        ]
-        if follow_states:  # every state of the fleet: only when progress or completion needs it
-            self.handles.append(transport.subscribe(keys.all_states_expr(fleet), self._on_state))
-        self._robot_ids = frozenset(robot_ids)
-        self.handles.append(transport.subscribe(keys.all_metrics_expr(fleet), self._on_metrics))
-
-    def said_goodbye(self, robots: set[int]) -> bool:
-        """Whether every one of ``robots`` sent both its ``AGENT_STOPPED`` event and its
-        last statistics (they come on two subscriptions, so in either order)."""
-        with self.lock:
-            return robots <= self.stopped and robots <= self.final
-
-    def _on_metrics(self, key: str, payload: bytes) -> None:
-        try:
-            metrics = Metrics.decode(payload, topic=key)
-        except ValueError:
-            return
-        if metrics.robot_id not in self._robot_ids:  # fleet-wide, or not of this run
-            return
-        values = metrics.as_dict()
-        with self.lock:
-            self.metrics[metrics.robot_id] = values
-            if values.get("final"):
-                self.final.add(metrics.robot_id)
-
-    def _on_event(self, key: str, payload: bytes) -> None:
-        try:
-            event = Event.decode(payload, topic=key)
-        except ValueError:
-            return
-        with self.lock:
-            if event.kind == EventKind.AGENT_STARTED and event.robot_id == NO_ROBOT:
-                self.ready.add(event.detail)
-            elif event.kind == EventKind.AGENT_STOPPED:
-                self.stopped.add(event.robot_id)
-            elif event.kind == EventKind.COLLISION:
-                self.collisions += 1
-
-    def _on_state(self, key: str, payload: bytes) -> None:
-        try:
-            state = RobotState.decode(payload, topic=key)
-        except ValueError:
-            return
-        with self.lock:
-            self.states[state.robot_id] = state
-            self.received += 1
-
-    def _on_alive(self, key: str, alive: bool) -> None:
-        try:
-            rid = keys.parse_key(key).robot_id
-        except ValueError:
-            return
-        if rid is None:
-            return
-        with self.lock:
-            (self.alive.add if alive else self.alive.discard)(rid)
-
-    def close(self) -> None:
-        for handle in self.handles:
-            handle.undeclare()
-
-
 class _Child:
     """One child process, its stderr going to a file in the run directory."""
 
@@ -287,7 +207,7 @@ def _scenario_for(options: RunOptions) -> tuple[Scenario, Path]:
     return first_robots(scenario, options.robots), path
 
 
-def _progress(monitor: _Monitor, scenario: Scenario, elapsed: float, rate: float) -> str:
+def _progress(monitor: FleetMonitor, scenario: Scenario, elapsed: float, rate: float) -> str:
     with monitor.lock:
         states = list(monitor.states.values())
         alive, collisions = len(monitor.alive), monitor.collisions
@@ -365,7 +285,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         # waited for room that only the same thread could make: they came seconds late.
         transport = (ZenohTransport(router, owns_session=False) if router is not None
                      else ZenohTransport(open_session(client.to_config(), timeout_s=10.0)))
-        monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots],
+        monitor = FleetMonitor(transport, options.fleet, [r.id for r in scenario.robots],
                            follow_states=options.progress or options.stop_when_done)
         try:
             t_start = time.monotonic()
@@ -477,7 +397,7 @@ class _Abort(Exception):
     """A start-up step failed; the run stops cleanly and says which."""
 
 
-def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: threading.Event,
+def _follow(monitor: FleetMonitor, scenario: Scenario, duration: float, stop: threading.Event,
             core: Sequence[_Child], options: RunOptions) -> str:  # fmt: skip
     """Wait for completion, the duration, a stop request or a core process's death."""
     ids = {r.id for r in scenario.robots}
@@ -546,7 +466,7 @@ def read_agent_stats(path: Path) -> dict[str, float] | None:
 
 
 def _stop_all(children: list[_Child], agents: dict[int, _Child],
-              monitor: _Monitor) -> dict[str, int | None]:  # fmt: skip
+              monitor: FleetMonitor) -> dict[str, int | None]:  # fmt: skip
     """Agents first, then (once their last words are in) the backend, the recorder last."""
     codes: dict[str, int | None] = {}
     order = [c for c in children if c.name.startswith("agent-")]

@@ -7,9 +7,10 @@ validation per message.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 from agent.errors import WireError
 
@@ -69,6 +70,15 @@ class VariableMessage(WireMessage):
     @classmethod
     def body_text(cls) -> list[str]:
         return [cls.BODY_TEXT]
+
+    @classmethod
+    def _built(cls, topic: str, **values: Any) -> Self:
+        """The message of ``values`` as decoded; its constructor's error names ``topic``."""
+        build: Callable[..., Self] = cls  # the concrete dataclass's keyword constructor
+        try:
+            return build(**values)
+        except WireError as exc:
+            raise WireError(problem=exc.problem, topic=topic) from None
 
 
 class _Cursor:
@@ -170,13 +180,10 @@ class Event(VariableMessage):
             event_kind = EventKind(kind)
         except ValueError:
             raise cur.error(f"unknown event kind {kind}") from None
-        try:
-            return cls(
-                robot_id=robot_id, stamp_ns=stamp_ns, kind=event_kind, value=value,
-                other=None if other == NO_ROBOT else other, detail=detail,
-            )  # fmt: skip
-        except WireError as exc:
-            raise WireError(problem=exc.problem, topic=topic) from None
+        return cls._built(
+            topic, robot_id=robot_id, stamp_ns=stamp_ns, kind=event_kind, value=value,
+            other=None if other == NO_ROBOT else other, detail=detail,
+        )  # fmt: skip
 
 
 _RUN_BODY = struct.Struct("<qQIBHHI")
@@ -236,13 +243,10 @@ class RunInfo(VariableMessage):
         scenario = cur.text(n_scenario, "scenario")
         params = cur.text(n_params, "params_json")
         cur.finish()
-        try:
-            return cls(
-                stamp_ns=stamp_ns, run_id=run_id, scenario=scenario, n_robots=n_robots,
-                shaping=bool(shaping), seed=seed, params_json=params,
-            )  # fmt: skip
-        except WireError as exc:
-            raise WireError(problem=exc.problem, topic=topic) from None
+        return cls._built(
+            topic, stamp_ns=stamp_ns, run_id=run_id, scenario=scenario, n_robots=n_robots,
+            shaping=bool(shaping), seed=seed, params_json=params,
+        )  # fmt: skip
 
 
 _METRICS_BODY = struct.Struct("<qIH")
@@ -309,7 +313,4 @@ class Metrics(VariableMessage):
             (value,) = cur.take(_METRIC_VALUE)
             values.append((name, value))
         cur.finish()
-        try:
-            return cls(stamp_ns=stamp_ns, robot_id=robot_id, values=tuple(values))
-        except WireError as exc:
-            raise WireError(problem=exc.problem, topic=topic) from None
+        return cls._built(topic, stamp_ns=stamp_ns, robot_id=robot_id, values=tuple(values))
