@@ -358,7 +358,7 @@ class AgentNode:
             out_.publish(out_.cmd_key, stop, now)
             if self.pose.latest is not None:  # where it stopped, by its last measurement:
                 # neighbours take it for the stale obstacle it is, and a backend restarted
-                # meanwhile starts the robot there (backend_process.BackendNode.resume)
+                # meanwhile starts the robot there (sim_backend.backend_process.BackendNode.resume)
                 last = self.pose.latest[0]
                 out = self.last_output if self.last_output is not None else self._hold()
                 state = self._state(last.x, last.y, last.heading, last.stamp_ns, out,
