@@ -378,3 +378,19 @@ def test_the_quick_triple_check_accepts_only_valid_messages(
     names = ["robot_id", "stamp_ns", "seq", *cls.FLOATS]
     _sound(cast(FixedMessage, _unchecked(cls, dict(zip(names, odd, strict=True)))))
     _sound(cast(FixedMessage, _unchecked(cls, dict(zip(names, [1, 5, 2, *odd[3:]], strict=True)))))
+
+
+@SETTINGS
+@given(robot_states, st.data())
+def test_the_decoders_quick_check_agrees_with_the_constructors(
+    message: RobotState, data: st.DataObject
+) -> None:
+    """For values of the types the decoder gives (floats, ints, the enum, a tuple), the
+    decoder's range-only check accepts exactly what the constructor's quick check does."""
+    values = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+    floats = ["x", "y", "heading", "vx", "vy", "omega", "goal_error", "D", "theta", "radius"]
+    for name in data.draw(st.lists(st.sampled_from(floats), max_size=4)):
+        values[name] = data.draw(_any_float)
+    check = RobotState.VALIDATION
+    ordered = [values[name] for name in check.fields]
+    assert check.decoded_ok(*ordered) == check.ok(*ordered)

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from agent.control.types import RiskLevel
 from agent.errors import WireError
 
-from .base import MAGIC, MAX_ROBOT_ID, MAX_SHAPE_DIM, Buffer, MessageType, WireMessage
+from .base import HEADER, MAGIC, MAX_ROBOT_ID, MAX_SHAPE_DIM, Buffer, MessageType, WireMessage
 from .rules import (
     STAMP,
     U16,
@@ -55,6 +55,8 @@ class FixedMessage(WireMessage):
     STRUCT: ClassVar[struct.Struct]
     DTYPE: ClassVar[np.dtype[np.void]]
     SIZE: ClassVar[int]
+    HEADER_BYTES: ClassVar[bytes]
+    """The four header bytes every payload of the class starts with."""
     VALIDATION: ClassVar[Validation]
     SETTERS: ClassVar[tuple[Callable[[Any, Any], None], ...]]
     """Each field's slot setter, in field order (for :func:`_unchecked`)."""
@@ -86,22 +88,22 @@ class FixedMessage(WireMessage):
 
     @classmethod
     def _sized(cls, data: Buffer, topic: str) -> tuple[Any, ...]:
-        """The unpacked payload, header checked."""
-        cls._check_header(data, topic)
-        if len(data) != cls.SIZE:
-            raise fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
-        return cls.STRUCT.unpack(data)
+        """The unpacked payload, header and size checked."""
+        if len(data) == cls.SIZE and data[:4] == cls.HEADER_BYTES:
+            return cls.STRUCT.unpack(data)
+        cls._check_header(data, topic)  # says what is wrong with the header, if anything
+        raise fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
 
     @classmethod
     def _built(cls, values: tuple[Any, ...], topic: str) -> Self:
-        """The message of ``values`` in field order: directly when the rules' fast
-        predicate holds, else by the constructor (which names the problem)."""
-        check = cls.VALIDATION
-        if check.ok(*values):
+        """The message of decoded ``values`` in field order: directly when the rules' fast
+        predicate for decoded values holds, else by the constructor (which names the
+        problem)."""
+        if cls.VALIDATION.decoded_ok(*values):
             return _unchecked(cls, values)
         build: Callable[..., Self] = cls  # the concrete dataclass's keyword constructor
         try:
-            return build(**dict(zip(check.fields, values, strict=True)))
+            return build(**dict(zip(cls.VALIDATION.fields, values, strict=True)))
         except WireError as exc:
             raise WireError(problem=exc.problem, topic=topic) from None
 
@@ -118,6 +120,7 @@ def _fixed_layout(cls: type[_M]) -> type[_M]:
     cls.DTYPE = np.dtype([(name, _NUMPY_CODES[code]) for name, code in cls.LAYOUT])
     cls.SIZE = cls.STRUCT.size
     assert cls.DTYPE.itemsize == cls.SIZE
+    cls.HEADER_BYTES = HEADER.pack(MAGIC, cls.VERSION, cls.TYPE)
     names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
     cls.VALIDATION = compile_rules(cls, names, cls.RULES)
     cls.SETTERS = tuple(getattr(cls, name).__set__ for name in names)

@@ -6,7 +6,8 @@ message:
 
 - a fast predicate over the field values (plain ``int``/``float`` values in range; a
   sum of floats stands for their finiteness), generated as Python source once per
-  class, which the constructor and the decoder run first;
+  class, which the constructor runs first, and its twin for the decoder, whose values
+  already have their types (so it checks ranges only);
 - :meth:`Validation.explain`, run only when the predicate says no: each rule in order
   on any value (numpy numbers too), raising a :class:`~agent.errors.WireError` that
   names the first field that fails (a value the predicate refuses but every rule
@@ -84,7 +85,10 @@ class Rule:
     def explain(self, cls: type, values: dict[str, Any]) -> None:
         raise NotImplementedError
 
-    def fast(self) -> str:
+    def fast(self, typed: bool) -> str:
+        """The check as an expression; with ``typed`` the values are known to have the
+        types the decoder gives them (``int``, ``float``, the enum, a tuple), so only
+        their ranges are checked."""
         raise NotImplementedError
 
     def rows(self, rows: Rows) -> Mask | None:
@@ -107,9 +111,10 @@ class Integer(Rule):
     def explain(self, cls: type, values: dict[str, Any]) -> None:
         check_int(cls, self.name, values[self.name], self.low, self.top)
 
-    def fast(self) -> str:
+    def fast(self, typed: bool) -> str:
         n = self.name
-        return f"type({n}) is int and {self.low} <= {n} <= {self.top}"
+        in_range = f"{self.low} <= {n} <= {self.top}"
+        return in_range if typed else f"type({n}) is int and {in_range}"
 
     def rows(self, rows: Rows) -> Mask | None:
         column = rows[self.name]
@@ -140,9 +145,11 @@ class Finite(Rule):
             if not is_finite(value):
                 raise fail(cls, f"{name}={value!r} is not a finite number")
 
-    def fast(self) -> str:
-        types = " and ".join(f"type({n}) is float" for n in self.names)
-        return f"{types} and _isfinite({' + '.join(self.names)})"
+    def fast(self, typed: bool) -> str:
+        finite = f"_isfinite({' + '.join(self.names)})"
+        if typed:
+            return finite
+        return " and ".join([*(f"type({n}) is float" for n in self.names), finite])
 
     def rows(self, rows: Rows) -> Mask | None:
         ok = np.ones(rows.shape[0], dtype=np.bool_)
@@ -164,9 +171,9 @@ class NotNaN(Rule):
     def explain(self, cls: type, values: dict[str, Any]) -> None:
         check_not_nan(cls, self.name, values[self.name])
 
-    def fast(self) -> str:
+    def fast(self, typed: bool) -> str:
         n = self.name
-        return f"type({n}) is float and {n} == {n}"
+        return f"{n} == {n}" if typed else f"type({n}) is float and {n} == {n}"
 
     def rows(self, rows: Rows) -> Mask | None:
         ok: Mask = ~np.isnan(rows[self.name])
@@ -188,7 +195,7 @@ class NonNegative(Rule):
         if value < 0:
             raise fail(cls, f"{self.name}={value!r} is negative")
 
-    def fast(self) -> str:
+    def fast(self, typed: bool) -> str:
         return f"{self.name} >= 0.0"
 
     def rows(self, rows: Rows) -> Mask | None:
@@ -212,8 +219,8 @@ class Member(Rule):
         if not isinstance(value, self.enum):
             raise fail(cls, f"{self.name}={value!r} is not a {self.enum.__name__}")
 
-    def fast(self) -> str:
-        return f"type({self.name}) is _{self.enum.__name__}"
+    def fast(self, typed: bool) -> str:
+        return "True" if typed else f"type({self.name}) is _{self.enum.__name__}"
 
     def rows(self, rows: Rows) -> Mask | None:
         ok: Mask = rows[self.name] <= max(self.enum)
@@ -240,10 +247,12 @@ class Scales(Rule):
         if not all(is_finite(v) for v in s):
             raise fail(cls, f"{self.name}={s!r} has a value that is not a finite number")
 
-    def fast(self) -> str:
+    def fast(self, typed: bool) -> str:
         n = self.name
-        return (f"type({n}) is tuple and len({n}) <= {self.limit} and "
-                f"all(type(v) is float for v in {n}) and _isfinite(sum({n}))")  # fmt: skip
+        finite = f"len({n}) <= {self.limit} and _isfinite(sum({n}))"
+        if typed:
+            return finite
+        return f"type({n}) is tuple and all(type(v) is float for v in {n}) and {finite}"
 
     def rows(self, rows: Rows) -> Mask | None:
         k = rows[self.count]
@@ -266,7 +275,7 @@ class Flag(Rule):
     def explain(self, cls: type, values: dict[str, Any]) -> None:
         return None
 
-    def fast(self) -> str:
+    def fast(self, typed: bool) -> str:
         return "True"
 
     def rows(self, rows: Rows) -> Mask | None:
@@ -278,22 +287,30 @@ class Validation:
     """A message class's rules compiled (see the module docstring).
 
     ``fields`` the dataclass's field names in order; ``values(message)`` a message's
-    field values in that order; ``ok(*values)`` the fast predicate over them.
+    field values in that order; ``ok(*values)`` the fast predicate over them, and
+    ``decoded_ok(*values)`` the same for values of the decoder's types (their ranges
+    only).
     """
 
-    __slots__ = ("cls", "fields", "ok", "rules", "values")
+    __slots__ = ("cls", "decoded_ok", "fields", "ok", "rules", "values")
 
     def __init__(self, cls: type, fields: Sequence[str], rules: Sequence[Rule]) -> None:
         self.cls = cls
         self.fields = tuple(fields)
         self.rules = tuple(rules)
         self.values: Callable[[Any], tuple[Any, ...]] = operator.attrgetter(*self.fields)
-        enums = {f"_{r.enum.__name__}": r.enum for r in rules if isinstance(r, Member)}
-        body = " and ".join(f"({r.fast()})" for r in rules) or "True"
+        self.ok = self._predicate(typed=False)
+        self.decoded_ok = self._predicate(typed=True)
+
+    def _predicate(self, *, typed: bool) -> Callable[..., bool]:
+        """The rules' fast forms joined into one function of the fields."""
+        enums = {f"_{r.enum.__name__}": r.enum for r in self.rules if isinstance(r, Member)}
+        body = " and ".join(f"({r.fast(typed)})" for r in self.rules) or "True"
         source = f"def ok({', '.join(self.fields)}):\n    return {body}\n"
         namespace: dict[str, Any] = {"_isfinite": math.isfinite, **enums}
         exec(source, namespace)  # the rules' own expressions, nothing from outside
-        self.ok: Callable[..., bool] = namespace["ok"]
+        predicate: Callable[..., bool] = namespace["ok"]
+        return predicate
 
     def explain(self, values: dict[str, Any]) -> None:
         """Raise the error of the first rule that ``values`` break (none: they are valid)."""
