@@ -12,7 +12,7 @@ previous one is listening, so the log holds the whole run. The run ends when eve
 robot reports being at its goal, when the duration ends, or on SIGINT/SIGTERM. Children
 are then stopped in reverse order with SIGTERM (SIGKILL only for one that has not left
 after :data:`STOP_GRACE_S`), the monitoring session and the router close, and the
-metrics are computed from the recorder's log (:mod:`agent.runtime.fleet_metrics`).
+metrics are computed from the recorder's log (:mod:`sim_backend.fleet.fleet_metrics`).
 Children also stop by themselves if the orchestrator dies (``UNJAM_PARENT_PID``).
 """
 
@@ -33,17 +33,10 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from agent.errors import ConfigError
-from agent.wire import keys
-from agent.wire.messages import NO_ROBOT, Event, EventKind, Metrics, RobotState, RunInfo
-from sim_backend.metrics import RunMetrics
-from sim_backend.scenario import Scenario, load_scenario, resolve
-
-from . import backend_process, recorder
-from .fleet_metrics import fleet_metrics
-from .process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
-from .shutdown import ShutdownSignal
-from .transport import Handle, Transport
-from .zenoh_config import (
+from agent.runtime import recorder
+from agent.runtime.process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
+from agent.runtime.shutdown import ShutdownSignal
+from agent.runtime.zenoh_config import (
     FLEET_LINK_CFG,
     FLEET_ZENOH_RUNTIME,
     ZenohSettings,
@@ -51,9 +44,18 @@ from .zenoh_config import (
     loopback_endpoint,
     open_router,
 )
+from agent.scenario import Scenario, load_scenario, resolve
+from agent.wire import keys
+from agent.wire.messages import NO_ROBOT, Event, EventKind, RunInfo
+from sim_backend import backend_process
+from sim_backend.metrics import RunMetrics
+
+from .fleet_metrics import fleet_metrics
+from .loop_figures import fleet_window, loop_figures
+from .monitor import FleetMonitor
 
 if TYPE_CHECKING:
-    from .zenoh_transport import ZenohTransport
+    from agent.runtime.zenoh_transport import ZenohTransport
 
 log = logging.getLogger(__name__)
 
@@ -147,86 +149,6 @@ class RunResult:
         return out
 
 
-class _Monitor:
-    """What the orchestrator follows: readiness events, latest states, liveliness."""
-
-    def __init__(self, transport: Transport, fleet: str, robot_ids: Sequence[int], *,
-                 follow_states: bool = True) -> None:  # fmt: skip
-        self.lock = threading.Lock()
-        self.ready: set[str] = set()
-        self.states: dict[int, RobotState] = {}
-        self.alive: set[int] = set()
-        self.stopped: set[int] = set()
-        self.final: set[int] = set()
-        """Agents whose last statistics (``final`` metrics) arrived."""
-        self.collisions = 0
-        self.received = 0
-        self.metrics: dict[int, dict[str, float]] = {}
-        self.handles: list[Handle] = [
-            transport.subscribe(keys.all_events_expr(fleet), self._on_event),
-            transport.subscribe_liveliness(keys.all_alive_expr(fleet), self._on_alive),
-        ]
-        if follow_states:  # every state of the fleet: only when progress or completion needs it
-            self.handles.append(transport.subscribe(keys.all_states_expr(fleet), self._on_state))
-        self._robot_ids = frozenset(robot_ids)
-        self.handles.append(transport.subscribe(keys.all_metrics_expr(fleet), self._on_metrics))
-
-    def said_goodbye(self, robots: set[int]) -> bool:
-        """Whether every one of ``robots`` sent both its ``AGENT_STOPPED`` event and its
-        last statistics (they come on two subscriptions, so in either order)."""
-        with self.lock:
-            return robots <= self.stopped and robots <= self.final
-
-    def _on_metrics(self, key: str, payload: bytes) -> None:
-        try:
-            metrics = Metrics.decode(payload, topic=key)
-        except ValueError:
-            return
-        if metrics.robot_id not in self._robot_ids:  # fleet-wide, or not of this run
-            return
-        values = metrics.as_dict()
-        with self.lock:
-            self.metrics[metrics.robot_id] = values
-            if values.get("final"):
-                self.final.add(metrics.robot_id)
-
-    def _on_event(self, key: str, payload: bytes) -> None:
-        try:
-            event = Event.decode(payload, topic=key)
-        except ValueError:
-            return
-        with self.lock:
-            if event.kind == EventKind.AGENT_STARTED and event.robot_id == NO_ROBOT:
-                self.ready.add(event.detail)
-            elif event.kind == EventKind.AGENT_STOPPED:
-                self.stopped.add(event.robot_id)
-            elif event.kind == EventKind.COLLISION:
-                self.collisions += 1
-
-    def _on_state(self, key: str, payload: bytes) -> None:
-        try:
-            state = RobotState.decode(payload, topic=key)
-        except ValueError:
-            return
-        with self.lock:
-            self.states[state.robot_id] = state
-            self.received += 1
-
-    def _on_alive(self, key: str, alive: bool) -> None:
-        try:
-            rid = keys.parse_key(key).robot_id
-        except ValueError:
-            return
-        if rid is None:
-            return
-        with self.lock:
-            (self.alive.add if alive else self.alive.discard)(rid)
-
-    def close(self) -> None:
-        for handle in self.handles:
-            handle.undeclare()
-
-
 class _Child:
     """One child process, its stderr going to a file in the run directory."""
 
@@ -285,7 +207,7 @@ def _scenario_for(options: RunOptions) -> tuple[Scenario, Path]:
     return first_robots(scenario, options.robots), path
 
 
-def _progress(monitor: _Monitor, scenario: Scenario, elapsed: float, rate: float) -> str:
+def _progress(monitor: FleetMonitor, scenario: Scenario, elapsed: float, rate: float) -> str:
     with monitor.lock:
         states = list(monitor.states.values())
         alive, collisions = len(monitor.alive), monitor.collisions
@@ -339,6 +261,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     endpoints = options.connect or (loopback_endpoint(port),)
     client = ZenohSettings.client_of(*endpoints)
     base = [options.python, "-m", "agent.runtime.cli"]
+    world = [options.python, "-m", "sim_backend.fleet.cli"]
 
     def fleet_args(cfg: tuple[tuple[str, str], ...] = ()) -> list[str]:
         return ["--fleet", options.fleet, *ZenohSettings.client_of(*endpoints, cfg=cfg).to_args()]
@@ -353,8 +276,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     codes: dict[str, int | None] = {}
     router = None if options.connect else open_router(port)
     try:
-        from .zenoh_config import open_session
-        from .zenoh_transport import ZenohTransport
+        from agent.runtime.zenoh_config import open_session
+        from agent.runtime.zenoh_transport import ZenohTransport
 
         # The monitor subscribes on the embedded router's own session. A client of it
         # here would share this process's one Zenoh thread (FLEET_ZENOH_RUNTIME), and
@@ -362,7 +285,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
         # waited for room that only the same thread could make: they came seconds late.
         transport = (ZenohTransport(router, owns_session=False) if router is not None
                      else ZenohTransport(open_session(client.to_config(), timeout_s=10.0)))
-        monitor = _Monitor(transport, options.fleet, [r.id for r in scenario.robots],
+        monitor = FleetMonitor(transport, options.fleet, [r.id for r in scenario.robots],
                            follow_states=options.progress or options.stop_when_done)
         try:
             t_start = time.monotonic()
@@ -379,7 +302,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 if not _until(lambda: recorder.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
                               stop, also=children):  # fmt: skip
                     raise _Abort("the recorder did not start")
-            backend = [*base, "sim-backend", "--scenario", str(path), "--mocap-hz",
+            backend = [*world, "sim-backend", "--scenario", str(path), "--mocap-hz",
                        f"{options.mocap_hz:g}", *robots, *common]  # fmt: skip
             children.append(_Child("sim-backend", backend, log_dir))
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
@@ -474,7 +397,7 @@ class _Abort(Exception):
     """A start-up step failed; the run stops cleanly and says which."""
 
 
-def _follow(monitor: _Monitor, scenario: Scenario, duration: float, stop: threading.Event,
+def _follow(monitor: FleetMonitor, scenario: Scenario, duration: float, stop: threading.Event,
             core: Sequence[_Child], options: RunOptions) -> str:  # fmt: skip
     """Wait for completion, the duration, a stop request or a core process's death."""
     ids = {r.id for r in scenario.robots}
@@ -543,7 +466,7 @@ def read_agent_stats(path: Path) -> dict[str, float] | None:
 
 
 def _stop_all(children: list[_Child], agents: dict[int, _Child],
-              monitor: _Monitor) -> dict[str, int | None]:  # fmt: skip
+              monitor: FleetMonitor) -> dict[str, int | None]:  # fmt: skip
     """Agents first, then (once their last words are in) the backend, the recorder last."""
     codes: dict[str, int | None] = {}
     order = [c for c in children if c.name.startswith("agent-")]
@@ -566,8 +489,6 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
 def _loop_line(agent_metrics: dict[int, dict[str, float]]) -> str:
     """The agents' loops in one line: on time, neighbour-state and own-pose ages, over
     the fleet's steady state when every agent reached it ("" without statistics)."""
-    from .fleet_bench import fleet_window, loop_figures  # (it imports this module)
-
     reports = list(agent_metrics.values())
     if not reports:
         return ""
