@@ -228,17 +228,24 @@ class Route:
             return self.goal
         cols = self.map.shape[1]
         node = entry[0] * cols + entry[1]
-        best = self.map.centre(*entry)
+        points = [self.map.centre(*entry)]
         for _ in range(self._lookahead_cells):
-            nxt = int(self._pred[node])
-            if nxt < 0:  # the goal's cell
+            node = int(self._pred[node])
+            if node < 0:  # past the goal's cell
                 break
-            node = nxt
-            point = self.map.centre(node // cols, node % cols)
-            if not self._visible(x, y, *point):
-                break
-            best = point
-        return best
+            points.append(self.map.centre(node // cols, node % cols))
+        # the farthest visible route point, by bisection: along a route the points in
+        # sight from the robot are (nearly always) a prefix of the route
+        lo, hi = 0, len(points) - 1
+        if self._visible(x, y, *points[hi]):
+            return points[hi]
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if self._visible(x, y, *points[mid]):
+                lo = mid
+            else:
+                hi = mid
+        return points[lo]
 
     def _visible(self, x0: float, y0: float, x1: float, y1: float) -> bool:
         """Whether every cell on the segment is passable (sampled at half a cell; the
