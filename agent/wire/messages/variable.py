@@ -58,6 +58,12 @@ class EventKind(IntEnum):
     AGENT_STOPPED = 14
     RUN_STARTED = 15
     RUN_ENDED = 16
+    STALL_STARTED = 17
+    """The robot stopped making progress on its task (:mod:`agent.control.stall`);
+    ``value`` the task error [m]."""
+    STALL_ENDED = 18
+    """The robot made progress again, or its task is done; ``value`` the stall's
+    length [s]."""
 
 
 class VariableMessage(WireMessage):
