@@ -11,11 +11,12 @@ line of sight, the carrot is the goal and ``e = p - p_goal`` as in eq. 45.
 
 The route is computed once per robot from the static map (circles, polygons, bounds):
 
-- the map is rasterised at ``cell`` [m]; each cell's *clearance* is its distance to the
-  nearest obstacle cell (Euclidean distance transform);
-- a cell is passable when its clearance is at least the robot's half-width minus one
-  cell (the route is guidance, the CBFs keep the robot safe, so a passage exactly as
-  wide as the robot, Fig. 23, still has a route);
+- the map is rasterised at ``cell`` [m]; each cell's *clearance* is the exact distance
+  from its centre to the nearest obstacle surface;
+- a cell is passable when its clearance is at least the robot's half-width minus half a
+  cell: a passage exactly as wide as the robot (Fig. 23) has a row of passable cells
+  however the grid falls on it, and a gap narrower than the robot by more than a cell
+  has none (the route is guidance; the CBFs keep the robot safe);
 - the cost to the goal is Dijkstra's over the 8-connected passable cells, each step
   weighted by ``1 + clearance_weight * max(0, preferred - clearance) / preferred``, which
   keeps routes off walls where there is room;
@@ -39,7 +40,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from agent.control.geometry import points_in_polygons
+from agent.control.geometry import point_distances
 from agent.control.types import Obstacles
 
 FloatArray = NDArray[np.float64]
@@ -57,7 +58,7 @@ class RouteParams:
     by ``clearance_weight``; ``margin_m`` around the map's extent when there are no
     bounds [m]."""
 
-    cell: float = 0.05
+    cell: float = 0.04
     lookahead_m: float = 3.0
     preferred_clearance_m: float = 0.6
     clearance_weight: float = 2.0
@@ -79,18 +80,21 @@ class ClearanceMap:
         ys = y0 + (np.arange(rows) + 0.5) * prm.cell
         gx, gy = np.meshgrid(xs, ys)
         centres = np.column_stack([gx.ravel(), gy.ravel()])
-        blocked = np.zeros(rows * cols, dtype=bool)
+        clearance = np.full(rows * cols, np.inf)
         for cx, cy, r in obstacles.circles.tolist():
-            blocked |= np.hypot(centres[:, 0] - cx, centres[:, 1] - cy) <= r
+            np.minimum(clearance, np.hypot(centres[:, 0] - cx, centres[:, 1] - cy) - r,
+                       out=clearance)
         if obstacles.polygons:
-            blocked |= points_in_polygons(centres, obstacles.polygons).any(axis=1)
-        free = ~blocked.reshape(rows, cols)
+            sd = point_distances(centres, obstacles.polygons).sd
+            np.minimum(clearance, sd.min(axis=1), out=clearance)
         if obstacles.bounds is not None:  # the walls of the workspace are obstacles too
-            free = np.pad(free, 1, constant_values=False)
-            self.clearance = ndimage.distance_transform_edt(free)[1:-1, 1:-1] * prm.cell
-        else:
-            self.clearance = ndimage.distance_transform_edt(free) * prm.cell
-        self.clearance = np.asarray(self.clearance, dtype=np.float64)
+            bx0, by0, bx1, by1 = obstacles.bounds
+            walls = np.minimum(np.minimum(centres[:, 0] - bx0, bx1 - centres[:, 0]),
+                               np.minimum(centres[:, 1] - by0, by1 - centres[:, 1]))
+            np.minimum(clearance, walls, out=clearance)
+        self.clearance = clearance.reshape(rows, cols)
+        """Exact distance [m] from each cell's centre to the nearest obstacle surface
+        (negative inside an obstacle; ``inf`` on an empty map)."""
 
     @staticmethod
     def extent_of(obstacles: Obstacles, points: Sequence[tuple[float, float]],
@@ -131,7 +135,7 @@ class Route:
         prm = cmap.params
         rows, cols = cmap.shape
         clear = cmap.clearance
-        self.passable = clear >= half_width - prm.cell
+        self.passable = clear >= half_width - 0.5 * prm.cell
         gi, gj = cmap.cell_of(*self.goal)
         self.passable[gi, gj] = True
         self._weight = 1.0 + prm.clearance_weight * np.clip(

@@ -301,7 +301,8 @@ class Simulation:
                      else np.zeros((0, 2)))
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
                                    obstacles=seen[i], u_bar=status.u_bar, links=links,
-                                   done=status.done, progress_m=status.progress_m))
+                                   done=status.done, progress_m=status.progress_m,
+                                   routed=getattr(self.tasks[i], "engaged", False)))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],

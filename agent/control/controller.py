@@ -101,6 +101,8 @@ class Controller:
         """Whether this robot makes progress on its task (:mod:`.stall`), on the
         controller's own clock ``time_s``."""
         self.time_s = 0.0
+        self._static_only = False
+        """Whether this cycle's lookahead set ``H_rho`` holds no robot row."""
         """Time the controller has been stepped [s] (the sum of the steps' ``dt``)."""
         self.reset()
 
@@ -271,8 +273,11 @@ class Controller:
         if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
             return self._stop("non-finite state or task error", t0)
         err = math.sqrt(float(e @ e))
+        was_stalled = self.stall.stalled
         stalled = self.stall.update(self.time_s, err if obs.progress_m is None else obs.progress_m,
                                     obs.done or err <= cfg.detect_min_error)
+        if stalled and not was_stalled and cfg.shaping:
+            self.reset()  # the shapes of this episode did not help: start from the user's
         g = self._g(x)
         rows = self.rows(obs)
         Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
@@ -283,7 +288,7 @@ class Controller:
         det = self._detect(obs, rows, res, Pe, gamma_V, g, e)
         if cfg.shaping:
             held, self._hold = self._hold, max(self._hold - 1, 0)
-            if det.risk == RiskLevel.WEAK_DEADLOCK:
+            if det.risk == RiskLevel.WEAK_DEADLOCK and not (obs.routed and self._static_only):
                 # a held shape that still moves the robot is kept; otherwise escape
                 new = None if held > 0 and self._moving(res.u) else escape(det, e, self._prm)
                 if new is not None:
@@ -321,6 +326,7 @@ class Controller:
         idx = lookahead_set(rows.h, self._rho[rows.kind], res.active)
         if idx.shape[0] == 0:
             return self._free(Pe)
+        self._static_only = not bool((rows.kind[idx] == BarrierKind.ROBOT).any())
         grad_H = rows.grad_h[idx, :k]
         if obs.u_bar is None:  # f = 0 and no nominal input: q1 = 0 (eq. 32)
             return detect(Pe, self._zero_k, grad_H, e)

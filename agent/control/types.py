@@ -144,7 +144,9 @@ class Observation:
     ``links`` [L, 2] positions of graph neighbours whose distance must stay below the
     communication radius (connectivity CBFs, eq. 49b). ``done`` whether the task counts
     as done (the stall monitor then counts no stall); ``progress_m`` what the stall
-    monitor watches when it is not ``||e||`` (a routed navigation's route length) [m].
+    monitor watches when it is not ``||e||`` (a routed navigation's route length) [m];
+    ``routed`` whether ``e`` aims at a route around the static obstacles (the controller
+    then leaves deadlocks against walls alone: the route goes around them).
     """
 
     x: FloatArray
@@ -155,6 +157,7 @@ class Observation:
     links: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     done: bool = False
     progress_m: float | None = None
+    routed: bool = False
 
 
 @dataclass(frozen=True, slots=True)
