@@ -6,6 +6,7 @@ stall resolution), and of the parts (routes, the right-of-way rule) on small inp
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -67,7 +68,7 @@ def test_stall_events_open_and_close() -> None:
     for robot in {r for r, _ in kinds}:
         seq = [k for r, k in kinds if r == robot]
         assert seq[0] == "stall_started"
-        assert all(a != b for a, b in zip(seq, seq[1:], strict=False)), seq
+        assert all(a != b for a, b in itertools.pairwise(seq)), seq
     assert trace.stalled is not None and trace.stalled.any()
 
 
@@ -81,7 +82,7 @@ def _corridor_map() -> ClearanceMap:
 def test_a_route_goes_through_the_door_and_its_carrot_is_in_sight() -> None:
     route = Route(_corridor_map(), (1.5, -0.5), half_width(0.2, None))
     assert route.reachable[route.map.cell_of(-1.5, -0.5)]
-    cx, cy = route.carrot(-1.5, -0.5)
+    _, cy = route.carrot(-1.5, -0.5)
     assert cy > 0.0, "the carrot lies towards the door, not through the wall"
     assert route.carrot(1.0, -0.5) == (1.5, -0.5), "in sight, the carrot is the goal"
     # the route is longer than the straight line, which crosses the wall
