@@ -54,12 +54,15 @@ undirected, so each edge is entered once."""
 @dataclass(frozen=True, kw_only=True, slots=True)
 class RouteParams:
     """``cell`` grid resolution [m]; ``lookahead_m`` the farthest carrot along the route
-    [m]; ``preferred_clearance_m`` clearance below which route steps cost more, weighted
+    [m] and ``min_carrot_m`` the nearest; ``sight_margin_m`` the clearance beyond the
+    robot's half-width that a line of sight keeps [m]; ``preferred_clearance_m`` clearance below which route steps cost more, weighted
     by ``clearance_weight``; ``margin_m`` around the map's extent when there are no
     bounds [m]."""
 
     cell: float = 0.04
     lookahead_m: float = 3.0
+    min_carrot_m: float = 0.3
+    sight_margin_m: float = 0.03
     preferred_clearance_m: float = 0.6
     clearance_weight: float = 2.0
     margin_m: float = 1.0
@@ -151,6 +154,9 @@ class Route:
             _, near = ndimage.distance_transform_edt(~self.reachable, return_indices=True)
             self._near = (np.asarray(near[0], dtype=np.int64), np.asarray(near[1], dtype=np.int64))
         self._lookahead_cells = max(int(prm.lookahead_m / prm.cell), 1)
+        self._min_cells = max(int(prm.min_carrot_m / prm.cell), 1)
+        self._clear_sight = clear >= half_width + prm.sight_margin_m
+        self._clear_sight[gi, gj] = True
 
     def grid_graph(self, passable: NDArray[np.bool_]) -> csr_matrix:
         """The 8-connected graph over ``passable`` cells, steps weighted by clearance."""
@@ -224,7 +230,11 @@ class Route:
     def carrot(self, x: float, y: float) -> tuple[float, float]:
         """The point the CLF should aim at from ``(x, y)``: the goal when it is in line of
         sight (or unreachable on the map), else the farthest route point in line of sight
-        within the lookahead."""
+        within the lookahead, and never nearer along the route than ``min_carrot_m``.
+
+        In sight means every cell of the segment has a clearance of at least the robot's
+        half-width plus ``sight_margin_m``: a straight line that grazes an obstacle
+        would press the robot against it, where the obstacle's CBF holds it."""
         if self._visible(x, y, *self.goal):
             return self.goal
         entry = self._entry(x, y)
@@ -249,7 +259,7 @@ class Route:
                 lo = mid
             else:
                 hi = mid
-        return points[lo]
+        return points[max(lo, min(self._min_cells, len(points) - 1))]
 
     def _visible(self, x0: float, y0: float, x1: float, y1: float) -> bool:
         """Whether every cell on the segment is passable (sampled at half a cell; the
@@ -264,7 +274,7 @@ class Route:
         rows, cols = self.map.shape
         ii = np.clip(((y0 + t * (y1 - y0)) - self.map.origin[1]) / c, 0, rows - 1).astype(int)
         jj = np.clip(((x0 + t * (x1 - x0)) - self.map.origin[0]) / c, 0, cols - 1).astype(int)
-        return bool(self.passable[ii, jj].all())
+        return bool(self._clear_sight[ii, jj].all())
 
 
 def half_width(radius: float, footprint: FloatArray | None) -> float:

@@ -9,20 +9,24 @@ the symmetry of such a meeting, so the robots need a rule.
 The rule here is right of way by priority, with priority inheritance (as in PIBT, Okumura
 et al., 2022):
 
-- every robot has a *rank*; a smaller rank is a stronger right of way. A robot's own rank
-  is its id; a robot whose task is done ranks after every robot that is not (it has
-  arrived and can step aside);
-- a robot *yields* when it is stalled (:mod:`agent.control.stall`) or done, and a
-  stalled robot of stronger rank is within ``contact_m`` of its body (surface to
-  surface);
+- every robot has a *rank*; a smaller rank is a stronger right of way. A stalled robot
+  (:mod:`agent.control.stall`, stalled long enough that its stall is being resolved)
+  ranks before every robot that is not, a robot whose task is done after every robot
+  whose task is not (it has arrived and can step aside); within each group robots rank
+  by id;
+- a robot *yields* when a stalled robot of stronger rank is within ``contact_m`` of its
+  body (surface to surface), whatever its own state: a robot that still creeps towards
+  its goal makes way for one that has not moved on for a while;
 - while it yields, a robot takes over the rank of the robot it yields to, so a third
   robot that blocks the yielding one yields in turn (a queue backs out as a whole);
 - the yielding robot drives to a *refuge*: the nearest cell it can reach, without
   passing through the other robot, whose distance from the other robot's remaining
-  route is at least both radii plus ``clearance_m`` (or, if there is none, the reachable
-  cell farthest from that route);
+  route is at least both radii plus ``clearance_m``; when there is none within a metre,
+  it steps aside instead, to the cell within a metre farthest from that route, if that
+  clears the route by at least its own half-width (a corridor too narrow for a refuge
+  but wide enough for two robots to pass close);
 - it yields until the other robot's remaining route no longer passes within that
-  distance of it (the other has gone by), the other's task is done, or ``max_yield_s``
+  distance of it nor of its own goal (the other has gone by), the other's task is done, or ``max_yield_s``
   has passed; then it resumes its own route;
 - a robot that can reach no refuge at all (a dead end behind it: the other robot's
   route ends where it stands) is *cornered*: it keeps its own route and takes a rank
@@ -51,8 +55,13 @@ from agent.route import Route
 FloatArray = NDArray[np.float64]
 
 DONE_RANK_OFFSET = 1 << 20
-"""Added to the rank of a robot whose task is done: it ranks after every robot that is
-not (robot ids are below this)."""
+"""Added to the rank of a robot whose task is done, taken from that of a stalled robot
+(robot ids are below this)."""
+
+
+_LATERAL_REACH_M = 1.0
+"""How far [m, along the grid] a robot looks for a place beside the other robot's route
+when no full refuge is that close."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -119,8 +128,11 @@ class RightOfWay:
     def yielding_to(self) -> int | None:
         return None if self._yield is None else self._yield.other
 
-    def own_rank(self, done: bool) -> float:
-        return float(self.id + (DONE_RANK_OFFSET if done else 0))
+    def own_rank(self, stalled: bool, done: bool) -> float:
+        """Done robots rank last, stalled ones first, each group by id."""
+        if done:
+            return float(self.id + DONE_RANK_OFFSET)
+        return float(self.id - DONE_RANK_OFFSET) if stalled else float(self.id)
 
     def update(self, t_s: float, p: tuple[float, float], stalled: bool, done: bool,
                peers: Sequence[Peer]) -> Route | None:
@@ -128,14 +140,14 @@ class RightOfWay:
         y = self._yield
         if y is not None and self._finished(y, t_s, p, stalled, peers):
             self._yield = y = None
-        if y is None and (stalled or done):
-            y = self._yield = self._start(t_s, p, done, peers)
-        self.rank = self.own_rank(done) if y is None else min(y.rank, self.own_rank(done))
+        mine = self.own_rank(stalled, done)
+        if y is None:
+            y = self._yield = self._start(t_s, p, mine, peers)
+        self.rank = mine if y is None else min(y.rank, mine)
         return None if y is None else y.refuge
 
-    def _start(self, t_s: float, p: tuple[float, float], done: bool,
+    def _start(self, t_s: float, p: tuple[float, float], mine: float,
                peers: Sequence[Peer]) -> _Yield | None:
-        mine = self.own_rank(done)
         blockers = [q for q in peers if q.stalled and q.rank < mine
                     and math.dist(p, q.p) - q.radius - self.radius <= self.params.contact_m]
         if not blockers:
@@ -167,7 +179,10 @@ class RightOfWay:
         route = self.route_of(other.id)
         if route is None:
             return True
-        return route.path_clearance(other.p, p) >= y.need_m
+        # it has gone by when its remaining route passes neither here nor the own goal
+        # (a robot that yielded from its goal goes back there)
+        return min(route.path_clearance(other.p, p),
+                   route.path_clearance(other.p, self.route.goal)) >= y.need_m
 
 
 def _refuge(own: Route, theirs: Route, p: tuple[float, float], other: Peer,
@@ -191,7 +206,17 @@ def _refuge(own: Route, theirs: Route, p: tuple[float, float], other: Peer,
     graph = own.grid_graph(passable)
     reach = np.asarray(dijkstra(graph, directed=False, indices=i0 * cols + j0),
                        dtype=np.float64).reshape(rows, cols)
-    safe = np.isfinite(reach) & (dist_to_path >= need)
+    ok = np.isfinite(reach)
+    safe = ok & (dist_to_path >= need)
+    near = ok & (reach <= _LATERAL_REACH_M)
+    nearest = float(np.where(safe, reach, np.inf).min()) if safe.any() else math.inf
+    if nearest > _LATERAL_REACH_M and near.any():
+        # no refuge close by: step aside where the other robot's route is farthest, if
+        # that clears at least the own radius (the other's CBFs take it round the rest)
+        side = np.where(near, dist_to_path, -1.0)
+        if float(side.max()) >= own.half_width:
+            target = np.unravel_index(int(np.argmax(side)), side.shape)
+            return Route(cmap, cmap.centre(int(target[0]), int(target[1])), own.half_width)
     if not safe.any():
         return None
     target = np.unravel_index(int(np.argmin(np.where(safe, reach, np.inf))), reach.shape)

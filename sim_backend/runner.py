@@ -219,6 +219,8 @@ class Simulation:
         self._tasks_done = [0] * len(robots)
         self._stalled_since: list[int | None] = [None] * len(robots)
         self._stalled = [False] * len(robots)
+        """Per robot: stalled for at least ``stall_act_s`` (the stall is being resolved)."""
+        self._act_s = [c.stall_act_s for c in configs]
         # stall resolution (routes, right of way) belongs to the deadlock-aware controller:
         # with shaping off the fleet is the plain CLF-CBF-QP baseline
         routes = {int(r.id): t.route for r, t in zip(robots, self.tasks, strict=True)
@@ -349,7 +351,7 @@ class Simulation:
                 events.append(SimEvent(time_ns=t, robot=rid, kind="qp_failed",
                                        detail=out.status))
             self._qp_ok[i] = out.success
-            self._stalled[i] = out.stalled
+            self._stalled[i] = out.stalled and out.stall_s >= self._act_s[i]
             since = self._stalled_since[i]
             if out.stalled and since is None:
                 self._stalled_since[i] = t

@@ -100,12 +100,13 @@ def test_the_weaker_stalled_robot_yields_to_a_refuge_off_the_other_route() -> No
     weak = RightOfWay(1, 0.2, routes[1], routes.get)
     strong = RightOfWay(0, 0.2, routes[0], routes.get)
     p0, p1 = (-0.45, 0.7), (0.0, 0.7)  # head-on in the door
-    peers_of_1 = [Peer(id=0, p=p0, radius=0.2, rank=0.0, stalled=True)]
-    peers_of_0 = [Peer(id=1, p=p1, radius=0.2, rank=1.0, stalled=True)]
+    stalled_rank = 0.0 - (1 << 20)
+    peers_of_1 = [Peer(id=0, p=p0, radius=0.2, rank=stalled_rank, stalled=True)]
+    peers_of_0 = [Peer(id=1, p=p1, radius=0.2, rank=1.0 - (1 << 20), stalled=True)]
     assert strong.update(10.0, p0, True, False, peers_of_0) is None
     refuge = weak.update(10.0, p1, True, False, peers_of_1)
     assert refuge is not None and weak.yielding_to == 0
-    assert weak.rank == 0.0, "a yielding robot inherits the rank it yields to"
+    assert weak.rank == stalled_rank, "a yielding robot inherits the rank it yields to"
     gx, gy = refuge.goal
     assert gx > 0.2, "it backs out on its own side of the wall"
     assert routes[0].path_clearance(p0, (gx, gy)) >= 0.2 + 0.2 + 0.1 - cmap.params.cell

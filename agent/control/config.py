@@ -77,6 +77,9 @@ class ControllerConfig:
     ``detect_min_error`` [m] below which the robot counts as arrived (no detection);
     ``stall_window_s`` [s] and ``stall_margin_m`` [m]: a robot whose task error has not
     improved by more than the margin for the window is stalled (:mod:`.stall`);
+    ``stall_act_s`` [s] how long a robot stays stalled before the stall is resolved
+    (the shape reset, the route engaged, the right of way applied): the paper's shaping
+    keeps that long to work on its own;
     ``R_c`` communication radius of connectivity CBFs (eq. 49b) [m]; ``v_max`` [m/s]
     speed bound in the QP, as the regular polygon of ``speed_limit_polygon`` sides
     inscribed in its circle (QP rows are linear); ``u_max`` optional per-input box
@@ -110,6 +113,7 @@ class ControllerConfig:
     detect_min_error: float = 0.05
     stall_window_s: float = 5.0
     stall_margin_m: float = 0.05
+    stall_act_s: float = 5.0
     active_tol: float = 1e-3
     sensing_radius: float = 1.0
     R_c: float = 1.2
@@ -147,6 +151,7 @@ class ControllerConfig:
         _check(self.detect_min_error >= 0, "detect_min_error", "must be >= 0")
         _check(self.stall_window_s > 0, "stall_window_s", "must be > 0")
         _check(self.stall_margin_m > 0, "stall_margin_m", "must be > 0")
+        _check(self.stall_act_s >= 0, "stall_act_s", "must be >= 0")
         _check(self.active_tol > 0, "active_tol", "must be > 0")
         _check(self.sensing_radius > 0, "sensing_radius", "must be > 0")
         _check(self.v_max > 0, "v_max", "must be > 0")

@@ -249,6 +249,7 @@ class Controller:
             risk=RiskLevel.COMPLETELY_FREE, D=math.inf, Q=self.Q.copy(), s=self.s.copy(),
             active=np.zeros(0, dtype=np.int64), n_constraints=0, solve_time_s=0.0,
             cycle_time_s=time.perf_counter() - t0, stalled=self.stall.stalled,
+            stall_s=self._stall_s(),
         )
 
     def _step(self, obs: Observation, dt: float, t0: float) -> ControlOutput:
@@ -273,10 +274,11 @@ class Controller:
         if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
             return self._stop("non-finite state or task error", t0)
         err = math.sqrt(float(e @ e))
-        was_stalled = self.stall.stalled
-        stalled = self.stall.update(self.time_s, err if obs.progress_m is None else obs.progress_m,
-                                    obs.done or err <= cfg.detect_min_error)
-        if stalled and not was_stalled and cfg.shaping:
+        was_acting = self._stall_s() >= cfg.stall_act_s
+        self.stall.update(self.time_s, err if obs.progress_m is None else obs.progress_m,
+                          obs.done or err <= cfg.detect_min_error)
+        stall_s = self._stall_s()
+        if cfg.shaping and stall_s >= cfg.stall_act_s and not was_acting:
             self.reset()  # the shapes of this episode did not help: start from the user's
         g = self._g(x)
         rows = self.rows(obs)
@@ -305,8 +307,13 @@ class Controller:
             u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
             D=det.D, Q=self.Q, s=self.s, active=active,
             n_constraints=rows.count, solve_time_s=solve_time,
-            cycle_time_s=time.perf_counter() - t0, stalled=stalled,
+            cycle_time_s=time.perf_counter() - t0, stalled=self.stall.stalled, stall_s=stall_s,
         )
+
+    def _stall_s(self) -> float:
+        """How long the robot has been stalled [s] (0 when it is not)."""
+        started = self.stall.started_s
+        return 0.0 if started is None else self.time_s - started
 
     def _moving(self, u: FloatArray) -> bool:
         """Whether the QP's answer ``u`` moves the robot faster than

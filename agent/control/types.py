@@ -172,7 +172,8 @@ class ControlOutput:
     ``active`` indices of the active CBF rows; ``n_constraints`` CBF rows in the QP;
     ``solve_time_s`` the QP's time (PIQP, or its closed form when no row but the CLF's
     binds), ``cycle_time_s`` the whole step (rows built, QP, detection, shaping);
-    ``stalled`` whether the robot makes no progress on its task (:mod:`.stall`).
+    ``stalled`` whether the robot makes no progress on its task (:mod:`.stall`) and
+    ``stall_s`` for how long it has been stalled [s] (0 when not).
     """
 
     u: FloatArray
@@ -188,6 +189,7 @@ class ControlOutput:
     solve_time_s: float
     cycle_time_s: float
     stalled: bool = False
+    stall_s: float = 0.0
 
     @property
     def theta(self) -> float:
