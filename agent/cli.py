@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     from agent.runtime import cli as runtime_cli
     from analytics import cli as analytics_cli
     from sim_backend import cli as sim_cli
+    from sim_backend.stress import cli as stress_cli
 
     parser = Parser(
         prog="unjam", description="Deadlock-aware multi-robot control: simulate, run, analyse."
@@ -26,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     bench_parser = commands.add_parser("bench", help="benchmarks that print their numbers")
     bench = bench_parser.add_subparsers(dest="bench", required=True, metavar="BENCH")
-    for module in (sim_cli, runtime_cli, analytics_cli):
+    for module in (sim_cli, stress_cli, runtime_cli, analytics_cli):
         module.register(commands, bench)
     return parser
 

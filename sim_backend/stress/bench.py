@@ -1,0 +1,282 @@
+"""``unjam bench stress``: generated layouts run with shaping on and off, summarised.
+
+Each job is one layout (family, seed): a worker process generates it, checks that every
+robot can reach its goal (:mod:`sim_backend.stress.feasibility`) and, if so, runs it in
+the batch simulator once per setting. Infeasible layouts are counted, never run.
+
+A setting's summary over a set of layouts (one family, or all: ``overall``) holds:
+
+- ``layouts``: feasible layouts run; ``infeasible``: layouts the check found infeasible;
+- ``robots``: robots over the layouts run; ``arrived_share``: the share of them at their
+  goal at the end of their run;
+- ``stalled_robot_s``: each run's stalled robot-seconds (``RunMetrics.stalled_robot_s``),
+  ``mean`` and ``max`` over runs; ``longest_stall_s``: the longest stall of any robot in
+  any run (``RunMetrics.longest_stall_s``);
+- ``completion_time_s``: ``mean`` and ``p95`` over runs where every robot arrived;
+- ``min_robot_gap_m``, ``min_obstacle_gap_m``: the smallest gaps of any run [m];
+  ``collisions``: collision onsets over all runs.
+
+A figure without data (no run, no completed run) is ``null``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sim_backend.batch import run_jobs
+from sim_backend.metrics import RunMetrics, compute_metrics
+from sim_backend.runner import run
+
+from .families import FAMILIES
+from .feasibility import check_feasibility
+from .suite import generate
+
+DEFAULT_SEEDS = 40
+"""Seeds per family in the default run (seeds 0-39: 240 layouts)."""
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RunOutcome:
+    """One layout run with one setting: what the summary needs, and the replay's facts.
+
+    ``arrived`` robots at their goal at the end; ``completion_time_s`` when every robot
+    was (``None``: not all); stall figures from the run metrics [s]; gaps [m];
+    ``sim_s`` simulated time [s]; ``wall_s`` the run's wall time [s].
+    """
+
+    shaping: bool
+    robots: int
+    arrived: int
+    completion_time_s: float | None
+    stalled_robot_s: float | None
+    longest_stall_s: float | None
+    min_robot_gap_m: float | None
+    min_obstacle_gap_m: float | None
+    collisions: int
+    qp_failures: int
+    sim_s: float
+    wall_s: float
+
+    @staticmethod
+    def of(m: RunMetrics, wall_s: float) -> RunOutcome:
+        stalled, longest = stall_figures(m)
+        return RunOutcome(
+            shaping=m.shaping, robots=m.robots, arrived=m.robots_at_goal,
+            completion_time_s=m.completion_time_s, stalled_robot_s=stalled,
+            longest_stall_s=longest, min_robot_gap_m=m.min_robot_gap_m,
+            min_obstacle_gap_m=m.min_obstacle_gap_m, collisions=m.collisions,
+            qp_failures=m.qp_failures, sim_s=m.steps * m.dt, wall_s=wall_s,
+        )
+
+
+def stall_figures(m: RunMetrics) -> tuple[float | None, float | None]:
+    """``(stalled_robot_s, longest_stall_s)`` of a run, ``None`` where the run metrics do
+    not measure stalls."""
+    stalled = getattr(m, "stalled_robot_s", None)
+    longest = getattr(m, "longest_stall_s", None)
+    return (None if stalled is None else float(stalled),
+            None if longest is None else float(longest))
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class LayoutResult:
+    """One layout: its identity, the feasibility check's ``problems`` (empty: feasible)
+    and its ``runs`` (none when infeasible)."""
+
+    family: str
+    seed: int
+    kind: str
+    summary: str
+    robots: int
+    time_limit_s: float
+    problems: tuple[str, ...]
+    runs: tuple[RunOutcome, ...]
+
+    @property
+    def feasible(self) -> bool:
+        return not self.problems
+
+    def run_for(self, shaping: bool) -> RunOutcome | None:
+        return next((r for r in self.runs if r.shaping == shaping), None)
+
+    def records(self) -> list[dict[str, Any]]:
+        """One JSON-ready record per run (one, with ``shaping`` null, if infeasible)."""
+        base: dict[str, Any] = {
+            "family": self.family, "seed": self.seed, "kind": self.kind,
+            "summary": self.summary, "robots": self.robots,
+            "time_limit_s": self.time_limit_s, "feasible": self.feasible,
+            "problems": list(self.problems),
+            "replay": f"unjam bench stress --dump {self.family}:{self.seed} FILE.toml; "
+                      "unjam sim FILE.toml --shaping on|off",
+        }
+        if not self.runs:
+            return [{**base, "shaping": None}]
+        return [{**base, "shaping": "on" if r.shaping else "off", "arrived": r.arrived,
+                 "success": r.arrived == r.robots, "completion_time_s": r.completion_time_s,
+                 "stalled_robot_s": r.stalled_robot_s, "longest_stall_s": r.longest_stall_s,
+                 "min_robot_gap_m": r.min_robot_gap_m,
+                 "min_obstacle_gap_m": r.min_obstacle_gap_m, "collisions": r.collisions,
+                 "qp_failures": r.qp_failures, "sim_s": r.sim_s, "wall_s": r.wall_s}
+                for r in self.runs]
+
+
+def run_layout(family: str, seed: int,
+               settings: Sequence[bool] = (True, False)) -> LayoutResult:
+    """Generate, check and (if feasible) run one layout for each shaping setting
+    (module-level so worker processes can run it)."""
+    layout = generate(family, seed)
+    check = check_feasibility(layout.scenario)
+    runs: list[RunOutcome] = []
+    if check.feasible:
+        for shaping in settings:
+            t0 = time.perf_counter()
+            metrics = compute_metrics(run(layout.scenario.with_options(shaping=shaping)))
+            runs.append(RunOutcome.of(metrics, time.perf_counter() - t0))
+    return LayoutResult(family=family, seed=seed, kind=layout.kind, summary=layout.summary,
+                        robots=len(layout.scenario.robots), time_limit_s=layout.time_limit_s,
+                        problems=check.problems, runs=tuple(runs))
+
+
+# -------------------------------------------------------------------------- summary
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Summary:
+    """One setting over a set of layouts (the module docstring defines each figure)."""
+
+    layouts: int
+    infeasible: int
+    robots: int
+    arrived_share: float | None
+    stalled_robot_s_mean: float | None
+    stalled_robot_s_max: float | None
+    longest_stall_s: float | None
+    completion_time_s_mean: float | None
+    completion_time_s_p95: float | None
+    min_robot_gap_m: float | None
+    min_obstacle_gap_m: float | None
+    collisions: int
+
+    @staticmethod
+    def of(results: Iterable[LayoutResult], shaping: bool) -> Summary:
+        results = list(results)
+        runs = [r for lr in results if (r := lr.run_for(shaping)) is not None]
+        robots = sum(r.robots for r in runs)
+        stalled = [r.stalled_robot_s for r in runs if r.stalled_robot_s is not None]
+        longest = [r.longest_stall_s for r in runs if r.longest_stall_s is not None]
+        done = [r.completion_time_s for r in runs if r.completion_time_s is not None]
+        return Summary(
+            layouts=len(runs),
+            infeasible=sum(not lr.feasible for lr in results),
+            robots=robots,
+            arrived_share=sum(r.arrived for r in runs) / robots if robots else None,
+            stalled_robot_s_mean=float(np.mean(stalled)) if stalled else None,
+            stalled_robot_s_max=max(stalled) if stalled else None,
+            longest_stall_s=max(longest) if longest else None,
+            completion_time_s_mean=float(np.mean(done)) if done else None,
+            completion_time_s_p95=float(np.percentile(done, 95.0)) if done else None,
+            min_robot_gap_m=_smallest(r.min_robot_gap_m for r in runs),
+            min_obstacle_gap_m=_smallest(r.min_obstacle_gap_m for r in runs),
+            collisions=sum(r.collisions for r in runs),
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        """The contract's ``F`` object."""
+        return {
+            "layouts": self.layouts,
+            "infeasible": self.infeasible,
+            "robots": self.robots,
+            "arrived_share": self.arrived_share,
+            "stalled_robot_s": {"mean": self.stalled_robot_s_mean,
+                                "max": self.stalled_robot_s_max},
+            "longest_stall_s": self.longest_stall_s,
+            "completion_time_s": {"mean": self.completion_time_s_mean,
+                                  "p95": self.completion_time_s_p95},
+            "min_robot_gap_m": self.min_robot_gap_m,
+            "min_obstacle_gap_m": self.min_obstacle_gap_m,
+            "collisions": self.collisions,
+        }
+
+
+def _smallest(values: Iterable[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return min(present) if present else None
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SettingResult:
+    """One setting: ``overall`` and per-family summaries (families in suite order)."""
+
+    overall: Summary
+    families: dict[str, Summary]
+
+    @staticmethod
+    def of(results: Sequence[LayoutResult], shaping: bool) -> SettingResult:
+        names = [f for f in FAMILIES if any(r.family == f for r in results)]
+        return SettingResult(
+            overall=Summary.of(results, shaping),
+            families={f: Summary.of((r for r in results if r.family == f), shaping)
+                      for f in names},
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return {"overall": self.overall.to_json(),
+                "families": {k: v.to_json() for k, v in self.families.items()}}
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class StressBenchmark:
+    """Both settings over every layout; ``layouts`` per layout, sorted by family and
+    seed; ``wall_s`` the whole run's wall time [s] on ``workers`` processes."""
+
+    shaping_on: SettingResult
+    shaping_off: SettingResult
+    layouts: tuple[LayoutResult, ...]
+    seeds: tuple[int, ...]
+    wall_s: float
+    workers: int
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``unjam bench stress --json`` object (a contract: these keys only)."""
+        return {"shaping_on": self.shaping_on.to_json(),
+                "shaping_off": self.shaping_off.to_json()}
+
+
+def stress_benchmark(families: Sequence[str] = FAMILIES, *, seeds: int = DEFAULT_SEEDS,
+                     first_seed: int = 0, workers: int = 2,
+                     progress: Progress | None = None) -> StressBenchmark:
+    """Layouts ``first_seed ... first_seed + seeds - 1`` of each of ``families``, run with
+    shaping on and off in ``workers`` processes (1: in this one).
+
+    Jobs go out largest first (robots times steps), so that the last to finish are small.
+    """
+    unknown = [f for f in families if f not in FAMILIES]
+    if unknown:
+        raise ValueError(f"no stress family {', '.join(unknown)} (known: {', '.join(FAMILIES)})")
+    if seeds < 1:
+        raise ValueError("seeds must be >= 1")
+    if workers < 1:
+        raise ValueError("workers must be >= 1")
+    seed_list = tuple(range(first_seed, first_seed + seeds))
+    t0 = time.perf_counter()
+    jobs = [(f, s) for f in dict.fromkeys(families) for s in seed_list]
+    jobs.sort(key=_job_size, reverse=True)
+    results = run_jobs(run_layout, jobs, workers, progress)
+    results.sort(key=lambda r: (FAMILIES.index(r.family), r.seed))
+    return StressBenchmark(
+        shaping_on=SettingResult.of(results, True),
+        shaping_off=SettingResult.of(results, False),
+        layouts=tuple(results), seeds=seed_list, wall_s=time.perf_counter() - t0,
+        workers=workers,
+    )
+
+
+def _job_size(job: tuple[Any, ...]) -> int:
+    layout = generate(job[0], job[1])
+    return len(layout.scenario.robots) * layout.scenario.world.steps
+
+
