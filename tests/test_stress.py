@@ -150,10 +150,10 @@ def test_generated_rooms_with_one_too_narrow_door_are_infeasible() -> None:
                                 "radii), 2 robots to other rooms")]
 
 
-def _outcome(shaping: bool, robots: int, arrived: int, t: float | None,
-             gap: float) -> RunOutcome:
+def _outcome(shaping: bool, robots: int, arrived: int, t: float | None, gap: float,
+             stall: float = 0.0) -> RunOutcome:
     return RunOutcome(shaping=shaping, robots=robots, arrived=arrived, completion_time_s=t,
-                      stalled_robot_s=None, longest_stall_s=None, min_robot_gap_m=gap,
+                      stalled_robot_s=stall, longest_stall_s=stall / 2, min_robot_gap_m=gap,
                       min_obstacle_gap_m=0.5, collisions=0, qp_failures=0, sim_s=10.0,
                       wall_s=1.0)
 
@@ -165,7 +165,8 @@ def test_summary_counts_arrivals_completions_and_infeasible_layouts() -> None:
                             robots=4, time_limit_s=10.0, problems=problems, runs=runs)
 
     results = [layout(0, (_outcome(True, 4, 4, 10.0, 0.1), _outcome(False, 4, 1, None, 0.3))),
-               layout(1, (_outcome(True, 4, 2, None, 0.05), _outcome(False, 4, 0, None, 0.2))),
+               layout(1, (_outcome(True, 4, 2, None, 0.05, 30.0),
+                          _outcome(False, 4, 0, None, 0.2, 80.0))),
                layout(2, (_outcome(True, 4, 4, 20.0, 0.2), _outcome(False, 4, 4, 30.0, 0.1))),
                layout(3, (), ("robot 0: sealed off",))]
     on = Summary.of(results, True)
@@ -174,6 +175,8 @@ def test_summary_counts_arrivals_completions_and_infeasible_layouts() -> None:
     assert on.completion_time_s_mean == pytest.approx(15.0)
     assert on.completion_time_s_p95 == pytest.approx(19.5)
     assert on.min_robot_gap_m == 0.05
+    assert (on.stalled_robot_s_mean, on.stalled_robot_s_max, on.longest_stall_s) == (
+        pytest.approx(10.0), 30.0, 15.0)
     off = Summary.of(results, False)
     assert off.arrived_share == pytest.approx(5 / 12)
     assert off.completion_time_s_mean == pytest.approx(30.0)

@@ -46,7 +46,8 @@ class RunOutcome:
     """One layout run with one setting: what the summary needs, and the replay's facts.
 
     ``arrived`` robots at their goal at the end; ``completion_time_s`` when every robot
-    was (``None``: not all); stall figures from the run metrics [s]; gaps [m];
+    was (``None``: not all); ``stalled_robot_s`` and ``longest_stall_s`` from the run
+    metrics [s] (stalls as :mod:`agent.control.stall` defines them); gaps [m];
     ``sim_s`` simulated time [s]; ``wall_s`` the run's wall time [s].
     """
 
@@ -54,8 +55,8 @@ class RunOutcome:
     robots: int
     arrived: int
     completion_time_s: float | None
-    stalled_robot_s: float | None
-    longest_stall_s: float | None
+    stalled_robot_s: float
+    longest_stall_s: float
     min_robot_gap_m: float | None
     min_obstacle_gap_m: float | None
     collisions: int
@@ -65,23 +66,13 @@ class RunOutcome:
 
     @staticmethod
     def of(m: RunMetrics, wall_s: float) -> RunOutcome:
-        stalled, longest = stall_figures(m)
         return RunOutcome(
             shaping=m.shaping, robots=m.robots, arrived=m.robots_at_goal,
-            completion_time_s=m.completion_time_s, stalled_robot_s=stalled,
-            longest_stall_s=longest, min_robot_gap_m=m.min_robot_gap_m,
+            completion_time_s=m.completion_time_s, stalled_robot_s=m.stalled_robot_s,
+            longest_stall_s=m.longest_stall_s, min_robot_gap_m=m.min_robot_gap_m,
             min_obstacle_gap_m=m.min_obstacle_gap_m, collisions=m.collisions,
             qp_failures=m.qp_failures, sim_s=m.steps * m.dt, wall_s=wall_s,
         )
-
-
-def stall_figures(m: RunMetrics) -> tuple[float | None, float | None]:
-    """``(stalled_robot_s, longest_stall_s)`` of a run, ``None`` where the run metrics do
-    not measure stalls."""
-    stalled = getattr(m, "stalled_robot_s", None)
-    longest = getattr(m, "longest_stall_s", None)
-    return (None if stalled is None else float(stalled),
-            None if longest is None else float(longest))
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -166,8 +157,8 @@ class Summary:
         results = list(results)
         runs = [r for lr in results if (r := lr.run_for(shaping)) is not None]
         robots = sum(r.robots for r in runs)
-        stalled = [r.stalled_robot_s for r in runs if r.stalled_robot_s is not None]
-        longest = [r.longest_stall_s for r in runs if r.longest_stall_s is not None]
+        stalled = [r.stalled_robot_s for r in runs]
+        longest = [r.longest_stall_s for r in runs]
         done = [r.completion_time_s for r in runs if r.completion_time_s is not None]
         return Summary(
             layouts=len(runs),
