@@ -155,7 +155,7 @@ def _outcome(shaping: bool, robots: int, arrived: int, t: float | None, gap: flo
     return RunOutcome(shaping=shaping, robots=robots, arrived=arrived, completion_time_s=t,
                       stalled_robot_s=stall, longest_stall_s=stall / 2, min_robot_gap_m=gap,
                       min_obstacle_gap_m=0.5, collisions=0, qp_failures=0, sim_s=10.0,
-                      wall_s=1.0)
+                      wall_s=1.0, cpu_s=1.0)
 
 
 def test_summary_counts_arrivals_completions_and_infeasible_layouts() -> None:

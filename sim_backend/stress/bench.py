@@ -48,7 +48,8 @@ class RunOutcome:
     ``arrived`` robots at their goal at the end; ``completion_time_s`` when every robot
     was (``None``: not all); ``stalled_robot_s`` and ``longest_stall_s`` from the run
     metrics [s] (stalls as :mod:`agent.control.stall` defines them); gaps [m];
-    ``sim_s`` simulated time [s]; ``wall_s`` the run's wall time [s].
+    ``sim_s`` simulated time [s]; ``wall_s`` the run's wall time and ``cpu_s`` its
+    process CPU time [s] (on a shared machine, CPU time is what a run costs).
     """
 
     shaping: bool
@@ -63,22 +64,24 @@ class RunOutcome:
     qp_failures: int
     sim_s: float
     wall_s: float
+    cpu_s: float
 
     @staticmethod
-    def of(m: RunMetrics, wall_s: float) -> RunOutcome:
+    def of(m: RunMetrics, wall_s: float, cpu_s: float) -> RunOutcome:
         return RunOutcome(
             shaping=m.shaping, robots=m.robots, arrived=m.robots_at_goal,
             completion_time_s=m.completion_time_s, stalled_robot_s=m.stalled_robot_s,
             longest_stall_s=m.longest_stall_s, min_robot_gap_m=m.min_robot_gap_m,
             min_obstacle_gap_m=m.min_obstacle_gap_m, collisions=m.collisions,
-            qp_failures=m.qp_failures, sim_s=m.steps * m.dt, wall_s=wall_s,
+            qp_failures=m.qp_failures, sim_s=m.steps * m.dt, wall_s=wall_s, cpu_s=cpu_s,
         )
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class LayoutResult:
-    """One layout: its identity, the feasibility check's ``problems`` (empty: feasible)
-    and its ``runs`` (none when infeasible)."""
+    """One layout: its identity, the feasibility check's ``problems`` (empty: feasible),
+    its ``runs`` (none when infeasible) and ``check_cpu_s``, the CPU time [s] of
+    generating and checking it."""
 
     family: str
     seed: int
@@ -88,6 +91,12 @@ class LayoutResult:
     time_limit_s: float
     problems: tuple[str, ...]
     runs: tuple[RunOutcome, ...]
+    check_cpu_s: float = 0.0
+
+    @property
+    def cpu_s(self) -> float:
+        """CPU time [s] of the whole job: generation, check and runs."""
+        return self.check_cpu_s + sum(r.cpu_s for r in self.runs)
 
     @property
     def feasible(self) -> bool:
@@ -113,7 +122,8 @@ class LayoutResult:
                  "stalled_robot_s": r.stalled_robot_s, "longest_stall_s": r.longest_stall_s,
                  "min_robot_gap_m": r.min_robot_gap_m,
                  "min_obstacle_gap_m": r.min_obstacle_gap_m, "collisions": r.collisions,
-                 "qp_failures": r.qp_failures, "sim_s": r.sim_s, "wall_s": r.wall_s}
+                 "qp_failures": r.qp_failures, "sim_s": r.sim_s, "wall_s": r.wall_s,
+                 "cpu_s": r.cpu_s}
                 for r in self.runs]
 
 
@@ -121,17 +131,20 @@ def run_layout(family: str, seed: int,
                settings: Sequence[bool] = (True, False)) -> LayoutResult:
     """Generate, check and (if feasible) run one layout for each shaping setting
     (module-level so worker processes can run it)."""
+    c0 = time.process_time()
     layout = generate(family, seed)
     check = check_feasibility(layout.scenario)
+    check_cpu_s = time.process_time() - c0
     runs: list[RunOutcome] = []
     if check.feasible:
         for shaping in settings:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             metrics = compute_metrics(run(layout.scenario.with_options(shaping=shaping)))
-            runs.append(RunOutcome.of(metrics, time.perf_counter() - t0))
+            runs.append(RunOutcome.of(metrics, time.perf_counter() - t0,
+                                      time.process_time() - c0))
     return LayoutResult(family=family, seed=seed, kind=layout.kind, summary=layout.summary,
                         robots=len(layout.scenario.robots), time_limit_s=layout.time_limit_s,
-                        problems=check.problems, runs=tuple(runs))
+                        problems=check.problems, runs=tuple(runs), check_cpu_s=check_cpu_s)
 
 
 # -------------------------------------------------------------------------- summary
@@ -230,6 +243,11 @@ class StressBenchmark:
     seeds: tuple[int, ...]
     wall_s: float
     workers: int
+
+    @property
+    def cpu_s(self) -> float:
+        """CPU time [s] the workers spent on every job."""
+        return sum(lr.cpu_s for lr in self.layouts)
 
     def to_json(self) -> dict[str, Any]:
         """The ``unjam bench stress --json`` object (a contract: these keys only)."""

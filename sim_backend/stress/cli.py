@@ -111,7 +111,8 @@ def format_stress(b: StressBenchmark) -> str:
     infeasible = b.shaping_on.overall.infeasible
     seeds = f"seeds {b.seeds[0]}-{b.seeds[-1]}" if len(b.seeds) > 1 else f"seed {b.seeds[0]}"
     rows = [f"stress suite: {ran + infeasible} layouts ({seeds} per family), {ran} run, "
-            f"{infeasible} infeasible; {b.wall_s:.0f} s wall on {b.workers} workers"]
+            f"{infeasible} infeasible; {b.wall_s:.0f} s wall on {b.workers} workers, "
+            f"{b.cpu_s:.0f} s CPU in them"]
     head = (f"{'':<11} {'layouts':>7} {'infeas':>6} {'robots':>6} {'arrived':>8} "
             f"{'stalled [robot-s]':>18} {'stall max':>9} {'T [s]':>12} "
             f"{'gap r/o [m]':>15} {'coll':>4}")

@@ -11,7 +11,7 @@ circle swaps) take ``circle20``'s (Table II); walled layouts (junctions, corrido
 rooms) take ``narrow-passage``'s (lookahead 0.01 for walls and bounds, shape bounds
 0.02-50) with a 2 m sensing radius so that walls are seen from well before they are
 reached; polygonal robots take ``polygons``'s model and limits (holonomic base,
-``v_max`` 0.5 m/s, ``u_max`` [0.5, 0.5, 1.0], dt 0.05 s).
+``v_max`` 0.5 m/s, ``u_max`` [0.5, 0.5, 1.0]) with dt 0.1 s.
 """
 
 from __future__ import annotations
@@ -78,9 +78,10 @@ POLYGONS = Fleet(
         polygon_body([(0.13, 0.13), (-0.13, 0.13), (-0.13, -0.13), (0.13, -0.13)]),
         polygon_body([(0.28, 0.1), (-0.28, 0.1), (-0.28, -0.1), (0.28, -0.1)]),  # long
     ),
-    holonomic=True, v_max=0.5, u_max=(0.5, 0.5, 1.0), dt=0.05,
+    holonomic=True, v_max=0.5, u_max=(0.5, 0.5, 1.0), dt=0.1,
 )
-"""The four footprints of ``polygons`` on its holonomic base and limits."""
+"""The four footprints of ``polygons`` on its holonomic base and limits, at the disc
+fleet's control period (0.1 s: a step at full speed is 5 cm, half a disc robot's)."""
 
 OPEN_CONTROLLER: dict[str, Any] = {
     "p": 5.0, "gamma_gain": 3.0, "gamma_power": 0.5, "alpha_gain": 1.0, "rho": 0.1,
