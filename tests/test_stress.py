@@ -199,6 +199,8 @@ def test_bench_json_has_exactly_the_contract_keys(tmp_path: Path,
             assert set(f["completion_time_s"]) == {"mean", "p95"}
             assert f["layouts"] + f["infeasible"] == 1
             assert f["collisions"] == 0
+    assert json.loads((tmp_path / "stress.json").read_text()) == data
+    assert "shaping off" in (tmp_path / "stress.txt").read_text()
     records = [json.loads(line) for line in (tmp_path / "layouts.jsonl").read_text().splitlines()]
     assert [(r["family"], r["seed"], r["shaping"]) for r in records] == [
         ("junction", 2, "on"), ("junction", 2, "off")]

@@ -38,7 +38,8 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--jobs", type=_positive, default=2, help="worker processes (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write DIR/layouts.jsonl: one record per layout and setting")
+                   help="write DIR/layouts.jsonl (one record per layout and setting), "
+                        "DIR/stress.json (the --json object) and DIR/stress.txt (the table)")
     p.add_argument("--dump", nargs=2, metavar=("FAMILY:SEED", "FILE"), default=None,
                    help="write one layout as scenario TOML (for `unjam sim FILE`) and exit")
     p.set_defaults(func=_bench_stress)
@@ -67,12 +68,16 @@ def _bench_stress(args: argparse.Namespace) -> int:
     result = stress_benchmark(args.families, seeds=args.seeds, first_seed=args.first_seed,
                               workers=args.jobs, progress=bar)
     bar.close()
+    table = format_stress(result)
     if args.out is not None:
         write_records(result, args.out)
+        (args.out / "stress.json").write_text(json.dumps(result.to_json(), indent=2) + "\n",
+                                              encoding="utf-8")
+        (args.out / "stress.txt").write_text(table + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps(result.to_json()))
     else:
-        print(format_stress(result))
+        print(table)
         if args.out is not None:
             print(f"per layout: {args.out / 'layouts.jsonl'}")
     return 0
