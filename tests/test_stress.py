@@ -19,6 +19,7 @@ from sim_backend.stress import (
     Summary,
     check_feasibility,
     generate,
+    run_layout,
 )
 
 F_KEYS = {"layouts", "infeasible", "robots", "arrived_share", "stalled_robot_s",
@@ -148,6 +149,11 @@ def test_generated_rooms_with_one_too_narrow_door_are_infeasible() -> None:
             infeasible.append((seed, layout.summary))
     assert infeasible == [(21, "2 rooms in a row, 1 doorways (narrowest 0.41 m, 2.0 robot "
                                 "radii), 2 robots to other rooms")]
+    result = run_layout("rooms", 21)  # counted as infeasible, never run
+    assert not result.feasible and result.runs == ()
+    summary = Summary.of([result], True)
+    assert (summary.layouts, summary.infeasible, summary.robots) == (0, 1, 0)
+    assert summary.arrived_share is None
 
 
 def _outcome(shaping: bool, robots: int, arrived: int, t: float | None, gap: float,

@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sim_backend.cli import ProgressBar, _non_negative, _positive
+
 from .bench import DEFAULT_SEEDS, StressBenchmark, Summary, stress_benchmark
 from .families import FAMILIES
 from .feasibility import check_feasibility
@@ -45,23 +47,7 @@ def register(commands: Any, bench: Any) -> None:
     p.set_defaults(func=_bench_stress)
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
-
-
-def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
-    return value
-
-
 def _bench_stress(args: argparse.Namespace) -> int:
-    from sim_backend.cli import ProgressBar
-
     if args.dump is not None:
         return dump_layout(args.dump[0], Path(args.dump[1]))
     bar = ProgressBar(sys.stderr, label="stress layouts")
