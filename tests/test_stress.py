@@ -147,7 +147,7 @@ def test_generated_rooms_with_one_too_narrow_door_are_infeasible() -> None:
         result = check_feasibility(layout.scenario)
         if not result.feasible:
             infeasible.append((seed, layout.summary))
-    assert infeasible == [(21, "2 rooms in a row, 1 doorways (narrowest 0.41 m, 2.0 robot "
+    assert infeasible == [(21, "2 rooms in a row, 1 doorway (narrowest 0.41 m, 2.0 robot "
                                 "radii), 2 robots to other rooms")]
     result = run_layout("rooms", 21)  # counted as infeasible, never run
     assert not result.feasible and result.runs == ()

@@ -295,7 +295,8 @@ def rooms(rng: Rng, fleet: Fleet) -> Plan:
     narrowest = min(door_widths)
     return Plan(kind=f"rooms-{count}", walled=True, bounds=((0.0, 0.0), (x, H)),
                 walls=tuple(walls), robots=tuple(robots),
-                summary=f"{count} rooms in a row, {len(door_widths)} doorways "
+                summary=f"{count} rooms in a row, {len(door_widths)} "
+                        f"doorway{'s' if len(door_widths) > 1 else ''} "
                         f"(narrowest {narrowest:.2f} m, {narrowest / R:.1f} robot radii), "
                         f"{n} robots to other rooms")
 
