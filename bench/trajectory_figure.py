@@ -12,12 +12,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from agent.scenario import load_scenario
 from analytics import plots
 from analytics.frames import MapInfo
 from sim_backend.cli import format_run
 from sim_backend.metrics import compute_metrics
 from sim_backend.runner import run
-from sim_backend.scenario import load_scenario
 from sim_backend.workshop_bench import trace_states
 
 

@@ -1,7 +1,7 @@
 """``unjam sim``, ``unjam bench navigation`` and ``unjam bench workshop``: thin parsers
 over :mod:`sim_backend.batch` and :mod:`sim_backend.workshop_bench`.
 
-JSON field names printed here are a contract (see ``issues show 2``).
+JSON field names printed here are a contract: scripts read them, so they do not change.
 """
 
 from __future__ import annotations
@@ -11,10 +11,11 @@ import json
 import sys
 from typing import IO, Any
 
+from agent.scenario import list_scenarios
+
 from .batch import NavigationBenchmark, SettingSummary, format_mean_std, navigation_benchmark
 from .batch import simulate as simulate_run
 from .metrics import RunMetrics
-from .scenario import list_scenarios
 
 
 def register(commands: Any, bench: Any) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from agent.cli import main
-from sim_backend.scenario import load_scenario, parse_scenario
+from agent.scenario import load_scenario, parse_scenario
 from sim_backend.stress import (
     FAMILIES,
     TIME_FACTOR,

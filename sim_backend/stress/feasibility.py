@@ -29,8 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_backend import geometry
-from sim_backend.scenario import Scenario
+from agent.scenario import Scenario, geometry
 
 FloatArray = NDArray[np.float64]
 CELL_M = 0.01

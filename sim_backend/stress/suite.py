@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_backend.scenario import Scenario, parse_scenario
+from agent.scenario import Scenario, parse_scenario
 
 from .families import FAMILIES, FLEETS, GENERATORS
 from .layout import Plan, render_toml
