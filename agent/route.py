@@ -158,11 +158,12 @@ class Route:
         self._clear_sight = clear >= half_width + prm.sight_margin_m
         self._clear_sight[gi, gj] = True
 
-    def grid_graph(self, passable: NDArray[np.bool_]) -> csr_matrix:
-        """The 8-connected graph over ``passable`` cells, steps weighted by clearance."""
+    def grid_graph(self, passable: NDArray[np.bool_], *, weighted: bool = True) -> csr_matrix:
+        """The 8-connected graph over ``passable`` cells, steps weighted by clearance (or
+        plain lengths [m] with ``weighted`` false)."""
         rows, cols = self.map.shape
         cell = self.map.params.cell
-        weight = self._weight
+        weight = self._weight if weighted else np.ones(self.map.shape)
         index = np.arange(rows * cols).reshape(rows, cols)
         src: list[IntArray] = []
         dst: list[IntArray] = []

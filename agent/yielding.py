@@ -203,7 +203,7 @@ def _refuge(own: Route, theirs: Route, p: tuple[float, float], other: Peer,
     body = np.hypot(ii - oi, jj - oj) * cell < other.radius + own.half_width
     passable = own.passable & ~body
     passable[i0, j0] = True
-    graph = own.grid_graph(passable)
+    graph = own.grid_graph(passable, weighted=False)
     reach = np.asarray(dijkstra(graph, directed=False, indices=i0 * cols + j0),
                        dtype=np.float64).reshape(rows, cols)
     ok = np.isfinite(reach)
