@@ -26,8 +26,8 @@ et al., 2022):
   clears the route by at least its own half-width (a corridor too narrow for a refuge
   but wide enough for two robots to pass close);
 - it yields until the other robot's remaining route no longer passes within that
-  distance of it nor of its own goal (the other has gone by), the other's task is done, or ``max_yield_s``
-  has passed; then it resumes its own route;
+  distance of it nor of its own goal (the other has gone by), the other's task is done,
+  or ``max_yield_s`` has passed; then it resumes its own route;
 - a robot that can reach no refuge at all (a dead end behind it: the other robot's
   route ends where it stands) is *cornered*: it keeps its own route and takes a rank
   just stronger than the other's, so that the other robot yields to it instead (the
