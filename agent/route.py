@@ -56,8 +56,8 @@ class RouteParams:
     """``cell`` grid resolution [m]; ``lookahead_m`` the farthest carrot along the route
     [m] and ``min_carrot_m`` the nearest; ``sight_margin_m`` the clearance beyond the
     robot's half-width that a line of sight keeps [m]; ``preferred_clearance_m``
-    clearance below which route steps cost more, weighted by ``clearance_weight``; ``margin_m`` around the map's extent when there are no
-    bounds [m]."""
+    clearance below which route steps cost more, weighted by ``clearance_weight``;
+    ``margin_m`` around the map's extent when there are no bounds [m]."""
 
     cell: float = 0.04
     lookahead_m: float = 3.0
