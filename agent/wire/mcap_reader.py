@@ -1,9 +1,13 @@
 """Reading unjam MCAP logs (the layout is in :mod:`agent.wire.mcap_layout`), keeping
 whatever is intact in a truncated or corrupt file and saying what was lost.
 
-:func:`read_log` makes one pass over the file's records (memory-mapped) and gathers every
-message's log and publish times and payload bytes per channel, decoding no payload;
-:meth:`LogContents.table` then decodes a whole class in one ``np.frombuffer``.
+:func:`read_log` makes one pass over the file's records (memory-mapped): it appends every
+decompressed chunk to one buffer, notes where each message record starts, and then
+gathers every message's channel, log and publish times and payload offset with numpy,
+decoding no payload and making no object per message. A channel's payloads are a
+:class:`Payloads` (offsets into that buffer, read as ``bytes`` one by one);
+:meth:`LogContents.table` gathers a fixed-size class's records straight from the buffer
+into one structured array.
 
 Why a reader of its own, beside the mcap library that writes the files: it is faster,
 and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
@@ -29,10 +33,10 @@ import os
 import struct
 import warnings
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, NamedTuple
+from typing import Any, BinaryIO, NamedTuple, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +44,7 @@ from numpy.typing import NDArray
 from agent.errors import ConfigError, LogError, WireError
 
 from .mcap_layout import EVENTS_TOPIC, LOG_METADATA, MAGIC, RUN_TOPIC, SCENE_METADATA
-from .messages import Batch, Buffer, Event, FixedMessage, Message, RunInfo, decode, decode_batch
+from .messages import Buffer, Event, FixedMessage, Message, RunInfo, decode
 from .scene import LogScene
 
 
@@ -64,6 +68,87 @@ class Attachment(NamedTuple):
     data: bytes
 
 
+class Payloads(Sequence[bytes]):
+    """The payloads of one channel's messages, in file order, as slices of one buffer.
+
+    ``data`` the bytes they lie in (shared by every channel of a log), ``starts`` and
+    ``lengths`` [N] each payload's offset in it and its size. An item is a ``bytes``
+    copy of its slice; :meth:`fixed` gathers payloads of one size into an array.
+    """
+
+    __slots__ = ("data", "lengths", "starts")
+
+    def __init__(self, data: Buffer, starts: NDArray[np.int64], lengths: NDArray[np.int64]) -> None:
+        self.data, self.starts, self.lengths = data, starts, lengths
+
+    @classmethod
+    def of(cls, payloads: Sequence[bytes]) -> Payloads:
+        """``payloads`` laid end to end in a buffer of their own."""
+        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+        starts = np.zeros(lengths.size, dtype=np.int64)
+        np.cumsum(lengths[:-1], out=starts[1:])
+        return cls(b"".join(payloads), starts, lengths)
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    @overload
+    def __getitem__(self, index: int) -> bytes: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Payloads: ...
+
+    def __getitem__(self, index: int | slice) -> bytes | Payloads:
+        if isinstance(index, slice):
+            return Payloads(self.data, self.starts[index], self.lengths[index])
+        start = int(self.starts[index])
+        return bytes(memoryview(self.data)[start : start + int(self.lengths[index])])
+
+    def __iter__(self) -> Iterator[bytes]:
+        view = memoryview(self.data)
+        for start, length in zip(self.starts.tolist(), self.lengths.tolist(), strict=True):
+            yield bytes(view[start : start + length])
+
+    def fixed(self, dtype: np.dtype[Any]) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+        """The payloads of ``dtype.itemsize`` bytes as one array of ``dtype`` (a copy),
+        and [N] which payloads had that size."""
+        return _gather([self], dtype)
+
+
+def _gather(
+    parts: Sequence[Payloads], dtype: np.dtype[Any]
+) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+    """The ``dtype.itemsize``-byte payloads of ``parts`` in order as one ``dtype`` array,
+    and which payloads had that size; one gather per distinct buffer."""
+    lengths = np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64)
+    sized = lengths == dtype.itemsize
+    pieces: list[NDArray[Any]] = []
+    k = 0
+    while k < len(parts):
+        same = k + 1
+        while same < len(parts) and parts[same].data is parts[k].data:
+            same += 1
+        starts = np.concatenate([p.starts for p in parts[k:same]])
+        keep = np.concatenate([p.lengths == dtype.itemsize for p in parts[k:same]])
+        pieces.append(_records(parts[k].data, dtype)[starts[keep]])
+        k = same
+    rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
+                                                            np.zeros(0, dtype=dtype))  # fmt: skip
+    return rows, sized
+
+
+def _records(data: Buffer, dtype: np.dtype[Any]) -> NDArray[Any]:
+    """A read-only view of ``data`` as overlapping ``dtype`` items, one at every byte
+    offset: indexing it with offsets copies the items that start there."""
+    size = len(memoryview(data).cast("B"))
+    count = size - dtype.itemsize + 1
+    if count <= 0:
+        return np.zeros(0, dtype=dtype)
+    view: NDArray[Any] = np.ndarray((count,), dtype=dtype, buffer=data, strides=(1,))
+    view.flags.writeable = False
+    return view
+
+
 @dataclass(frozen=True, slots=True)
 class ChannelData:
     """Every message of one channel, in file order: times [ns] and raw payloads."""
@@ -71,7 +156,7 @@ class ChannelData:
     channel: ChannelInfo
     log_time_ns: NDArray[np.int64]
     publish_time_ns: NDArray[np.int64]
-    payloads: list[bytes]
+    payloads: Payloads
 
     def __len__(self) -> int:
         return len(self.payloads)
@@ -148,13 +233,16 @@ class LogContents:
         if not chans:
             empty = np.zeros(0, dtype=np.int64)
             return Table(np.zeros(0, dtype=cls.DTYPE), empty, empty.copy(), 0)
-        payloads: list[bytes] = []
-        for c in chans:
-            payloads += c.payloads
-        batch: Batch = decode_batch(cls, payloads)
-        log = np.concatenate([c.log_time_ns for c in chans])[batch.valid]
-        pub = np.concatenate([c.publish_time_ns for c in chans])[batch.valid]
-        return Table(batch.rows, log, pub, batch.rejected)
+        rows, valid = _gather([c.payloads for c in chans], cls.DTYPE)
+        good = cls.valid_rows(rows)
+        valid[valid] = good
+        if not good.all():
+            rows = rows[good]
+        log = np.concatenate([c.log_time_ns for c in chans])
+        pub = np.concatenate([c.publish_time_ns for c in chans])
+        if not valid.all():
+            log, pub = log[valid], pub[valid]
+        return Table(rows, log, pub, int(valid.size - np.count_nonzero(valid)))
 
     def decoded(self, topic: str) -> list[tuple[int, Message]]:
         """``(log_time_ns, message)`` of every message on ``topic`` that decodes."""
@@ -246,18 +334,27 @@ class _Fields:
         return out
 
 
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
+class _Decompressor:
+    """Decompresses chunk records (one zstd context for the whole file)."""
 
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame  # type: ignore[import-untyped]
+    def __init__(self) -> None:
+        self._zstd: Any = None
 
-        return bytes(lz4.frame.decompress(data))
-    raise ValueError(f"unsupported compression {compression!r}")
+    def __call__(self, compression: str, data: Buffer, size: int) -> Buffer:
+        if compression == "":
+            return data
+        if compression == "zstd":
+            if self._zstd is None:
+                import zstandard
+
+                self._zstd = zstandard.ZstdDecompressor()
+            out: bytes = self._zstd.decompress(data, max_output_size=size)
+            return out
+        if compression == "lz4":
+            import lz4.frame  # type: ignore[import-untyped]
+
+            return bytes(lz4.frame.decompress(data))
+        raise ValueError(f"unsupported compression {compression!r}")
 
 
 class LogReader:
@@ -315,9 +412,11 @@ class _Parser:
         self.path, self.buf = path, buf
         self.schemas: dict[int, tuple[str, str]] = {}
         self.channels: dict[int, ChannelInfo] = {}
-        self.log: dict[int, list[int]] = {}
-        self.pub: dict[int, list[int]] = {}
-        self.payloads: dict[int, list[bytes]] = {}
+        self.data = bytearray()
+        """Every message record's body (chunks decompressed), end to end."""
+        self.starts: list[int] = []
+        """Where each message record's body starts in ``data``, in file order."""
+        self._decompress = _Decompressor()
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: list[Attachment] = []
         self.problems: list[str] = []
@@ -389,14 +488,11 @@ class _Parser:
             self.problems.append(f"skipped a corrupt {what} record at offset {offset}: {exc}")
 
     def _message(self, body: memoryview) -> None:
-        channel, _seq, log_time, pub_time = _MESSAGE_HEAD.unpack_from(body)
-        payloads = self.payloads.get(channel)
-        if payloads is None:
-            payloads = self.payloads[channel] = []
-            self.log[channel], self.pub[channel] = [], []
-        payloads.append(bytes(body[_MESSAGE_HEAD.size :]))
-        self.log[channel].append(log_time)
-        self.pub[channel].append(pub_time)
+        if len(body) < _MESSAGE_HEAD.size:
+            raise ValueError(f"{len(body)} bytes are too few for a message record")
+        self.data += _RECORD.pack(_MESSAGE, len(body))
+        self.starts.append(len(self.data))
+        self.data += body
 
     def _schema(self, body: memoryview) -> None:
         f = _Fields(body)
@@ -418,27 +514,62 @@ class _Parser:
         start, stop, size, crc = _CHUNK_HEAD.unpack_from(body)
         f = _Fields(body, _CHUNK_HEAD.size)
         compression = f.text()
-        records = f.raw(f.u64())
+        length = f.u64()
+        if f.pos + length > len(body):
+            raise ValueError("field runs past the end of its record")
+        records = body[f.pos : f.pos + length]
         try:
-            data = _decompress(compression, records, size)
+            data = self._decompress(compression, records, size)
         except Exception as exc:  # the compressors raise their own error types
             raise ValueError(f"does not decompress ({exc})") from None
         if len(data) != size or (crc and zlib.crc32(data) != crc):
             raise ValueError(f"checksum mismatch, messages logged {start}..{stop} ns lost")
-        view, pos, end = memoryview(data), 0, len(data)
-        message, header, head_size = _MESSAGE, _RECORD, _RECORD.size
+        base = len(self.data)
+        self.data += data
+        del data
+        view = memoryview(self.data)[base:]
+        try:
+            self._walk_chunk(view, base, offset)
+        finally:
+            view.release()
+
+    def _walk_chunk(self, view: memoryview, base: int, offset: int) -> None:
+        """Note the message records of a chunk's records (``view``, at ``base`` in
+        ``data``), parse the others; what follows a record that does not fit is lost."""
+        pos, end = 0, len(view)
+        message, unpack, head_size = _MESSAGE, _RECORD.unpack_from, _RECORD.size
+        min_size = _MESSAGE_HEAD.size
+        starts = self.starts
+        note = starts.append
+        others: list[tuple[int, int, int]] = []
         while pos < end:
             if pos + head_size > end:
+                self._keep_walked(view, base, others, offset)
                 raise ValueError("a record runs past the end of the chunk")
-            opcode, length = header.unpack_from(view, pos)
+            opcode, length = unpack(view, pos)
             inner = pos + head_size
             if length > end - inner:
+                self._keep_walked(view, base, others, offset)
                 raise ValueError("a record runs past the end of the chunk")
             if opcode == message:
-                self._message(view[inner : inner + length])
+                if length < min_size:
+                    self._keep_walked(view, base, others, offset)
+                    raise ValueError(f"{length} bytes are too few for a message record")
+                note(base + inner)
             else:
-                self._record(opcode, view[inner : inner + length], offset)
+                others.append((opcode, inner, length))
             pos = inner + length
+        self._keep_walked(view, base, others, offset)
+
+    def _keep_walked(self, view: memoryview, base: int, others: list[tuple[int, int, int]],
+                     offset: int) -> None:  # fmt: skip
+        """Parse the non-message records a chunk walk set aside (schemas, channels...)."""
+        for opcode, inner, length in others:
+            if opcode == _CHUNK:
+                self.problems.append(f"skipped a chunk record inside the chunk at offset {offset}")
+                continue
+            self._record(opcode, view[inner : inner + length], offset)
+        others.clear()
 
     def _read_summary(self, pos: int, end: int, complete: bool) -> None:
         """Schemas and channels repeated in the summary fill gaps left by a corrupt chunk;
@@ -463,24 +594,42 @@ class _Parser:
                                  "(every message was read; other MCAP tools may refuse the "
                                  "file)")  # fmt: skip
 
+    def _columns(self) -> dict[int, tuple[NDArray[np.int64], NDArray[np.int64], Payloads]]:
+        """Per channel id: log and publish times and payloads of its messages."""
+        data = self.data
+        starts = np.array(self.starts, dtype=np.int64)
+        self.starts = []
+        if not starts.size:
+            return {}
+        channel = _records(data, np.dtype("<u2"))[starts]
+        log = _records(data, np.dtype("<i8"))[starts + 6]
+        pub = _records(data, np.dtype("<i8"))[starts + 14]
+        # every body in ``data`` follows its record's opcode and length (u64)
+        lengths = _records(data, np.dtype("<i8"))[starts - 8] - _MESSAGE_HEAD.size
+        order = np.argsort(channel, kind="stable")
+        ids, first = np.unique(channel[order], return_index=True)
+        bounds = [*first.tolist(), order.size]
+        out: dict[int, tuple[NDArray[np.int64], NDArray[np.int64], Payloads]] = {}
+        for k, channel_id in enumerate(ids.tolist()):
+            mine = order[bounds[k] : bounds[k + 1]]
+            payloads = Payloads(data, starts[mine] + _MESSAGE_HEAD.size, lengths[mine])
+            out[int(channel_id)] = (log[mine], pub[mine], payloads)
+        return out
+
     def _contents(self, complete: bool) -> LogContents:
         channels: dict[int, ChannelData] = {}
         orphans = 0
-        for channel_id, payloads in self.payloads.items():
+        for channel_id, (log, pub, payloads) in self._columns().items():
             info = self.channels.get(channel_id)
             if info is None:
                 orphans += len(payloads)
                 continue
-            channels[channel_id] = ChannelData(
-                info,
-                np.array(self.log[channel_id], dtype=np.int64),
-                np.array(self.pub[channel_id], dtype=np.int64),
-                payloads,
-            )
+            channels[channel_id] = ChannelData(info, log, pub, payloads)
         for channel_id, info in self.channels.items():
             if channel_id not in channels:
                 empty = np.zeros(0, dtype=np.int64)
-                channels[channel_id] = ChannelData(info, empty, empty.copy(), [])
+                none = Payloads(b"", empty.copy(), empty.copy())
+                channels[channel_id] = ChannelData(info, empty, empty.copy(), none)
         if orphans:
             self.problems.append(f"dropped {orphans} messages whose channel definition was lost")
         return LogContents(
@@ -502,6 +651,7 @@ __all__ = [
     "LogDamagedWarning",
     "LogMessage",
     "LogReader",
+    "Payloads",
     "Table",
     "read_log",
 ]
