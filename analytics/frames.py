@@ -159,7 +159,7 @@ def _check(frame: pd.DataFrame, columns: Mapping[str, str], source: str) -> pd.D
     missing = [name for name in columns if name not in frame.columns]
     if missing:
         raise LogError(path=source, problem=f"missing columns {missing}")
-    out = frame.copy()
+    out = frame.copy(deep=False)  # copy-on-write: columns are copied when changed
     for name, dtype in columns.items():
         col = out[name]
         if dtype == "str":

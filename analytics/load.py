@@ -252,28 +252,43 @@ def _trial_start(files: Sequence[LogFile], stamps: NDArray[np.int64]) -> int:
     return first
 
 
-def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64]) -> dict[str, NDArray[Any]]:
-    """States columns of ``rows[index]``, one copy per column (no intermediate table).
+def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64] | None) -> dict[str, NDArray[Any]]:
+    """States columns of ``rows[index]`` (all rows, in order, if ``index`` is None), one
+    copy per column in its ``STATE_COLUMNS`` dtype (no intermediate table).
 
     As ``agent.wire.messages.robot_state_columns``: flags become bool and shape scales
     beyond the message's ``s_count`` are NaN.
     """
-    count = rows["s_count"][index]
+    count = rows["s_count"] if index is None else rows["s_count"][index]
     out: dict[str, NDArray[Any]] = {}
     for wire, column in _WIRE_TO_STATES.items():
-        values = rows[wire][index]
+        values = rows[wire] if index is None else rows[wire][index]
         if wire in ("qp_success", "at_goal"):
             values = values.astype(np.bool_)
         elif wire in ("s0", "s1"):
             values = np.where(count > int(wire[1]), values, np.nan)
-        elif wire == "robot_id":
-            values = values.astype(np.int64)
+        else:
+            dtype = STATE_COLUMNS.get(column)
+            values = values.astype(values.dtype if dtype is None else np.dtype(dtype))
         out[column] = values
     no_cycle = ~ran_a_cycle(out[SOLVE_TIME_US], out[CYCLE_TIME_US])
     if no_cycle.any():
         for column in (SOLVE_TIME_US, CYCLE_TIME_US):
-            out[column] = np.where(no_cycle, np.nan, out[column].astype(np.float64))
+            out[column] = np.where(no_cycle, np.nan, out[column])
     return out
+
+
+def _order(robot: NDArray[Any], stamps: NDArray[np.int64],
+           keep: NDArray[np.int64]) -> NDArray[np.int64] | None:  # fmt: skip
+    """``keep`` sorted by robot, then stamp (stable); None if that is all rows in order."""
+    r, t = robot[keep], stamps[keep]
+    identity = keep.size == robot.size and bool((np.diff(keep) == 1).all())
+    if r.size < 2:
+        return None if identity else keep
+    step = np.diff(r.astype(np.int64))
+    if bool(((step > 0) | ((step == 0) & (np.diff(t) >= 0))).all()):
+        return None if identity else keep
+    return keep[np.lexsort((t, r))]
 
 
 def _check_copies(files: Sequence[LogFile], rows: NDArray[np.void],
@@ -322,13 +337,15 @@ def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd
     else:
         keep = np.arange(stamps.size)
     t0 = _trial_start(files, stamps)
-    index = keep[np.lexsort((stamps[keep], robot[keep]))]
-    frame = pd.DataFrame(_state_columns(rows, index))
-    frame.insert(0, TRIAL, pd.Series(pd.Categorical.from_codes(
-        np.zeros(index.size, np.int32), pd.Index([trial]))))  # fmt: skip
-    frame.insert(1, T_S, (stamps[index] - t0) * 1e-9)
-    frame[STAMP_NS] = stamps[index]
-    frame = frame[[*STATE_COLUMNS, *[c for c in frame.columns if c not in STATE_COLUMNS]]]
+    index = _order(robot, stamps, keep)
+    sorted_stamps = stamps if index is None else stamps[index]
+    columns = _state_columns(rows, index)
+    columns[TRIAL] = pd.Categorical.from_codes(np.zeros(sorted_stamps.size, np.int32),
+                                               pd.Index([trial]))  # fmt: skip
+    columns[T_S] = (sorted_stamps - t0) * 1e-9
+    columns[STAMP_NS] = sorted_stamps.copy() if index is None else sorted_stamps
+    order = [*STATE_COLUMNS, *[c for c in columns if c not in STATE_COLUMNS]]
+    frame = pd.DataFrame({c: columns[c] for c in order}, copy=False)
 
     cmd_order = np.lexsort((commands[STAMP_NS], commands[ROBOT]))
     cmd = pd.DataFrame({k: v[cmd_order] for k, v in commands.items()})

@@ -163,18 +163,32 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
                                          _bodies(robots, radii, map_info), chunk=_PAIR_BATCH)
             out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots, ROBOT_CLEARANCE_M: best}))
             continue
-        best = np.full(robots.size, np.inf)
-        for lo in range(0, slots.size, _PAIR_BATCH):
-            x, y, r = grid[:3, lo : lo + _PAIR_BATCH]
-            gap = np.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
-            gap -= r[:, :, None] + r[:, None, :]
-            gap[:, np.arange(robots.size), np.arange(robots.size)] = np.inf
-            gap = np.where(np.isnan(gap), np.inf, gap)
-            best = np.minimum(best, gap.min(axis=(0, 2)))
-        out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots, ROBOT_CLEARANCE_M: best}))
+        out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots,
+                                 ROBOT_CLEARANCE_M: _disc_clearances(grid[:3])}))  # fmt: skip
     if not out:
         return pd.DataFrame({TRIAL: [], ROBOT: [], ROBOT_CLEARANCE_M: []})
     return pd.concat(out, ignore_index=True)
+
+
+def _disc_clearances(grid: FloatArray) -> FloatArray:
+    """Per robot, the smallest ``||p_i - p_j|| - r_i - r_j`` over steps and other robots
+    (``inf`` if none), from ``grid`` [3 (x, y, r), steps, robots] (NaN: no sample).
+    Each unordered pair is computed once; a gap is symmetric in ``i, j``."""
+    robots = grid.shape[2]
+    best = np.full(robots, np.inf)
+    if robots < 2:
+        return best
+    first, second = np.triu_indices(robots, k=1)
+    pair_best = np.full(first.size, np.inf)
+    for lo in range(0, grid.shape[1], _PAIR_BATCH):
+        x, y, r = grid[:, lo : lo + _PAIR_BATCH]
+        gap = np.hypot(x[:, first] - x[:, second], y[:, first] - y[:, second])
+        gap -= r[:, first] + r[:, second]
+        pair_best = np.fmin(pair_best, np.fmin.reduce(gap, axis=0))
+    pair_best[np.isnan(pair_best)] = np.inf
+    np.minimum.at(best, first, pair_best)
+    np.minimum.at(best, second, pair_best)
+    return best
 
 
 def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> FloatArray:
@@ -223,14 +237,17 @@ def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
     py = states[Y].to_numpy(np.float64)
     radius = states[RADIUS].to_numpy(np.float64)
     gap = np.full(len(states), np.inf)
-    trials = states[TRIAL].astype(str).to_numpy()
+    codes, labels = pd.factorize(states[TRIAL])
     polygonal = np.zeros(len(keys), dtype=bool)
-    for trial in pd.unique(trials):
+    for code, label in enumerate(labels):
+        trial = str(label)
         map_info = _map_of(maps, trial)
         if map_info is None:
             continue
-        rows = np.flatnonzero(trials == trial)
-        gap[rows] = _obstacle_gap(px[rows], py[rows], radius[rows], map_info)
+        rows = np.flatnonzero(codes == code)
+        whole = rows.size == px.size
+        gap[rows] = _obstacle_gap(px if whole else px[rows], py if whole else py[rows],
+                                  radius if whole else radius[rows], map_info)  # fmt: skip
         if map_info.footprints:
             in_trial = keys[TRIAL].astype(str).to_numpy() == str(trial)
             polygonal |= in_trial & keys[ROBOT].isin(list(map_info.footprints)).to_numpy()

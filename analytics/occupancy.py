@@ -311,7 +311,9 @@ def _stamp_discs(samples: _Samples, grid: _Geometry) -> FloatArray:
     if samples.x.size == 0:
         return diff.reshape(intervals, height, stride)[:, :, :width]
     x0, y0, cell = grid.x0, grid.y0, grid.cell
-    reach = int(np.ceil(float(samples.radius.max()) / cell)) + 1
+    # Row offset k from the centre's row is at least (|k| - 0.5) cells from the centre,
+    # so no row beyond ceil(r / cell + 0.5) can meet a disc of radius r.
+    reach = int(np.ceil(float(samples.radius.max()) / cell + 0.5))
     offsets = np.arange(-reach, reach + 1, dtype=np.int64)
     centre_row = offsets[None, :] == 0
     for start in range(0, samples.x.size, _BATCH):
