@@ -100,6 +100,8 @@ _WIRE_TO_STATES = {
     "n_constraints": "n_constraints", "seq": SEQ,
 }  # fmt: skip
 """``robot_state_columns`` key -> states column (extra columns after ``STATE_COLUMNS``)."""
+_BLOCK_ROWS = 8192
+"""``RobotState`` rows split into columns at a time (about 1 MB: stays in the cache)."""
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class LogFile:
@@ -252,25 +254,37 @@ def _trial_start(files: Sequence[LogFile], stamps: NDArray[np.int64]) -> int:
     return first
 
 
-def _state_columns(rows: NDArray[np.void], index: NDArray[np.int64] | None) -> dict[str, NDArray[Any]]:
+def _state_columns(
+    rows: NDArray[np.void], index: NDArray[np.int64] | None
+) -> dict[str, NDArray[Any]]:
     """States columns of ``rows[index]`` (all rows, in order, if ``index`` is None), one
-    copy per column in its ``STATE_COLUMNS`` dtype (no intermediate table).
+    array per column in its ``STATE_COLUMNS`` dtype (no intermediate table), filled in
+    blocks of rows that stay in the cache.
 
     As ``agent.wire.messages.robot_state_columns``: flags become bool and shape scales
     beyond the message's ``s_count`` are NaN.
     """
-    count = rows["s_count"] if index is None else rows["s_count"][index]
+    n = rows.size if index is None else index.size
     out: dict[str, NDArray[Any]] = {}
     for wire, column in _WIRE_TO_STATES.items():
-        values = rows[wire] if index is None else rows[wire][index]
+        dtype: np.dtype[Any]
         if wire in ("qp_success", "at_goal"):
-            values = values.astype(np.bool_)
+            dtype = np.dtype(np.bool_)
         elif wire in ("s0", "s1"):
-            values = np.where(count > int(wire[1]), values, np.nan)
+            dtype = np.dtype(np.float64)
         else:
-            dtype = STATE_COLUMNS.get(column)
-            values = values.astype(values.dtype if dtype is None else np.dtype(dtype))
-        out[column] = values
+            named = STATE_COLUMNS.get(column)
+            dtype = rows.dtype[wire] if named is None else np.dtype(named)
+        out[column] = np.empty(n, dtype=dtype)
+    for lo in range(0, n, _BLOCK_ROWS):
+        block = rows[lo : lo + _BLOCK_ROWS] if index is None else rows[index[lo : lo + _BLOCK_ROWS]]
+        count = block["s_count"]
+        for wire, column in _WIRE_TO_STATES.items():
+            target = out[column][lo : lo + _BLOCK_ROWS]
+            if wire in ("s0", "s1"):
+                target[:] = np.where(count > int(wire[1]), block[wire], np.nan)
+            else:
+                target[:] = block[wire]
     no_cycle = ~ran_a_cycle(out[SOLVE_TIME_US], out[CYCLE_TIME_US])
     if no_cycle.any():
         for column in (SOLVE_TIME_US, CYCLE_TIME_US):
@@ -339,7 +353,7 @@ def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd
     t0 = _trial_start(files, stamps)
     index = _order(robot, stamps, keep)
     sorted_stamps = stamps if index is None else stamps[index]
-    columns = _state_columns(rows, index)
+    columns: dict[str, Any] = dict(_state_columns(rows, index))
     columns[TRIAL] = pd.Categorical.from_codes(np.zeros(sorted_stamps.size, np.int32),
                                                pd.Index([trial]))  # fmt: skip
     columns[T_S] = (sorted_stamps - t0) * 1e-9

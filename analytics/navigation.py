@@ -113,7 +113,8 @@ def path_lengths(states: pd.DataFrame) -> pd.DataFrame:
 def compute_times(states: pd.DataFrame) -> pd.DataFrame:
     """Per trial: QP solve and whole-cycle compute time, mean / p50 / p99 [ms] (``T_c``)."""
     rows = []
-    for trial, part in states.groupby(TRIAL, sort=False, observed=True):
+    times = states[[TRIAL, SOLVE_TIME_US, CYCLE_TIME_US]]
+    for trial, part in times.groupby(TRIAL, sort=False, observed=True):
         row: dict[str, object] = {TRIAL: trial}
         for column, name in ((SOLVE_TIME_US, "solve"), (CYCLE_TIME_US, "cycle")):
             ms = part[column].to_numpy(np.float64) / 1000.0
@@ -148,7 +149,7 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
     steps of ``analytics.timebase`` (period ``step_s``, default the median sample
     period). Robots alone in their trial get ``inf``.
     """
-    steps = on_common_steps(states, step_s)
+    steps = on_common_steps(states[[TRIAL, ROBOT, T_S, X, Y, RADIUS, HEADING]], step_s)
     out = []
     for trial, part in steps.groupby(TRIAL, sort=False, observed=True):
         robots, robot_index = np.unique(part[ROBOT].to_numpy(np.int64), return_inverse=True)

@@ -130,7 +130,8 @@ def _gather(
             same += 1
         starts = np.concatenate([p.starts for p in parts[k:same]])
         keep = np.concatenate([p.lengths == dtype.itemsize for p in parts[k:same]])
-        pieces.append(_records(parts[k].data, dtype)[starts[keep]])
+        items = _records(parts[k].data, np.dtype((np.void, dtype.itemsize)))[starts[keep]]
+        pieces.append(items.view(dtype))
         k = same
     rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
                                                             np.zeros(0, dtype=dtype))  # fmt: skip
@@ -173,6 +174,10 @@ class Table(NamedTuple):
     log_time_ns: NDArray[np.int64]
     publish_time_ns: NDArray[np.int64]
     rejected: int
+
+
+_BLOCK_ROWS = 8192
+"""Rows of a structured array checked or split into columns at a time (a few 100 kB)."""
 
 
 class LogMessage(NamedTuple):
@@ -234,7 +239,10 @@ class LogContents:
             empty = np.zeros(0, dtype=np.int64)
             return Table(np.zeros(0, dtype=cls.DTYPE), empty, empty.copy(), 0)
         rows, valid = _gather([c.payloads for c in chans], cls.DTYPE)
-        good = cls.valid_rows(rows)
+        # in blocks that stay in the cache: each check reads every row's field
+        good = np.empty(rows.size, dtype=np.bool_)
+        for lo in range(0, rows.size, _BLOCK_ROWS):
+            good[lo : lo + _BLOCK_ROWS] = cls.valid_rows(rows[lo : lo + _BLOCK_ROWS])
         valid[valid] = good
         if not good.all():
             rows = rows[good]
