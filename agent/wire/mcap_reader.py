@@ -11,11 +11,12 @@ into one structured array.
 
 Why a reader of its own, beside the mcap library that writes the files: it is faster,
 and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
-analytics`` (2 cores, AMD EPYC, 2026-12-18), every message read and none decoded took
-3.3 s here, 9.8 s with the library's ``StreamReader(f).records`` and 22.7 s with its
-``make_reader(f).iter_messages()`` (``reads_s`` of ``unjam bench analytics --repeat 3
---json``). The library builds a record object per message and copies each chunk through
-a stream; this reader slices the decompressed chunk in place. The library's stream
+analytics`` (2 cores, AMD EPYC, load average 4.4, 2026-12-18), every message read and
+none decoded took 3.3 s here, 22.1 s with the library's ``StreamReader(f).records`` and
+38.1 s with its ``make_reader(f).iter_messages()`` (``reads_s`` of ``unjam bench
+analytics --repeat 3 --json``, ``bench/analytics.json``). The library builds a record
+object per message and copies each chunk through a stream; this reader makes no object
+per message, only one offset. The library's stream
 reader stops at the first chunk that does not decompress, and raises at a file cut off
 mid-write; per-chunk tolerance with it takes a loop of one's own over its chunks
 (``emit_chunks=True``, ``breakup_chunk`` for each, failures caught), which is what this
