@@ -21,7 +21,7 @@ caller evaluates a task exactly once per control cycle.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -142,22 +142,32 @@ class RoutedNavigationTask(_Alone):
     Table II fleet funnels into the same gaps between obstacles (10 seeds: 90% success,
     mean completion 40.1 s, against 100% and 29.2 s for eq. 45).
 
-    Done when ``||p - p_goal|| <= tolerance`` [m]; ``progress_m`` is the route's length
-    from ``p``, what the stall monitor watches.
+    Done when ``||p - p_goal|| <= tolerance`` [m]; ``progress_m`` (what the stall
+    monitor watches) is the route's length from ``p`` once the route is engaged, the
+    straight distance before. The route is computed when it is first needed (``route``,
+    one Dijkstra over the map's grid), so robots that never stall never pay for it.
     """
 
-    __slots__ = ("engaged", "goal", "route", "tolerance")
+    __slots__ = ("_make_route", "_route", "engaged", "goal", "tolerance")
 
-    def __init__(self, *, goal: tuple[float, float], route: Route,
+    def __init__(self, *, goal: tuple[float, float], route: Callable[[], Route],
                  tolerance: float = GOAL_TOLERANCE_M) -> None:
         if len(goal) != 2 or not all(math.isfinite(g) for g in goal):
             raise ConfigError(field="goal", problem="must be two finite numbers [x, y]")
         if not (math.isfinite(tolerance) and tolerance > 0):
             raise ConfigError(field="tolerance", problem="must be > 0")
         self.goal = (float(goal[0]), float(goal[1]))
-        self.route = route
+        self._make_route = route
+        self._route: Route | None = None
         self.tolerance = tolerance
         self.engaged = False
+
+    @property
+    def route(self) -> Route:
+        """The shortest routes to the goal (computed on first use)."""
+        if self._route is None:
+            self._route = self._make_route()
+        return self._route
 
     def engage(self) -> None:
         """Aim at the route's carrot from now on."""
@@ -167,9 +177,13 @@ class RoutedNavigationTask(_Alone):
         self, x: FloatArray, peer_positions: Mapping[int, FloatArray] | None = None
     ) -> TaskStatus:
         px, py = float(x[0]), float(x[1])
-        cx, cy = self.route.carrot(px, py) if self.engaged else self.goal
-        done = math.hypot(px - self.goal[0], py - self.goal[1]) <= self.tolerance
-        return TaskStatus(e=np.array([px - cx, py - cy]), u_bar=None, done=done,
+        straight = math.hypot(px - self.goal[0], py - self.goal[1])
+        if not self.engaged:
+            return TaskStatus(e=np.array([px - self.goal[0], py - self.goal[1]]), u_bar=None,
+                              done=straight <= self.tolerance, progress_m=straight)
+        cx, cy = self.route.carrot(px, py)
+        return TaskStatus(e=np.array([px - cx, py - cy]), u_bar=None,
+                          done=straight <= self.tolerance,
                           progress_m=self.route.distance_m(px, py))
 
 

@@ -103,21 +103,27 @@ class _Yield:
 class RightOfWay:
     """One robot's yielding state (the rule in the module docstring).
 
-    ``route_of(id)`` returns the route of robot ``id`` to its goal (``None`` if unknown).
+    ``route`` returns the own route to the goal; ``route_of(id)`` the route robot ``id``
+    follows (``None`` if unknown).
     Call :meth:`update` once per cycle before the task is evaluated; while it returns a
     :class:`~agent.route.Route`, the robot drives to that refuge instead of its goal.
     """
 
-    def __init__(self, robot_id: int, radius: float, route: Route,
+    def __init__(self, robot_id: int, radius: float, route: Callable[[], Route],
                  route_of: Callable[[int], Route | None],
                  params: YieldParams | None = None) -> None:
         self.id = robot_id
         self.radius = radius
-        self.route = route
+        self._route = route
         self.route_of = route_of
         self.params = params or YieldParams()
         self._yield: _Yield | None = None
         self.rank: float = robot_id
+
+    @property
+    def route(self) -> Route:
+        """The own route to the goal."""
+        return self._route()
 
     @property
     def refuge(self) -> Route | None:

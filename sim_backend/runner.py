@@ -223,11 +223,10 @@ class Simulation:
         self._act_s = [c.stall_act_s for c in configs]
         # stall resolution (routes, right of way) belongs to the deadlock-aware controller:
         # with shaping off the fleet is the plain CLF-CBF-QP baseline
-        routes = {int(r.id): t.route for r, t in zip(robots, self.tasks, strict=True)
-                  if isinstance(t, RoutedNavigationTask) and scenario.shaping}
         self.right_of_way: list[RightOfWay | None] = [
-            RightOfWay(int(r.id), r.radius, routes[int(r.id)], self._route_of)
-            if int(r.id) in routes else None for r in robots]
+            RightOfWay(int(r.id), r.radius, _route_getter(t), self._route_of)
+            if isinstance(t, RoutedNavigationTask) and scenario.shaping else None
+            for r, t in zip(robots, self.tasks, strict=True)]
 
     @property
     def poses(self) -> FloatArray:
@@ -365,6 +364,11 @@ class Simulation:
 
     def time_ns(self) -> int:
         return self.step_index * self._dt_ns
+
+
+def _route_getter(task: RoutedNavigationTask) -> Callable[[], Route]:
+    """The task's route, computed when first asked for."""
+    return lambda: task.route
 
 
 def run(scenario: Scenario, *, controller_factory: ControllerFactory | None = None,

@@ -97,8 +97,8 @@ def test_a_robot_wider_than_the_door_has_no_route() -> None:
 def test_the_weaker_stalled_robot_yields_to_a_refuge_off_the_other_route() -> None:
     cmap = _corridor_map()
     routes = {0: Route(cmap, (1.5, 0.7), 0.2), 1: Route(cmap, (-1.5, 0.7), 0.2)}
-    weak = RightOfWay(1, 0.2, routes[1], routes.get)
-    strong = RightOfWay(0, 0.2, routes[0], routes.get)
+    weak = RightOfWay(1, 0.2, lambda: routes[1], routes.get)
+    strong = RightOfWay(0, 0.2, lambda: routes[0], routes.get)
     p0, p1 = (-0.45, 0.7), (0.0, 0.7)  # head-on in the door
     stalled_rank = 0.0 - (1 << 20)
     peers_of_1 = [Peer(id=0, p=p0, radius=0.2, rank=stalled_rank, stalled=True)]

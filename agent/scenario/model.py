@@ -20,7 +20,6 @@ from agent.errors import ConfigError
 from agent.route import ClearanceMap, Route, RouteParams, half_width
 from agent.tasks import (
     FormationTask,
-    NavigationTask,
     RoutedNavigationTask,
     Station,
     StationTour,
@@ -196,12 +195,13 @@ class Scenario:
                                tolerance=ws.tolerance,
                                heading_tolerance=ws.heading_tolerance,
                                heading_gain=ws.heading_gain)
-        route = Route(_clearance_map(self.circles, self.polygons, self.world.bounds_rect,
-                                     tuple(q.start for q in self.robots)
-                                     + tuple(q.goal for q in self.robots)),
-                      r.goal, half_width(r.radius, r.footprint_array()))
-        if not route.reachable[route.map.cell_of(*r.start)]:
-            return NavigationTask(goal=r.goal)  # no route on the map: straight at the goal
+        points = tuple(q.start for q in self.robots) + tuple(q.goal for q in self.robots)
+        circles, polygons, bounds = self.circles, self.polygons, self.world.bounds_rect
+        width = half_width(r.radius, r.footprint_array())
+
+        def route() -> Route:
+            return Route(_clearance_map(circles, polygons, bounds, points), r.goal, width)
+
         return RoutedNavigationTask(goal=r.goal, route=route)
 
     def first_station(self, robot_id: int) -> int:
