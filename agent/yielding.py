@@ -29,9 +29,11 @@ et al., 2022):
   distance of it nor of its own goal (the other has gone by), the other's task is done,
   or ``max_yield_s`` has passed; then it resumes its own route;
 - a robot that can reach no refuge at all (a dead end behind it: the other robot's
-  route ends where it stands) is *cornered*: it keeps its own route and takes a rank
-  just stronger than the other's, so that the other robot yields to it instead (the
-  backtracking step of PIBT). It stays cornered while it is stalled, for at most
+  route ends where it stands) is *cornered*: it keeps its own route and ranks before
+  every robot that is not cornered, so that the other robot yields to it instead (the
+  backtracking step of PIBT). A rank taken over keeps its origin (the robot it came
+  from), and no robot yields to one whose rank comes from itself, so yielding never
+  runs in a circle. It stays cornered while it is stalled, for at most
   ``max_yield_s``.
 
 Routes and refuges are computed on the static map of :mod:`agent.route`. This module is
@@ -75,6 +77,12 @@ class YieldParams:
     clearance_m: float = 0.1
     max_yield_s: float = 30.0
     arrive_m: float = 0.1
+
+
+def rank_origin(rank: float) -> int:
+    """The id of the robot a rank comes from: its own, or the one whose rank a yielding
+    robot took over."""
+    return round(rank) % DONE_RANK_OFFSET
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,6 +163,7 @@ class RightOfWay:
     def _start(self, t_s: float, p: tuple[float, float], mine: float,
                peers: Sequence[Peer]) -> _Yield | None:
         blockers = [q for q in peers if q.stalled and q.rank < mine
+                    and rank_origin(q.rank) != self.id  # it yields to me: no cycle
                     and math.dist(p, q.p) - q.radius - self.radius <= self.params.contact_m]
         if not blockers:
             return None
@@ -166,7 +175,8 @@ class RightOfWay:
         refuge = _refuge(self.route, route, p, other, need)
         until = t_s + self.params.max_yield_s
         if refuge is None:  # cornered: the other robot has to give way
-            return _Yield(other=other.id, rank=other.rank - 0.5, refuge=None, until_s=until,
+            return _Yield(other=other.id, rank=float(self.id - 2 * DONE_RANK_OFFSET),
+                          refuge=None, until_s=until,
                           need_m=need)
         return _Yield(other=other.id, rank=other.rank, refuge=refuge, until_s=until,
                       need_m=need)
