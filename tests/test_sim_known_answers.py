@@ -14,11 +14,11 @@ from agent.scenario import load_scenario
 from sim_backend import compute_metrics, run
 
 CENTRES = np.array([[-1.5, 1.0], [-2.5, 0.5]])
-CIRCLE20_SEED_1_PATH_M = 14.1985
+CIRCLE20_SEED_1_PATH_M = 14.2110
 """Mean path [m] of circle20 seed 1, shaping on, as recorded (``unjam sim circle20 --seed
-1 --json``, 2026-12-18; 29.9 s to complete). The 50 seeds of Table II give 14.28 ± 0.31 m
-(``bench/navigation-50.json``). The run is deterministic: a path off by more than 5 cm
-is another trajectory."""
+1 --json``, 2026-12-18, with the stall resolution; 29.9 s to complete). The 50 seeds
+of Table II give the mean in ``bench/navigation-50.json``. The run is deterministic: a
+path off by more than 5 cm is another trajectory."""
 
 
 def _cli_json(capsys: pytest.CaptureFixture[str], *argv: str) -> dict[str, object]:
