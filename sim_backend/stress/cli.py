@@ -1,6 +1,6 @@
 """``unjam bench stress``: a thin parser over :func:`sim_backend.stress.stress_benchmark`.
 
-The ``--json`` object is a contract (``issues show 19``): ``{"shaping_on": {"overall":
+The ``--json`` object is a contract that other tools read: ``{"shaping_on": {"overall":
 F, "families": {...}}, "shaping_off": {...}}``, ``F`` as :class:`Summary.to_json`.
 """
 
