@@ -10,6 +10,10 @@ of that instant, e.g. the last arrivals) and the run's ``Metrics``. Log time is
 simulated time [ns], so a batch log and a distributed log of the same scenario read the
 same way.
 
+A state's ``stalled`` flag is the controller's; its ``rank`` is the robot's own
+(:meth:`RobotState.own_rank`), not one it inherited while yielding (a frame does not
+carry the runner's right of way).
+
 The final state has no control cycle behind it: it carries the last cycle's command,
 risk level and shape, with ``solve_time_us = cycle_time_us = n_constraints = 0``
 (``analytics.load`` reads those times as missing).
@@ -109,6 +113,7 @@ class McapObserver:
                 n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
                 tasks_done=self._goal_count.get(rid, 0), at_goal=bool(frame.done[i]),
                 radius=self._radii.get(rid, 0.0),
+                rank=RobotState.own_rank(rid, bool(frame.done[i])), stalled=out.stalled,
             )
             w.write(state, log_time_ns=t)
             self._last[rid] = state
@@ -156,11 +161,13 @@ class McapObserver:
                 robot_id=rid, stamp_ns=0, seq=0, x=0.0, y=0.0, heading=0.0, vx=0.0, vy=0.0,
                 omega=0.0, goal_error=0.0, risk=RiskLevel.COMPLETELY_FREE, D=math.inf,
                 theta=0.0, s=(1.0, 1.0), solve_time_us=0, cycle_time_us=0, n_constraints=0,
-                qp_success=True, tasks_done=0, at_goal=False, radius=self._radii.get(rid, 0.0))
+                qp_success=True, tasks_done=0, at_goal=False, radius=self._radii.get(rid, 0.0),
+                rank=RobotState.own_rank(rid, False), stalled=False)
             x, y = (float(v) for v in trace.positions[-1, i])
             state = replace(last, stamp_ns=end_ns, seq=trace.steps, x=x, y=y,
                             heading=float(trace.headings[-1, i]), goal_error=error,
                             at_goal=done, tasks_done=self._goal_count.get(rid, 0),
+                            rank=RobotState.own_rank(rid, done), stalled=False,
                             solve_time_us=0, cycle_time_us=0, n_constraints=0)
             w.write(state, log_time_ns=end_ns)
 

@@ -75,7 +75,7 @@ def _state(robot_id: int, x: float, y: float, stamp_ns: int) -> RobotState:
         robot_id=robot_id, stamp_ns=stamp_ns, seq=1, x=x, y=y, heading=0.0, vx=0.0, vy=0.0,
         omega=0.0, goal_error=1.0, risk=RiskLevel.COMPLETELY_FREE, D=float("inf"), theta=0.0,
         s=(1.0, 1.0), solve_time_us=1, cycle_time_us=1, n_constraints=0, qp_success=True,
-        tasks_done=0, at_goal=False, radius=0.2,
+        tasks_done=0, at_goal=False, radius=0.2, rank=float(robot_id), stalled=False,
     )  # fmt: skip
 
 

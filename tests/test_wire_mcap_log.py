@@ -60,7 +60,7 @@ def state(i: int, robot: int) -> RobotState:
         heading=0.0, vx=0.02, vy=0.0, omega=0.0, goal_error=2.0 - 0.001 * i,
         risk=RiskLevel(i % 4), D=float("inf") if i % 4 == 0 else 0.5, theta=0.1,
         s=(1.0, 0.5), solve_time_us=100, cycle_time_us=900, n_constraints=2, qp_success=True,
-        tasks_done=0, at_goal=False, radius=0.2,
+        tasks_done=0, at_goal=False, radius=0.2, rank=float(robot), stalled=i % 7 == 0,
     )  # fmt: skip
 
 
@@ -121,7 +121,7 @@ def test_files_are_standard_mcap(tmp_path: Path) -> None:
         count = sum(1 for _ in reader.iter_messages())
     assert count == read_log(path).message_count
     assert schemas["unjam.RobotState"].encoding == "unjam-binary"
-    assert b"schema version 1" in schemas["unjam.RobotState"].data
+    assert b"schema version 2" in schemas["unjam.RobotState"].data
     assert channels[robot_topic(0, "state")].message_encoding == "unjam-binary"
     assert channels[robot_topic(0, "state")].metadata == {"robot_id": "0"}
     fox = schemas[foxglove.SCHEMA_NAME]
@@ -333,7 +333,8 @@ WRITER = textwrap.dedent(
                              vx=0.0, vy=0.0, omega=0.0, goal_error=1.0,
                              risk=RiskLevel.COMPLETELY_FREE, D=1.0, theta=0.0, s=(1.0, 1.0),
                              solve_time_us=0, cycle_time_us=0, n_constraints=0,
-                             qp_success=True, tasks_done=0, at_goal=False, radius=0.2),
+                             qp_success=True, tasks_done=0, at_goal=False, radius=0.2,
+                             rank=float(i % 5), stalled=False),
                   log_time_ns=i)
         i += 1
     """

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent import yielding
 from agent.control.types import RiskLevel
 from agent.errors import WireError
 from agent.wire.messages import (
@@ -33,6 +34,7 @@ from agent.wire.messages import (
     decode_batch,
     decode_concatenated,
 )
+from agent.wire.messages.fixed import DONE_RANK_OFFSET
 from agent.wire.state_rows import robot_state_columns
 
 SETTINGS = settings(deadline=None, max_examples=150, suppress_health_check=[HealthCheck.too_slow])
@@ -67,6 +69,8 @@ robot_states = st.builds(
     tasks_done=u32,
     at_goal=st.booleans(),
     radius=st.floats(min_value=0, allow_nan=False, allow_infinity=False),
+    rank=finite,
+    stalled=st.booleans(),
 )
 commands = st.builds(
     VelocityCommand, robot_id=robot_ids, stamp_ns=stamps, seq=u32, vx=finite, vy=finite,
@@ -110,7 +114,7 @@ def state(**changes: object) -> RobotState:
         robot_id=3, stamp_ns=1_000, seq=7, x=1.0, y=-2.0, heading=0.5, vx=0.1, vy=0.0,
         omega=0.0, goal_error=2.2, risk=RiskLevel.WEAK_DEADLOCK, D=-0.3, theta=0.2,
         s=(1.0, 0.5), solve_time_us=120, cycle_time_us=800, n_constraints=4, qp_success=True,
-        tasks_done=2, at_goal=False, radius=0.2,
+        tasks_done=2, at_goal=False, radius=0.2, rank=3.0, stalled=False,
     )  # fmt: skip
     fields.update(changes)
     return RobotState(**fields)  # type: ignore[arg-type]
@@ -228,7 +232,7 @@ def test_foreign_bytes_name_the_problem() -> None:
     good = state().encode()
     with pytest.raises(WireError, match="schema version 9"):
         RobotState.decode(HEADER.pack(MAGIC, 9, MessageType.ROBOT_STATE) + good[4:])
-    with pytest.raises(WireError, match="expected 142"):
+    with pytest.raises(WireError, match="expected 151"):
         RobotState.decode(good[:-1])
     with pytest.raises(WireError, match="message type 2 is not 1"):
         RobotState.decode(VelocityCommand(robot_id=1, stamp_ns=0, vx=0, vy=0).encode())
@@ -274,19 +278,66 @@ def test_numpy_scalars_are_accepted() -> None:
 
 def test_robot_state_layout_is_documented_in_its_schema() -> None:
     text = RobotState.schema_text()
-    assert "unjam.RobotState schema version 1" in text
+    assert "unjam.RobotState schema version 2" in text
     assert RobotState.STRUCT.format in text
     assert f"fixed size {RobotState.SIZE} bytes" in text
-    assert RobotState.SIZE == 142
+    assert RobotState.SIZE == 151
     assert struct.calcsize(RobotState.STRUCT.format) == RobotState.DTYPE.itemsize
     for cls in MESSAGE_CLASSES:
         assert class_for_schema(cls.SCHEMA_NAME) is cls
         assert "version" in cls.schema_text()
 
 
+def _as_version_1(message: RobotState) -> bytes:
+    """``message`` as a version-1 payload: the layout without ``rank`` and ``stalled``."""
+    v1 = RobotState.STRUCT.format[: -len("dB")]
+    values = RobotState.STRUCT.unpack(message.encode())[:-2]
+    return struct.pack(v1, MAGIC, 1, *values[2:])
+
+
+def test_a_version_1_state_reads_as_not_stalled_ranked_by_id() -> None:
+    """States of the layout before ``rank`` and ``stalled`` (older logs and agents) read,
+    one by one and in bulk, with the fields they lack filled."""
+    going, arrived = state(robot_id=5, rank=0.5, stalled=True), state(robot_id=6, at_goal=True)
+    old = [_as_version_1(going), _as_version_1(arrived)]
+    assert [len(p) for p in old] == [142, 142] and old[0][2] == 1
+    one = [RobotState.decode(p) for p in old]
+    assert one[0] == dataclasses.replace(going, rank=5.0, stalled=False)
+    assert one[1] == dataclasses.replace(arrived, rank=6.0 + DONE_RANK_OFFSET, stalled=False)
+    batch = decode_batch(RobotState, [old[0], going.encode(), old[1], b"junk"])
+    assert batch.valid.tolist() == [True, True, True, False]
+    assert batch.rows["rank"].tolist() == [5.0, 0.5, 6.0 + DONE_RANK_OFFSET]
+    assert batch.rows["stalled"].tolist() == [0, 1, 0]
+    assert batch.rows["version"].tolist() == [2, 2, 2]
+    assert RobotState.versions() == (2, 1)
+    with pytest.raises(WireError, match="schema version 3 is not 2 or 1"):
+        RobotState.decode(HEADER.pack(MAGIC, 3, MessageType.ROBOT_STATE) + bytes(147))
+    wrong = bytearray(old[0])
+    wrong[2] = 2  # the new version's number on the old layout's size: rejected
+    assert not decode_batch(RobotState, [bytes(wrong)]).valid.any()
+    with pytest.raises(WireError, match="142 bytes, expected 151"):
+        RobotState.decode(bytes(wrong))
+
+
+def test_the_wire_ranks_done_robots_as_the_right_of_way_does() -> None:
+    assert DONE_RANK_OFFSET == yielding.DONE_RANK_OFFSET
+    rules = yielding.RightOfWay(4, 0.2, None, lambda _: None)  # type: ignore[arg-type]
+    assert RobotState.own_rank(4, True) == rules.own_rank(True)
+    assert RobotState.own_rank(4, False) == rules.own_rank(False) == 4.0
+
+
+def test_stall_events_round_trip() -> None:
+    for kind, value in ((EventKind.STALL_STARTED, 2.5), (EventKind.STALL_ENDED, 7.25)):
+        event = Event(robot_id=2, stamp_ns=9, kind=kind, value=value)
+        assert decode(event.encode()) == event
+    assert (EventKind.STALL_STARTED, EventKind.STALL_ENDED) == (17, 18)
+
+
 @SETTINGS
 @given(st.lists(st.one_of(robot_states.map(lambda m: m.encode()), st.binary(max_size=160),
-                          st.binary(min_size=142, max_size=142)), max_size=30))  # fmt: skip
+                          st.binary(min_size=142, max_size=142), st.binary(min_size=151,
+                          max_size=151), robot_states.map(_as_version_1)),
+                max_size=30))  # fmt: skip
 def test_batch_decoding_agrees_with_one_by_one(payloads: list[bytes]) -> None:
     batch = decode_batch(RobotState, payloads)
     expected = []
@@ -306,6 +357,8 @@ def test_batch_decoding_agrees_with_one_by_one(payloads: list[bytes]) -> None:
         assert columns["D"][i] == msg.D or (math.isinf(msg.D) and columns["D"][i] == msg.D)
         assert RiskLevel(int(columns["risk"][i])) is msg.risk
         assert bool(columns["qp_success"][i]) is msg.qp_success
+        assert bool(columns["stalled"][i]) is msg.stalled
+        assert columns["rank"][i] == msg.rank
         assert columns["s_count"][i] == len(msg.s)
         for k in range(3):
             value = columns[f"s{k}"][i]
@@ -318,7 +371,7 @@ def test_concatenated_payloads_decode_in_one_call() -> None:
     assert batch.valid.all()
     np.testing.assert_array_equal(batch.rows["robot_id"], np.arange(100))
     with pytest.raises(WireError, match="whole number"):
-        decode_concatenated(RobotState, b"\x00" * 143)
+        decode_concatenated(RobotState, b"\x00" * (RobotState.SIZE + 1))
     cmds = [VelocityCommand(robot_id=i, stamp_ns=i, vx=1.0, vy=-1.0) for i in range(5)]
     poses = decode_batch(MocapPose, [c.encode() for c in cmds])
     assert not poses.valid.any()

@@ -11,9 +11,12 @@ process. Each cycle (Fig. 6 of the paper, one robot):
    robots, stale or lost ones as stationary disc obstacles at their last known
    position, the graph neighbours' positions as connectivity links (eq. 49b), the
    scenario's obstacles and bounds;
-3. run the deadlock-aware controller (CLF-MCBF-QP, eq. 6, with Algorithm 1);
-4. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
-   ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics), plus events.
+3. with shaping on, a navigation robot that has stalled engages its route around the
+   static obstacles, and the right of way may send it to a refuge (:mod:`.give_way`);
+4. run the deadlock-aware controller (CLF-MCBF-QP, eq. 6, with Algorithm 1);
+5. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
+   ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics, rank and stall flag),
+   plus events (a stall's start and end among them).
 
 A robot whose own pose is older than ``pose_timeout_s`` is stopped instead (a zero
 command), and its state says where it was last measured, stamped then, at rest.
@@ -62,7 +65,8 @@ Malformed bytes are counted and logged, never raised.
 :class:`AgentNode` composes the parts: the own pose (:mod:`.own_pose`), the neighbour
 table and liveliness (:mod:`.neighbours`), the cell subscriptions (:mod:`.cells`), the
 radio that holds them and the outbox (:mod:`.radio`), the observation builder
-(:mod:`.observation`), the task's progress (:mod:`.progress`), the loop statistics
+(:mod:`.observation`), the stall resolution (:mod:`.give_way`), the task's progress
+(:mod:`.progress`), the loop statistics
 (:mod:`.loop_stats`) and the agent's log (:mod:`.agent_log`).
 """
 
@@ -72,7 +76,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -85,6 +89,7 @@ from agent.wire import keys
 from agent.wire.messages import EventKind, Metrics, RobotState, VelocityCommand
 
 from .agent_log import AgentLog
+from .give_way import GiveWay
 from .loop_stats import LoopStatistics, LoopStats
 from .neighbours import Liveliness, NeighbourTable
 from .observation import HORIZON_NS, RANGE_EDGE_M, ObservationBuilder
@@ -244,6 +249,8 @@ class AgentNode:
                                            margin_m=options.margin_m,
                                            period_s=options.period_s)  # fmt: skip
         self.progress = TaskProgress(rid)
+        self.give_way = GiveWay.of(scenario, rid, task)
+        """Route and right of way on a stall (:mod:`.give_way`), with shaping on."""
         self.outbox = Outbox(rid, fleet, transport,
                              AgentLog(rid, log_path, stats_path, scene_of(scenario)), clock)
         self.last_output: ControlOutput | None = None
@@ -374,6 +381,11 @@ class AgentNode:
         self.radio.cells.follow(pose.x, pose.y)
         obs, status, events = self.observer.build(x, now,
                                                   dict(self.radio.liveliness.dead_poses))
+        if self.give_way is not None:
+            ctrl = self.controller
+            status = self.give_way.apply(ctrl.time_s, x, status, ctrl.stall.stalled,
+                                         self.observer.peers)  # fmt: skip
+            obs = replace(obs, e=status.e)
         self.progress.update(status)
         if self.unheard:  # a formation robot holds still until each graph neighbour is heard
             if not self._waiting_warned:
@@ -418,8 +430,15 @@ class AgentNode:
             cycle_time_us=min(int(out.cycle_time_s * 1e6), 0xFFFF_FFFF),
             n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
             tasks_done=progress.tasks_counted, at_goal=progress.at_goal,
-            radius=self.spec.radius,
+            radius=self.spec.radius, rank=self.rank, stalled=out.stalled,
         )  # fmt: skip
+
+    @property
+    def rank(self) -> float:
+        """The robot's right of way as its state says (:mod:`agent.yielding`)."""
+        if self.give_way is not None:
+            return self.give_way.rank
+        return RobotState.own_rank(self.id, self.progress.at_goal)
 
     # -- the loop ----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:

@@ -21,7 +21,9 @@ from agent.scenario import RobotSpec, Scenario
 from agent.sensing import sensed_obstacles
 from agent.tasks import Task, TaskStatus
 from agent.wire.messages import Event, EventKind, MocapPose, RobotState
+from agent.yielding import Peer
 
+from .give_way import peer_of
 from .histogram import DurationHistogram
 from .neighbours import NeighbourTable
 
@@ -50,10 +52,12 @@ class ObservationBuilder:
     """One robot's observations: ``stale_ns`` the age after which a neighbour's state
     makes it an obstacle, ``margin_m`` [m] added to every neighbour's radius,
     ``period_s`` the control period; ``ages`` receives the age [ms] of every neighbour
-    state a cycle uses; ``unheard`` the graph neighbours not heard from yet."""
+    state a cycle uses; ``unheard`` the graph neighbours not heard from yet; ``peers``
+    the neighbours the last observation sensed as robots, as the right of way sees them
+    (:func:`~.give_way.peer_of`)."""
 
     __slots__ = ("_footprints", "_margin_m", "_obstacles", "_period_s", "_radii",
-                 "_stale_ns", "ages", "config", "robot_id", "spec", "table", "task",
+                 "_stale_ns", "ages", "config", "peers", "robot_id", "spec", "table", "task",
                  "unheard")  # fmt: skip
 
     def __init__(self, scenario: Scenario, robot_id: int, config: ControllerConfig,
@@ -80,6 +84,7 @@ class ObservationBuilder:
         if self.spec.footprint is not None:
             self._footprints = {r.id: r.body.footprint for r in scenario.robots}
         self.unheard: tuple[int, ...] = tuple(sorted(table.graph))
+        self.peers: list[Peer] = []
 
     def build(self, x: NDArray[np.float64], now: int,
               dead: dict[int, MocapPose]) -> tuple[Observation, TaskStatus, list[Event]]:
@@ -93,6 +98,7 @@ class ObservationBuilder:
         uncertain_speed = UNCERTAIN_SPEED_SHARE * cfg.v_max
         own_radius = self.spec.radius
         ids, positions, radii, headings, margins = [], [], [], [], []
+        robots: list[Peer] = []
         extra: list[tuple[float, float, float]] = []
         events: list[Event] = []
         graph = self.table.graph
@@ -134,7 +140,9 @@ class ObservationBuilder:
             self.ages.add(age / 1e6)
             ids.append(rid)
             ahead = min(max(age, 0), horizon_ns) / 1e9  # where it is now, at its velocity
-            positions.append((st.x + st.vx * ahead, st.y + st.vy * ahead))
+            position = (st.x + st.vx * ahead, st.y + st.vy * ahead)
+            positions.append(position)
+            robots.append(peer_of(st, *position))
             late = max(ahead - self._period_s, 0.0)  # older than the loop alone makes it
             clearance = margin + uncertain_speed * late
             radii.append(st.radius + clearance)
@@ -168,8 +176,10 @@ class ObservationBuilder:
                               if rid in places]).reshape(-1, 2)  # fmt: skip
         if graph:
             self.unheard = tuple(sorted(graph - places.keys()))
+        self.peers = robots
         obs = Observation(x=x, e=status.e, neighbours=neighbours, obstacles=sensed,
-                          u_bar=status.u_bar, links=links)
+                          u_bar=status.u_bar, links=links, done=status.done,
+                          progress_m=status.progress_m)
         return obs, status, events
 
     def _stale_event(self, rid: int, age_ns: int, now: int) -> Event:

@@ -1,5 +1,6 @@
 """How far a robot is with its task, and the events its changes raise: risk levels
-(Sec. IV-B), goal reached, tasks completed, QP failures."""
+(Sec. IV-B), goal reached, tasks completed, QP failures, stalls
+(:mod:`agent.control.stall`)."""
 
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ from agent.wire.messages import Event, EventKind
 
 class TaskProgress:
     """The latest task status (``error`` [m], ``at_goal``, ``tasks_done``) and what the
-    previous cycle reported, to raise an event on each change."""
+    previous cycle reported, to raise an event on each change; ``stalled_since_ns``
+    when the current stall began (``None`` when the robot is not stalled)."""
 
     __slots__ = ("_at_goal_said", "_qp_ok", "_risk", "_tasks_said", "at_goal", "error",
-                 "robot_id", "tasks_done")  # fmt: skip
+                 "robot_id", "stalled_since_ns", "tasks_done")  # fmt: skip
 
     def __init__(self, robot_id: int) -> None:
         self.robot_id = robot_id
@@ -26,6 +28,7 @@ class TaskProgress:
         self._at_goal_said = False
         self._tasks_said = 0
         self._qp_ok = True
+        self.stalled_since_ns: int | None = None
 
     def update(self, status: TaskStatus) -> None:
         """The task's status in this cycle."""
@@ -39,7 +42,8 @@ class TaskProgress:
         return tasks_counted(self.tasks_done, self.at_goal)
 
     def transitions(self, out: ControlOutput, now: int) -> list[Event]:
-        """Events for risk-level changes (Sec. IV-B), goal reached, QP failure."""
+        """Events for risk-level changes (Sec. IV-B), goal reached, QP failure, a stall
+        begun (``value`` the task error [m]) or ended (``value`` its length [s])."""
         events = []
 
         def event(kind: EventKind, value: float = 0.0, detail: str = "") -> None:
@@ -66,4 +70,11 @@ class TaskProgress:
         if not out.success and self._qp_ok:
             event(EventKind.QP_FAILED, detail=out.status)
         self._qp_ok = out.success
+        since = self.stalled_since_ns
+        if out.stalled and since is None:
+            self.stalled_since_ns = now
+            event(EventKind.STALL_STARTED, self.error)
+        elif not out.stalled and since is not None:
+            self.stalled_since_ns = None
+            event(EventKind.STALL_ENDED, (now - since) / 1e9)
         return events

@@ -22,7 +22,7 @@ def robot_state_columns(rows: NDArray[np.void]) -> dict[str, NDArray[Any]]:
     k = rows["s_count"]
     for name, _ in RobotState.LAYOUT[len(HEADER_LAYOUT) :]:
         column = rows[name]
-        if name in ("qp_success", "at_goal"):
+        if name in ("qp_success", "at_goal", "stalled"):
             column = column.astype(np.bool_)
         elif name in ("s0", "s1", "s2"):
             column = np.where(k > int(name[1]), column, np.nan)

@@ -73,6 +73,12 @@ class WireMessage(ABC):
         return "\n".join(lines) + "\n"
 
     @classmethod
+    def versions(cls) -> tuple[int, ...]:
+        """The schema versions :meth:`decode` reads: ``VERSION`` and any earlier ones still
+        read (:class:`~.fixed.PastLayout`)."""
+        return (cls.VERSION,)
+
+    @classmethod
     def _check_header(cls, data: Buffer, topic: str) -> None:
         if len(data) < HEADER.size:
             raise fail(cls, f"{len(data)} bytes is shorter than the 4-byte header", topic)
@@ -81,5 +87,6 @@ class WireMessage(ABC):
             raise fail(cls, f"bad magic {bytes(magic)!r} (not an unjam message)", topic)
         if kind != cls.TYPE:
             raise fail(cls, f"message type {kind} is not {int(cls.TYPE)}", topic)
-        if version != cls.VERSION:
-            raise fail(cls, f"schema version {version} is not {cls.VERSION}", topic)
+        if version not in cls.versions():
+            known = " or ".join(map(str, cls.versions()))
+            raise fail(cls, f"schema version {version} is not {known}", topic)

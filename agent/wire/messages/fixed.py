@@ -3,6 +3,17 @@
 Each has one payload size, so a batch of them decodes in one ``np.frombuffer`` call
 (:func:`~agent.wire.messages.decode_batch`); each checks its fields by its ``RULES``
 (:mod:`.rules`), in its constructor, its decoder and over decoded arrays alike.
+
+Versions. A fixed message's layout only ever grows at its end: a new version appends
+fields and bumps ``VERSION``, and each earlier version it still reads is a
+:class:`PastLayout` in its ``PAST`` (the current layout's first fields, and how to fill
+the appended ones). A payload of an earlier version, told apart by its size and header,
+decodes to the current class with the appended fields filled, one by one and in bulk
+alike, so logs and agents of the earlier version stay readable. Encoding always writes
+the current version.
+
+- ``RobotState`` 2 appends ``rank`` and ``stalled`` to version 1 (a version-1 state reads
+  as not stalled, with the rank a robot has when it yields to nobody).
 """
 
 from __future__ import annotations
@@ -40,6 +51,58 @@ _RISKS: tuple[RiskLevel, ...] = tuple(RiskLevel)
 _M = TypeVar("_M", bound="FixedMessage")
 
 
+@dataclass(frozen=True, slots=True)
+class PastLayout:
+    """An earlier version of a fixed message that decoders still read.
+
+    ``version`` its schema version; ``fields`` how many entries of the current ``LAYOUT``
+    (header included) it has; ``fill`` the values of the fields appended since, from
+    the ones it has: a function of a mapping from field name to a value, or to a column
+    of values (a structured array's rows), returning the appended fields by name, so one
+    function serves a single payload and a batch.
+    """
+
+    version: int
+    fields: int
+    fill: Callable[[Any], dict[str, Any]]
+
+
+class PastCodec:
+    """A :class:`PastLayout` of one class, compiled: its ``struct``, ``dtype`` and
+    header bytes, and the upgrade of its payloads to the current layout."""
+
+    __slots__ = ("dtype", "header_bytes", "layout", "names", "past", "size", "struct")
+
+    def __init__(self, cls: type[FixedMessage], past: PastLayout) -> None:
+        if not 0 < past.version < cls.VERSION or not len(HEADER_LAYOUT) < past.fields < len(
+                cls.LAYOUT):  # fmt: skip
+            raise ValueError(f"{cls.__name__}: {past} is not an earlier prefix of its layout")
+        self.past = past
+        self.layout = cls.LAYOUT[: past.fields]
+        self.names = tuple(name for name, _ in self.layout)
+        self.struct = struct.Struct("<" + "".join(code for _, code in self.layout))
+        self.dtype = np.dtype([(name, _NUMPY_CODES[code]) for name, code in self.layout])
+        self.size = self.struct.size
+        self.header_bytes = HEADER.pack(MAGIC, past.version, cls.TYPE)
+
+    def values(self, cls: type[FixedMessage], data: Buffer) -> tuple[Any, ...]:
+        """A payload's values in the current layout's order (the header as it was)."""
+        values = self.struct.unpack(data)
+        extra = self.past.fill(dict(zip(self.names, values, strict=True)))
+        return values + tuple(extra[name] for name, _ in cls.LAYOUT[self.past.fields :])
+
+    def rows(self, cls: type[FixedMessage], old: NDArray[np.void]) -> NDArray[np.void]:
+        """Rows of this layout as rows of the current ``DTYPE``; a row whose version byte
+        is not this layout's gets version 0, which no validation accepts."""
+        new = np.zeros(old.shape[0], dtype=cls.DTYPE)
+        for name in self.names:
+            new[name] = old[name]
+        new["version"] = np.where(old["version"] == self.past.version, cls.VERSION, 0)
+        for name, column in self.past.fill(old).items():
+            new[name] = column
+        return new
+
+
 class FixedMessage(WireMessage):
     """A message whose payload always has the same size (batch-decodable).
 
@@ -60,6 +123,9 @@ class FixedMessage(WireMessage):
     VALIDATION: ClassVar[Validation]
     SETTERS: ClassVar[tuple[Callable[[Any, Any], None], ...]]
     """Each field's slot setter, in field order (for :func:`_unchecked`)."""
+    PAST: ClassVar[tuple[PastLayout, ...]] = ()
+    """Earlier versions still read (module docstring)."""
+    PAST_BY_SIZE: ClassVar[dict[int, PastCodec]]
 
     def __post_init__(self) -> None:
         check = self.VALIDATION
@@ -71,6 +137,10 @@ class FixedMessage(WireMessage):
     @abstractmethod
     def decode(cls, data: Buffer, *, topic: str = "") -> Self:
         """The message in ``data``; :class:`WireError` (naming ``topic``) if it is not one."""
+
+    @classmethod
+    def versions(cls) -> tuple[int, ...]:
+        return (cls.VERSION, *(p.version for p in cls.PAST))
 
     @classmethod
     def valid_rows(cls, rows: NDArray[np.void]) -> NDArray[np.bool_]:
@@ -88,9 +158,13 @@ class FixedMessage(WireMessage):
 
     @classmethod
     def _sized(cls, data: Buffer, topic: str) -> tuple[Any, ...]:
-        """The unpacked payload, header and size checked."""
+        """The unpacked payload in the current layout (an earlier version's upgraded),
+        header and size checked."""
         if len(data) == cls.SIZE and data[:4] == cls.HEADER_BYTES:
             return cls.STRUCT.unpack(data)
+        past = cls.PAST_BY_SIZE.get(len(data))
+        if past is not None and data[:4] == past.header_bytes:
+            return past.values(cls, data)
         cls._check_header(data, topic)  # says what is wrong with the header, if anything
         raise fail(cls, f"{len(data)} bytes, expected {cls.SIZE}", topic)
 
@@ -124,6 +198,12 @@ def _fixed_layout(cls: type[_M]) -> type[_M]:
     names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
     cls.VALIDATION = compile_rules(cls, names, cls.RULES)
     cls.SETTERS = tuple(getattr(cls, name).__set__ for name in names)
+    cls.PAST_BY_SIZE = {}
+    for past in cls.PAST:
+        codec = PastCodec(cls, past)
+        if codec.size == cls.SIZE or codec.size in cls.PAST_BY_SIZE:
+            raise ValueError(f"{cls.__name__}: version {past.version} has the size of another")
+        cls.PAST_BY_SIZE[codec.size] = codec
     return cls
 
 
@@ -138,6 +218,19 @@ def _unchecked(cls: type[_M], values: Sequence[Any]) -> _M:
     for put, value in zip(cls.SETTERS, values, strict=True):
         put(message, value)
     return message
+
+
+DONE_RANK_OFFSET = 1 << 20
+"""Added to a robot's rank once its task is done (``agent.yielding.DONE_RANK_OFFSET``,
+which a test holds equal: the wire does not load the route planner)."""
+
+
+def _v1_fill(v1: Any) -> dict[str, Any]:
+    """``rank`` and ``stalled`` of ``RobotState`` version 1 (values or columns): not
+    stalled, ranked by id and whether the task is done."""
+    at_goal = v1["at_goal"]
+    return {"rank": 1.0 * v1["robot_id"] + float(DONE_RANK_OFFSET) * at_goal,
+            "stalled": 0 * at_goal}
 
 
 _POSE_FIELDS: tuple[str, str, str] = ("x", "y", "heading")
@@ -158,7 +251,13 @@ class RobotState(FixedMessage):
     CLF shape rotation [rad] and ``s`` its ``k <= 3`` scales (``P = Q diag(s) Q^T``,
     eq. 30); ``solve_time_us`` QP time and ``cycle_time_us`` whole control step [us];
     ``n_constraints`` CBF rows in the QP; ``qp_success`` whether it solved;
-    ``tasks_done`` completed tasks; ``at_goal``; ``radius`` bounding-disc radius [m].
+    ``tasks_done`` completed tasks; ``at_goal``; ``radius`` bounding-disc radius [m];
+    ``rank`` the robot's right of way (:mod:`agent.yielding`: smaller is stronger; its id,
+    plus :data:`DONE_RANK_OFFSET` once its task is done, while it yields to nobody);
+    ``stalled`` whether it makes no progress on its task (:mod:`agent.control.stall`).
+
+    Version 2; version 1 lacks ``rank`` and ``stalled`` and reads as not stalled with the
+    rank of a robot that yields to nobody.
     """
 
     TYPE: ClassVar[MessageType] = MessageType.ROBOT_STATE
@@ -189,7 +288,11 @@ class RobotState(FixedMessage):
         ("s_count", "B"),
         ("qp_success", "B"),
         ("at_goal", "B"),
+        ("rank", "d"),
+        ("stalled", "B"),
     )
+    VERSION: ClassVar[int] = 2
+    PAST: ClassVar[tuple[PastLayout, ...]] = (PastLayout(1, 27, _v1_fill),)
     RULES: ClassVar[tuple[Rule, ...]] = (
         unsigned("robot_id", MAX_ROBOT_ID),
         STAMP,
@@ -207,6 +310,8 @@ class RobotState(FixedMessage):
         NonNegative("goal_error"),
         Flag("qp_success"),
         Flag("at_goal"),
+        Finite(("rank",)),
+        Flag("stalled"),
     )
 
     robot_id: int
@@ -230,6 +335,14 @@ class RobotState(FixedMessage):
     tasks_done: int
     at_goal: bool
     radius: float
+    rank: float
+    stalled: bool
+
+    @staticmethod
+    def own_rank(robot_id: int, done: bool) -> float:
+        """The rank of a robot that yields to nobody: its id, after every robot not done
+        once its own task is done."""
+        return float(robot_id + (DONE_RANK_OFFSET if done else 0))
 
     def encode(self) -> bytes:
         s = self.s
@@ -242,22 +355,24 @@ class RobotState(FixedMessage):
             s[0] if k > 0 else 0.0, s[1] if k > 1 else 0.0, s[2] if k > 2 else 0.0,
             self.radius, self.solve_time_us, self.cycle_time_us, self.tasks_done,
             self.n_constraints, int(self.risk), k, int(self.qp_success), int(self.at_goal),
+            self.rank, int(self.stalled),
         )  # fmt: skip
 
     @classmethod
     def decode(cls, data: Buffer, *, topic: str = "") -> Self:
         (_, _, _, robot_id, seq, stamp_ns, x, y, heading, vx, vy, omega, goal_error, D,
          theta, s0, s1, s2, radius, solve_us, cycle_us, tasks, n_rows, risk, k, ok,
-         at_goal) = cls._sized(data, topic)  # fmt: skip
+         at_goal, rank, stalled) = cls._sized(data, topic)  # fmt: skip
         if risk > RiskLevel.STRONG_DEADLOCK:
             raise fail(cls, f"risk level {risk} is not 0..3", topic)
         if k > MAX_SHAPE_DIM:
             raise fail(cls, f"shape dimension {k} is more than {MAX_SHAPE_DIM}", topic)
-        if ok > 1 or at_goal > 1:
-            raise fail(cls, "qp_success/at_goal byte is not 0 or 1", topic)
+        if ok > 1 or at_goal > 1 or stalled > 1:
+            raise fail(cls, "qp_success/at_goal/stalled byte is not 0 or 1", topic)
         return cls._built((robot_id, stamp_ns, seq, x, y, heading, vx, vy, omega, goal_error,
                            _RISKS[risk], D, theta, (s0, s1, s2)[:k], solve_us, cycle_us,
-                           n_rows, bool(ok), tasks, bool(at_goal), radius), topic)  # fmt: skip
+                           n_rows, bool(ok), tasks, bool(at_goal), radius, rank,
+                           bool(stalled)), topic)  # fmt: skip
 
 
 def _triple_rules(floats: tuple[str, str, str]) -> tuple[Rule, ...]:

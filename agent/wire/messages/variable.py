@@ -28,7 +28,12 @@ from .rules import I64_MAX, I64_MIN, U16, U32, check_int, check_not_nan, fail, i
 
 
 class EventKind(IntEnum):
-    """What an :class:`Event` reports."""
+    """What an :class:`Event` reports.
+
+    Kinds are only ever added, with new numbers, so the ``Event`` layout and its schema
+    version stay as they are and every log stays readable; a reader older than a kind
+    drops events of that kind as malformed (it cannot say what they mean).
+    """
 
     ENTERED_WEAK_DEADLOCK = 1
     """Risk level rose to weak deadlock (Sec. IV-B); ``value`` is ``D``."""
@@ -58,6 +63,11 @@ class EventKind(IntEnum):
     AGENT_STOPPED = 14
     RUN_STARTED = 15
     RUN_ENDED = 16
+    STALL_STARTED = 17
+    """The robot made no progress on its task for the stall window
+    (:mod:`agent.control.stall`); ``value`` its task error [m]."""
+    STALL_ENDED = 18
+    """The robot progressed again, or its task is done; ``value`` the stall's length [s]."""
 
 
 class VariableMessage(WireMessage):
