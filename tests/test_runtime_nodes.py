@@ -1183,3 +1183,84 @@ def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPat
         assert t >= firsts[0] + i * period - 1e-3
     lateness = sorted((t - firsts[0] + 1e-3) % period - 1e-3 for t in starts)
     assert lateness[len(starts) // 2] < 0.008  # most start at their slots (a loaded host: late)
+
+
+def _stall(node: AgentNode, net: MemoryTransport, clock: FakeClock, x: float, y: float,
+           seconds: float, neighbour: RobotState | None = None) -> None:
+    """Cycle the agent for ``seconds`` with its pose held at ``(x, y)`` (and a
+    neighbour's state re-published each cycle)."""
+    for _ in range(round(seconds / 0.05)):
+        if neighbour is not None:
+            _publish_state(net, replace(neighbour, stamp_ns=clock()))
+        pose = MocapPose(robot_id=node.id, stamp_ns=clock(), seq=node.outbox.seq + 1, x=x, y=y)
+        net.publish(keys.mocap_key(FLEET, node.id), pose.encode())
+        node.cycle()
+        clock.advance(0.05)
+
+
+def test_an_agent_that_makes_no_progress_says_when_its_stall_begins_and_ends(
+        setup: Setup) -> None:  # fmt: skip
+    node, net, tap, clock = setup
+    assert node.give_way is not None and not node.give_way.task.engaged
+    _stall(node, net, clock, 0.0, 2.0, 4.5)  # swap3 robot 0 held at its start
+    assert not tap.events(EventKind.STALL_STARTED) and not tap.of(RobotState)[-1].stalled
+    _stall(node, net, clock, 0.0, 2.0, 1.0)
+    (started,) = tap.events(EventKind.STALL_STARTED)
+    assert started.value == pytest.approx(4.0)  # the task error, 4 m from its goal
+    assert tap.of(RobotState)[-1].stalled and node.give_way.task.engaged
+    begun_ns = started.stamp_ns
+    _stall(node, net, clock, 0.0, 2.0, 2.0)
+    _stall(node, net, clock, 0.0, 1.8, 0.05)  # 20 cm nearer: progress
+    (ended,) = tap.events(EventKind.STALL_ENDED)
+    assert ended.value == pytest.approx((ended.stamp_ns - begun_ns) / 1e9)
+    assert 2.0 <= ended.value <= 3.0
+    assert not tap.of(RobotState)[-1].stalled
+    assert node.progress.stalled_since_ns is None
+
+
+def test_a_stalled_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherits_its_rank(
+) -> None:  # fmt: skip
+    bus = MemoryBus()
+    clock = FakeClock()
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=1), MemoryTransport(bus),
+                     clock=clock)  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    node.start()
+    net = MemoryTransport(bus)
+    x, y = node.spec.start
+    gx, gy = node.spec.goal
+    d = math.hypot(gx - x, gy - y)
+    ahead = replace(_state(0, x + 0.5 * (gx - x) / d, y + 0.5 * (gy - y) / d, clock()),
+                    stalled=True, rank=0.0)  # robot 0 stalled in its way, 10 cm apart
+    assert node.give_way is not None
+    _stall(node, net, clock, x, y, 4.0, ahead)
+    own = [st for st in tap.of(RobotState) if st.robot_id == 1]
+    assert node.give_way.right_of_way.yielding_to is None and own[-1].rank == 1.0
+    _stall(node, net, clock, x, y, 1.5, ahead)
+    assert tap.events(EventKind.STALL_STARTED)
+    assert node.give_way.right_of_way.yielding_to == 0
+    assert node.give_way.routes_built == 1  # robot 0's route, built when it was needed
+    state = [st for st in tap.of(RobotState) if st.robot_id == 1][-1]
+    assert (state.rank, state.stalled) == (0.0, True)
+    refuge = node.give_way.right_of_way.refuge
+    assert refuge is not None
+    e = node.last_observation.e if node.last_observation is not None else None
+    assert e is not None
+    cx, cy = refuge.carrot(x, y)
+    assert (float(e[0]), float(e[1])) == pytest.approx((x - cx, y - cy))  # aims at the refuge
+
+
+def test_a_version_1_neighbour_state_is_a_peer_that_is_not_stalled(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    old = _state(1, 0.0, 1.4, clock()).encode()
+    v1 = bytearray(old[: -9])
+    v1[2] = 1
+    cell = keys.cell_of(0.0, 1.4, DEFAULT_CELL_SIZE)
+    net.publish(keys.state_key(FLEET, cell), bytes(v1))
+    _pose(net, clock, 0.0, 2.0, seq=2)
+    node.cycle()
+    (peer,) = node.observer.peers
+    assert (peer.id, peer.rank, peer.stalled) == (1, 1.0, False)
+    assert node.malformed.count == 0

@@ -64,10 +64,11 @@ class EventKind(IntEnum):
     RUN_STARTED = 15
     RUN_ENDED = 16
     STALL_STARTED = 17
-    """The robot made no progress on its task for the stall window
-    (:mod:`agent.control.stall`); ``value`` its task error [m]."""
+    """The robot stopped making progress on its task (:mod:`agent.control.stall`);
+    ``value`` the task error [m]."""
     STALL_ENDED = 18
-    """The robot progressed again, or its task is done; ``value`` the stall's length [s]."""
+    """The robot made progress again, or its task is done; ``value`` the stall's
+    length [s]."""
 
 
 class VariableMessage(WireMessage):
