@@ -10,7 +10,7 @@ import pytest
 
 from agent.scenario import Scenario, geometry, load_scenario, parse_scenario
 from agent.wire.mcap_log import LogWriter
-from agent.wire.messages import MocapPose, RunInfo
+from agent.wire.messages import Event, EventKind, MocapPose, RunInfo
 from sim_backend.fleet.fleet_metrics import _Bodies, _min_robot_gap, fleet_metrics
 
 SECOND = 1_000_000_000
@@ -128,3 +128,39 @@ def test_workshop_robots_standing_at_their_starts_are_not_done(tmp_path: Path) -
     m = fleet_metrics(path, scenario)
     assert not m.success and m.robots_at_goal == 0 and m.completion_time_s is None
     assert m.path_length_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_stall_figures_come_from_the_stall_events(tmp_path: Path) -> None:
+    """Robot 0 stalls from 1 s to 3 s; robot 1's stall began before the log's events
+    (only its end, with its length, is there); robot 2's is still open at the last frame
+    (5 s), so it lasts to it."""
+    scenario = load_scenario("swap3")
+    t0 = 100 * SECOND
+    path = tmp_path / "stalls.mcap"
+    marks = [(0, 1.0, EventKind.STALL_STARTED, 3.9), (0, 3.0, EventKind.STALL_ENDED, 2.0),
+             (1, 1.5, EventKind.STALL_ENDED, 1.25), (2, 2.5, EventKind.STALL_STARTED, 3.0),
+             (0, 4.0, EventKind.GOAL_REACHED, 0.01)]  # fmt: skip
+    with LogWriter(path, source="test", scene_hz=0) as log:
+        log.write(RunInfo(stamp_ns=t0, run_id="stalls", scenario="swap3", n_robots=3,
+                          shaping=True), log_time_ns=t0)  # fmt: skip
+        for robot, t, kind, value in marks:
+            stamp = t0 + round(t * SECOND)
+            log.write(Event(robot_id=robot, stamp_ns=stamp, kind=kind, value=value),
+                      log_time_ns=stamp)
+        for k in range(51):  # 10 Hz for 5 s, standing at the starts
+            stamp = t0 + k * SECOND // 10
+            for r in scenario.robots:
+                log.write(MocapPose(robot_id=r.id, stamp_ns=stamp, seq=k, x=r.start[0],
+                                    y=r.start[1]), log_time_ns=stamp)
+    m = fleet_metrics(path, scenario)
+    assert m.stalled_robot_s == pytest.approx(2.0 + 1.25 + 2.5)
+    assert m.longest_stall_s == pytest.approx(2.5)
+    assert m.to_json()["stalled_robot_s"] == pytest.approx(5.75)
+
+
+def test_a_log_without_stall_events_has_no_stalls(tmp_path: Path) -> None:
+    scenario = load_scenario("swap3")
+    path = tmp_path / "calm.mcap"
+    _log_line(path, scenario, {r.id: r.goal for r in scenario.robots})
+    m = fleet_metrics(path, scenario)
+    assert (m.stalled_robot_s, m.longest_stall_s) == (0.0, 0.0)

@@ -1228,10 +1228,10 @@ def test_a_stalled_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherit
     node.start()
     net = MemoryTransport(bus)
     x, y = node.spec.start
-    gx, gy = node.spec.goal
-    d = math.hypot(gx - x, gy - y)
-    ahead = replace(_state(0, x + 0.5 * (gx - x) / d, y + 0.5 * (gy - y) / d, clock()),
-                    stalled=True, rank=0.0)  # robot 0 stalled in its way, 10 cm apart
+    ox, oy = load_scenario("swap3").robot(0).goal
+    d = math.hypot(x - ox, y - oy)
+    ahead = replace(_state(0, x + 0.5 * (x - ox) / d, y + 0.5 * (y - oy) / d, clock()),
+                    stalled=True, rank=0.0)  # robot 0 stalled, 10 cm away, robot 1 on its way
     assert node.give_way is not None
     _stall(node, net, clock, x, y, 4.0, ahead)
     own = [st for st in tap.of(RobotState) if st.robot_id == 1]

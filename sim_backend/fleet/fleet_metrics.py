@@ -16,7 +16,10 @@ what the fleet published instead of a batch trace:
   progress is ``tasks_done_per_robot``);
 - each agent's ``RobotState`` gives the controller times per cycle, QP failures and the
   share of robot-cycles in each risk level (Sec. IV-B);
-- collisions are the backend's ``COLLISION`` events.
+- collisions are the backend's ``COLLISION`` events;
+- stalls are the agents' ``STALL_STARTED`` and ``STALL_ENDED`` events, as intervals
+  within the run (:mod:`agent.wire.stalls`: a stall still open at the last frame lasts
+  to it): ``stalled_robot_s`` and ``longest_stall_s``.
 
 Times count from the run's start (its ``RunInfo`` stamp, else the first frame).
 """
@@ -35,6 +38,7 @@ from agent.scenario import Scenario, geometry
 from agent.tasks import StationTour
 from agent.wire.mcap_log import LogContents, read_log
 from agent.wire.messages import EventKind, MocapPose, RobotState, RunInfo
+from agent.wire.stalls import StallMark, stall_intervals, stall_totals
 from agent.wire.state_rows import ran_a_cycle
 from sim_backend.metrics import Percentiles, RunMetrics, risk_time_share
 
@@ -169,6 +173,9 @@ def task_done(poses: FloatArray, ids: list[int], scenario: Scenario) -> NDArray[
     return done
 
 
+_STALL_KINDS = (EventKind.STALL_STARTED, EventKind.STALL_ENDED)
+
+
 def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
     """The metrics of the run logged in ``path`` (a recorder's MCAP) of ``scenario``."""
     contents = read_log(path, warn=False)
@@ -191,7 +198,13 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
         lengths = np.zeros(len(ids))
     states = contents.table(RobotState).rows
     states = states[np.isin(states["robot_id"], ids)]
-    collisions = sum(1 for _, e in contents.events() if e.kind == EventKind.COLLISION)
+    events = [e for _, e in contents.events()]
+    collisions = sum(1 for e in events if e.kind == EventKind.COLLISION)
+    last_s = (int(stamps[-1]) - t0) / 1e9 if stamps.size else 0.0
+    stalled_s, longest_s = stall_totals(stall_intervals(
+        (StallMark(e.robot_id, (e.stamp_ns - t0) / 1e9, e.kind == EventKind.STALL_STARTED,
+                   e.value) for e in events
+         if e.kind in _STALL_KINDS and e.robot_id in ids), start_s=0.0, end_s=last_s))
     cycles = math.ceil(states.size / max(len(ids), 1))
     # states of cycles that ran no controller (a formation robot holding still until it
     # hears its team): not in the controller's times or risk shares, as analytics reads them
@@ -214,6 +227,7 @@ def fleet_metrics(path: str | Path, scenario: Scenario) -> RunMetrics:
         min_connectivity_h=_min_connectivity_h(P, ids, scenario),
         tasks_done_per_robot=tuple(
             int(states["tasks_done"][states["robot_id"] == i].max(initial=0)) for i in ids),
+        stalled_robot_s=stalled_s, longest_stall_s=longest_s,
     )  # fmt: skip
 
 

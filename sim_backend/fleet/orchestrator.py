@@ -522,6 +522,8 @@ def format_summary(result: RunResult) -> str:
                      f"{m.cycle_time_us.p50:.0f}/{m.cycle_time_us.p99:.0f} us")  # fmt: skip
         share = ", ".join(f"{k} {v:.1%}" for k, v in m.risk_time_share.items())
         lines.append(f"risk time share: {share}")
+        lines.append(f"stalls: {m.stalled_robot_s:.1f} robot-s stalled, longest "
+                     f"{m.longest_stall_s:.1f} s")
         lines += [f"{label}: {text}" for label, text in m.task_figures()]
     loops = _loop_line(result.agent_metrics)
     if loops:
