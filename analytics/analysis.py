@@ -13,6 +13,8 @@
   ``analytics.congestion``);
 * ``occupancy`` — Fig. 17 (see ``analytics.occupancy``);
 * ``deadlocks`` / ``congestions`` — the episodes of ``analytics.navigation.episodes``;
+* ``stalls`` — every stall (``analytics.stalls``), whose robot-seconds and longest
+  interval each trial sums up (``stalled_robot_s``, ``longest_stall_s``);
 * ``tasks`` — Fig. 16 curves;
 * ``summary`` — the group's numbers (``SUMMARY_METRICS``), the row of a Table II: the
   success rate is the share of trials that succeeded and the completion time is over
@@ -28,6 +30,7 @@ import pandas as pd
 
 from analytics import congestion as cg
 from analytics import navigation as nav
+from analytics import stalls as st
 from analytics.frames import RISK_NAMES, ROBOT, T_S, TRIAL, Runs
 from analytics.occupancy import Footprint, OccupancyGrid, occupancy
 from analytics.timebase import sample_period
@@ -81,6 +84,8 @@ SUMMARY_METRICS: dict[str, str] = {
     "deadlock_episodes": "deadlock episodes per trial",
     "deadlock_time_s": "time in deadlock per robot [s]",
     "congestion_episodes": "congestion episodes per trial",
+    "stalled_robot_s": "time stalled [robot-s] (mean per trial)",
+    "longest_stall_s": "longest stall [s] (max)",
     "tasks_per_robot": "tasks per robot",
     "tasks_per_min": "tasks per minute (fleet)",
 }
@@ -99,6 +104,7 @@ class Analysis:
     occupancy: OccupancyGrid
     deadlocks: pd.DataFrame
     congestions: pd.DataFrame
+    stalls: pd.DataFrame
     tasks: pd.DataFrame
     summary: pd.Series
     options: AnalysisOptions
@@ -126,6 +132,7 @@ def _trial_table(
     levels: pd.DataFrame,
     deadlocks: pd.DataFrame,
     congestions: pd.DataFrame,
+    stalls: pd.DataFrame,
     tasks: pd.DataFrame,
 ) -> pd.DataFrame:
     states = runs.states
@@ -163,6 +170,7 @@ def _trial_table(
     stuck = deadlocks.assign(**{TRIAL: deadlocks[TRIAL].astype(str)})
     time_in = stuck.groupby(TRIAL)["duration_s"].sum().reindex(trials.index, fill_value=0.0)
     trials["deadlock_time_s"] = time_in / trials["robots"]
+    trials = trials.join(st.stall_figures(stalls, trials.index))
     final = tasks.groupby([TRIAL, ROBOT])[nav.TASKS].max().groupby(TRIAL).sum()
     trials["tasks"] = final.reindex(trials.index, fill_value=0)
     trials["tasks_per_robot"] = trials["tasks"] / trials["robots"]
@@ -199,10 +207,11 @@ def _summary(robots: pd.DataFrame, trials: pd.DataFrame) -> pd.Series:
     for name in (
         "solve_mean_ms", "cycle_mean_ms", "cycle_p50_ms", "congestion_mean",
         *[f"share_{n}" for n in RISK_NAMES], "deadlock_episodes", "deadlock_time_s",
-        "congestion_episodes", "tasks_per_robot", "tasks_per_min",
+        "congestion_episodes", "stalled_robot_s", "tasks_per_robot", "tasks_per_min",
     ):  # fmt: skip
         values[name] = float(trials[name].mean())
     values["cycle_p99_ms"] = float(trials["cycle_p99_ms"].max())
+    values["longest_stall_s"] = float(trials["longest_stall_s"].max())
     return pd.Series({name: values[name] for name in SUMMARY_METRICS}, dtype=np.float64)
 
 
@@ -218,12 +227,13 @@ def analyse(runs: Runs, options: AnalysisOptions | None = None) -> Analysis:
         min_duration_s=options.min_episode_s,
     )  # fmt: skip
     tasks = nav.task_counts(states, runs.events)
+    stalled = st.stalls(states, runs.events)
     robots = _robot_table(runs, options, step_s)
     robots = robots.merge(
         tasks.groupby([TRIAL, ROBOT])[nav.TASKS].max().reset_index(), on=[TRIAL, ROBOT],
         how="left",
     )  # fmt: skip
-    trials = _trial_table(runs, robots, levels, deadlocks, congestions, tasks)
+    trials = _trial_table(runs, robots, levels, deadlocks, congestions, stalled, tasks)
     grid = occupancy(
         states,
         map_info=runs.map_for(),
@@ -240,6 +250,7 @@ def analyse(runs: Runs, options: AnalysisOptions | None = None) -> Analysis:
         occupancy=grid,
         deadlocks=deadlocks,
         congestions=congestions,
+        stalls=stalled,
         tasks=tasks,
         summary=_summary(robots, trials),
         options=options,

@@ -252,14 +252,17 @@ def trajectories(
 
 
 def risk_timelines(
-    states: pd.DataFrame, *, trial: str | None = None, bins: int = 1500, title: str = ""
+    states: pd.DataFrame, *, trial: str | None = None, bins: int = 1500, title: str = "",
+    stalls: pd.DataFrame | None = None,
 ) -> Figure:
-    """Risk level of every robot of one trial over time (worst level per time bin).
+    """Risk level of every robot of one trial over time (worst level per time bin), and
+    its stalls as hatched, outlined bands over the level.
 
     The time axis has ``min(bins, sample steps)`` bins, so every bin holds a sample of a
     robot logging at the common rate; a bin without one (jitter of a distributed log)
     takes the robot's level from the bin before, for up to two sample periods. Longer
     gaps, and time before a robot's first or after its last sample, stay white.
+    ``stalls`` is an ``analytics.stalls.stalls`` table (its rows of this trial are drawn).
     """
     part, chosen = _one_trial(states, trial)
     robots = np.unique(part[ROBOT].to_numpy())
@@ -285,9 +288,23 @@ def risk_timelines(
     ax.set_ylabel("robot")
     handles = [Rectangle((0, 0), 1, 1, fc=c, ec="0.5") for c in ("white", *RISK_COLOURS)]
     names = ["no sample", *[n.replace("_", " ") for n in RISK_NAMES]]
+    if stalls is not None:
+        mine = stalls.loc[stalls[TRIAL].astype(str) == str(chosen)]
+        for robot, start, end in mine[[ROBOT, "start_s", "end_s"]].itertuples(index=False):
+            k = int(np.searchsorted(robots, robot))
+            if k < robots.size and robots[k] == robot:
+                ax.add_patch(_stall_band(start, k - 0.32, end - start, 0.64))
+        handles.append(_stall_band(0.0, 0.0, 1.0, 1.0))
+        names.append("stalled")
     fig.legend(handles, names, fontsize=7, ncol=len(names), loc="outside lower center")
     ax.set_title(title or f"Deadlock risk level per robot, trial {chosen} (Sec. IV-B)")
     return fig
+
+
+def _stall_band(x: float, y: float, width: float, height: float) -> Rectangle:
+    """A stall's band on a risk timeline: hatched and outlined, the level showing through."""
+    return Rectangle((x, y), width, height, fill=False, hatch="////", edgecolor="0.15",
+                     linewidth=0.8)
 
 
 def _fill_forward(image: NDArray[np.int64], *, reach: int) -> None:

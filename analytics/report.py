@@ -159,9 +159,10 @@ def _figures(groups: Mapping[str, Analysis], runs: Mapping[str, Runs],
         add(f"{slug}-trajectories", f"{label}: robot paths coloured by speed, trial {trial}.",
             plots.trajectories(group.states, world, trial=trial,
                                title=f"{label}: trajectories, trial {trial}"))
-        add(f"{slug}-risk", f"{label}: deadlock risk level per robot over time, trial {trial}.",
-            plots.risk_timelines(group.states, trial=trial,
-                                 title=f"{label}: risk levels, trial {trial}"))
+        add(f"{slug}-risk", f"{label}: deadlock risk level per robot over time, trial {trial}; "
+            "hatched bands: the robot was stalled (no progress on its task).",
+            plots.risk_timelines(group.states, trial=trial, stalls=analysis.stalls,
+                                 title=f"{label}: risk levels and stalls, trial {trial}"))
         add(f"{slug}-shape", f"{label}: CLF shape parameters per robot, trial {trial} (Fig. 21).",
             plots.shape_parameters(group.states, trial=trial,
                                    title=f"{label}: CLF shape parameters, trial {trial}"))
