@@ -311,3 +311,46 @@ def test_truncation_warning_is_printed_when_nothing_survives(
     err = capsys.readouterr().err
     assert "unjam: warning:" in err and "truncated" in err
     assert "unjam: error:" in err
+
+
+def test_stalls_logged_as_events_show_on_the_risk_timeline_and_in_the_summary(
+        tmp_path: Path) -> None:  # fmt: skip
+    """Robot 1 stalls from 2 s to 5 s and robot 2 from 7 s to the end of the 10 s log; the
+    report reads them back from the log's events."""
+    from analytics.load import load_logs
+
+    states = _risk_states(0.05 * np.arange(200)).assign(goal_error=1.0, vx=0.0, vy=0.0,
+                                                         heading=0.0, radius=0.2)
+    events = pd.DataFrame({
+        "trial": "stalls", "t_s": [2.0, 5.0, 7.0], "robot": [1, 1, 2],
+        "kind": ["stall_started", "stall_ended", "stall_started"], "value": [1.5, 3.0, 0.8],
+        "detail": "",
+    })  # fmt: skip
+    path = tmp_path / "stalls.mcap"
+    write_states_log(path, states, events=events, map_info=MapInfo(bounds=(-1, 4, -1, 1)),
+                     run_id="stalls")  # fmt: skip
+    runs = load_logs([path])
+    result = analyse(runs)
+    table = result.stalls
+    assert table["robot"].tolist() == [1, 2] and table["open"].tolist() == [False, True]
+    assert table["start_s"].tolist() == pytest.approx([2.0, 7.0])
+    assert table["end_s"].tolist() == pytest.approx([5.0, 9.95])  # the last state at 9.95 s
+    trial = result.trials.iloc[0]
+    assert trial["stalled_robot_s"] == pytest.approx(3.0 + 2.95)
+    assert result.summary["longest_stall_s"] == pytest.approx(3.0)
+    fig = plots.risk_timelines(runs.states, stalls=table)
+    bands = [p for p in fig.axes[0].patches if p.get_hatch()]
+    assert [(round(b.get_x(), 2), round(b.get_width(), 2)) for b in bands] == [(2.0, 3.0),
+                                                                            (7.0, 2.95)]
+    assert [round(b.get_y() + b.get_height() / 2) for b in bands] == [1, 2]  # their robots' rows
+    report = build_report({"run": runs})
+    labels = report.summary["label"].tolist()
+    assert "time stalled [robot-s] (mean per trial)" in labels
+    assert "hatched bands" in next(f.caption for f in report.figures if f.name.endswith("risk"))
+
+
+def test_a_log_without_stall_events_has_no_stall_bands(groups: dict[str, Runs]) -> None:
+    result = analyse(groups["shaping on"])
+    assert result.stalls.empty and (result.trials["stalled_robot_s"] == 0.0).all()
+    fig = plots.risk_timelines(groups["shaping on"].states, stalls=result.stalls)
+    assert not [p for p in fig.axes[0].patches if p.get_hatch()]
