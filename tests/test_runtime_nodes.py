@@ -1237,6 +1237,9 @@ def test_a_stalled_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherit
     own = [st for st in tap.of(RobotState) if st.robot_id == 1]
     assert node.give_way.right_of_way.yielding_to is None and own[-1].rank == 1.0
     _stall(node, net, clock, x, y, 1.5, ahead)
+    assert node.give_way.settle(timeout_s=10.0)  # the refuge search, on the worker thread
+    _stall(node, net, clock, x, y, 0.05, ahead)  # a cycle with its result
+    assert node.give_way.settle(timeout_s=10.0)
     assert tap.events(EventKind.STALL_STARTED)
     assert node.give_way.right_of_way.yielding_to == 0
     assert node.give_way.routes_built == 1  # robot 0's route, built when it was needed
@@ -1248,6 +1251,7 @@ def test_a_stalled_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherit
     assert e is not None
     cx, cy = refuge.carrot(x, y)
     assert (float(e[0]), float(e[1])) == pytest.approx((x - cx, y - cy))  # aims at the refuge
+    node.stop()
 
 
 def test_a_version_1_neighbour_state_is_a_peer_that_is_not_stalled(setup: Setup) -> None:
@@ -1264,3 +1268,48 @@ def test_a_version_1_neighbour_state_is_a_peer_that_is_not_stalled(setup: Setup)
     (peer,) = node.observer.peers
     assert (peer.id, peer.rank, peer.stalled) == (1, 1.0, False)
     assert node.malformed.count == 0
+
+
+class _SlowRightOfWay:
+    """A right of way whose update waits until the test lets it finish."""
+
+    def __init__(self, refuge: object) -> None:
+        self.refuge = refuge
+        self.release = threading.Event()
+        self.rank = 1.0
+        self.yielding_to: int | None = None
+
+    def update(self, *_: object) -> object:
+        assert self.release.wait(timeout=10.0)
+        self.rank, self.yielding_to = 0.0, 0
+        return self.refuge
+
+
+def test_a_slow_right_of_way_update_does_not_hold_up_the_cycle() -> None:
+    """The refuge search runs on a worker thread: the cycle goes on with the last result,
+    and the next cycle after the search uses its refuge."""
+    from agent.route import Route
+    from agent.runtime.give_way import GiveWay
+
+    scenario = load_scenario("swap3")
+    task = scenario.task(1)
+    way = GiveWay.of(scenario, 1, task)
+    assert way is not None
+    refuge = Route(way.task.route.map, (-1.0, -1.5), way.task.route.half_width)
+    slow = _SlowRightOfWay(refuge)
+    way.right_of_way = slow  # type: ignore[assignment]
+    x = np.array([1.0, 0.5])
+    status = task.evaluate(x)
+    try:
+        held = way.apply(6.0, x, status, True, [])
+        assert not way.settle(0.0) and way.rank == 1.0  # returned, the update still running
+        assert np.array_equal(held.e, way.task.evaluate(x).e)  # no refuge yet: the route
+        slow.release.set()
+        assert way.settle(timeout_s=10.0) and way.rank == 0.0
+        aimed = way.apply(6.05, x, status, True, [])
+        cx, cy = refuge.carrot(1.0, 0.5)
+        assert aimed.e.tolist() == pytest.approx([1.0 - cx, 0.5 - cy])
+        assert not np.allclose(aimed.e, held.e)
+    finally:
+        slow.release.set()
+        way.close()

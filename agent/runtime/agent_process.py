@@ -519,6 +519,8 @@ class AgentNode:
             self.outbox.emit(EventKind.AGENT_STOPPED, value=float(self.loop.stats.cycles))
             self.outbox.flush(now, reliable=True)
         finally:
+            if self.give_way is not None:
+                self.give_way.close()
             self.radio.close()
             agent_log.close()
 

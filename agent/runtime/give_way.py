@@ -13,18 +13,32 @@ robot that knows its neighbours only by what they publish:
   their latest ``RobotState``; the robot publishes its own rank (inherited while it
   yields) and stall flag in its state in turn.
 
-One departure from the batch runner: there, the route a robot yields from is the other
-robot's current one, its refuge's while the other yields itself. An agent does not know
-another's refuge (it is not on the wire), so it always takes the other robot's route to
-its goal. A neighbour's route is built from the scenario the first time the right of way
-asks for it (one Dijkstra over the static map: about 50 ms on circle20's map) and kept;
-building every robot's route when the agent starts would cost each agent of a 20-robot
-fleet about a second of CPU, most of it for robots it never yields to.
+Two departures from the batch runner:
+
+- there, the route a robot yields from is the other robot's current one, its refuge's
+  while the other yields itself. An agent does not know another's refuge (it is not on
+  the wire), so it always takes the other robot's route to its goal;
+- the right of way of a robot that is stalled, done or yielding runs on a worker
+  thread, and the cycle waits for it at most :data:`WAIT_S` (a robot that is none of
+  these cannot start a yield: its update, which only sets its rank, runs in the cycle).
+  Nearly every update takes well under a millisecond and is used in its own cycle, as
+  in the batch runner; the one that starts a yield searches the map for a refuge
+  (about 140 ms on circle20's map, 20 ms on swap3's), and a cycle that blocked for it
+  would leave the robot's base on its last command for several periods. Until such an
+  update is done the robot keeps the refuge (or none) of the last finished one, and
+  the next cycle after it uses its result; the scipy searches release the GIL, so the
+  control loop keeps its rate meanwhile (``bench/give_way_timing.py``).
+
+A neighbour's route is built from the scenario the first time the right of way asks for
+it (one Dijkstra over the static map: about 70 ms on circle20's map) and kept; building
+every other robot's route when the agent starts would cost each agent of circle20 1.1 s
+of CPU, most of it for robots it never yields to.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -36,16 +50,21 @@ from agent.tasks import RoutedNavigationTask, Task, TaskStatus
 from agent.wire.messages import RobotState
 from agent.yielding import Peer, RightOfWay
 
+WAIT_S = 0.01
+"""[s] The longest a control cycle waits for the right of way's update."""
+
 
 class GiveWay:
     """One robot's route engagement and right of way (module docstring).
 
     Build it with :meth:`of` (``None`` where the batch runner has none: shaping off, or a
     task without a route). Call :meth:`apply` once per cycle with the task's status;
-    ``rank`` is then what the robot's state says.
+    ``rank`` is then what the robot's state says. :meth:`settle` waits for an update
+    still running; :meth:`close` stops the worker.
     """
 
-    __slots__ = ("_routes", "_scenario", "right_of_way", "task")
+    __slots__ = ("_pending", "_refuge", "_routes", "_scenario", "_worker", "rank",
+                 "right_of_way", "task")  # fmt: skip
 
     def __init__(self, scenario: Scenario, robot_id: int, task: RoutedNavigationTask) -> None:
         self._scenario = scenario
@@ -53,6 +72,12 @@ class GiveWay:
         self._routes: dict[int, Route | None] = {}
         radius = scenario.robot(robot_id).radius
         self.right_of_way = RightOfWay(robot_id, radius, task.route, self.route_of)
+        """Touched by the worker alone while an update runs."""
+        self.rank: float = self.right_of_way.rank
+        self._refuge: Route | None = None
+        self._pending: Future[tuple[Route | None, float]] | None = None
+        self._worker = ThreadPoolExecutor(max_workers=1,
+                                          thread_name_prefix=f"right-of-way-{robot_id}")
 
     @staticmethod
     def of(scenario: Scenario, robot_id: int, task: Task) -> GiveWay | None:
@@ -60,10 +85,6 @@ class GiveWay:
         if not scenario.shaping or not isinstance(task, RoutedNavigationTask):
             return None
         return GiveWay(scenario, robot_id, task)
-
-    @property
-    def rank(self) -> float:
-        return self.right_of_way.rank
 
     @property
     def routes_built(self) -> int:
@@ -90,11 +111,42 @@ class GiveWay:
             self.task.engage()
             status = self.task.evaluate(x)
         p = (float(x[0]), float(x[1]))
-        refuge = self.right_of_way.update(t_s, p, stalled, status.done, peers)
+        if self._pending is None and not (stalled or status.done) and (
+                self.right_of_way.yielding_to is None):  # fmt: skip
+            # neither yielding nor able to start a yield: nothing to search, no thread
+            self._refuge, self.rank = self._update(t_s, p, stalled, status.done, peers)
+        else:
+            if self._pending is None:
+                self._pending = self._worker.submit(self._update, t_s, p, stalled,
+                                                    status.done, tuple(peers))  # fmt: skip
+            self.settle(WAIT_S)
+        refuge = self._refuge
         if refuge is None:
             return status
         cx, cy = refuge.carrot(*p)
         return replace(status, e=np.array([p[0] - cx, p[1] - cy]))
+
+    def _update(self, t_s: float, p: tuple[float, float], stalled: bool, done: bool,
+                peers: Sequence[Peer]) -> tuple[Route | None, float]:  # fmt: skip
+        refuge = self.right_of_way.update(t_s, p, stalled, done, peers)
+        return refuge, self.right_of_way.rank
+
+    def settle(self, timeout_s: float | None = None) -> bool:
+        """Take the running update's result once it is done, waiting at most
+        ``timeout_s`` [s] (``None``: until it is); whether none is still running."""
+        pending = self._pending
+        if pending is None:
+            return True
+        try:
+            self._refuge, self.rank = pending.result(timeout=timeout_s)
+        except TimeoutError:
+            return False
+        self._pending = None
+        return True
+
+    def close(self) -> None:
+        """Stop the worker (after the update it runs, if any)."""
+        self._worker.shutdown(wait=True, cancel_futures=True)
 
 
 def peer_of(state: RobotState, x: float, y: float) -> Peer:
