@@ -392,3 +392,34 @@ def test_a_previous_log_is_set_aside_not_overwritten(tmp_path: Path) -> None:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(1_800_000_000))
     assert first.name == f"agent-3.{stamp}.mcap" and second.name == f"agent-3.{stamp}-2.mcap"
     assert first.read_bytes() == b"the crash's log" and second.read_bytes() == b"the next one"
+
+
+def _version_1(message: RobotState) -> bytes:
+    """``message`` in the ``RobotState`` layout before ``rank`` and ``stalled``."""
+    data = bytearray(message.encode()[: -9])
+    data[2] = 1
+    return bytes(data)
+
+
+def test_a_log_of_version_1_states_still_reads(tmp_path: Path) -> None:
+    """Logs recorded before states carried ``rank`` and ``stalled``: every state reads, in
+    bulk and one by one, not stalled and ranked by id; new and old states mix."""
+    from analytics.load import load_logs
+
+    path = tmp_path / "old.mcap"
+    states = [state(i, robot) for i in range(20) for robot in (0, 1)]
+    with LogWriter(path, source="test", scene=SCENE, run=RUN) as log:
+        for k, st in enumerate(states):
+            log.write(st, log_time_ns=st.stamp_ns, data=_version_1(st) if k < 20 else None)
+    contents = read_log(path)
+    table = contents.table(RobotState)
+    assert table.rejected == 0 and len(table.rows) == 40
+    rows = table.rows
+    assert (rows["rank"] == rows["robot_id"]).all()
+    stalled = {(int(r), int(q)) for r, q in zip(rows["robot_id"][rows["stalled"] == 1],
+                                                 rows["seq"][rows["stalled"] == 1], strict=True)}
+    assert stalled == {(s.robot_id, s.seq) for s in states[20:] if s.stalled} != set()
+    decoded = [m for _, m in contents.decoded(robot_topic(1, "state"))]
+    assert len(decoded) == 20 and all(isinstance(m, RobotState) for m in decoded)
+    runs = load_logs([path])
+    assert len(runs.states) == 40
