@@ -115,6 +115,28 @@ def test_swap3_without_shaping_does_not_complete(tmp_path: Path) -> None:
     assert result["clean"] is True and result["robots_at_goal"] == 0, result
     share = result["risk_time_share"]
     assert isinstance(share, dict) and share["weak_deadlock"] > 0.5, result
+    # each agent names its stall on the bus, and the recorder logs it; none ends
+    events = [e for _, e in read_log(str(result["mcap"])).events()]
+    started = {e.robot_id for e in events if e.kind == EventKind.STALL_STARTED}
+    assert started == {0, 1, 2}, events
+    assert not [e for e in events if e.kind == EventKind.STALL_ENDED]
+    stalled, longest = result["stalled_robot_s"], result["longest_stall_s"]
+    assert isinstance(stalled, float) and isinstance(longest, float)
+    assert 0.0 < longest <= stalled <= 3 * longest + 1e-9, result  # open to the run's end
+
+
+@pytest.mark.slow
+def test_narrow_passage_agents_say_when_their_stalls_end(tmp_path: Path) -> None:
+    """With shaping on the pair of Fig. 23 b stalls, and the stalls end as one robot gives
+    way; the run's stall figures are the logged intervals'."""
+    result, _ = _unjam_run(tmp_path, "narrow-passage", "--shaping", "on")
+    assert result["clean"] is True and result["collisions"] == 0, result
+    events = [e for _, e in read_log(str(result["mcap"])).events()]
+    kinds = [e.kind for e in events]
+    assert EventKind.STALL_STARTED in kinds and EventKind.STALL_ENDED in kinds, events
+    ended = sum(e.value for e in events if e.kind == EventKind.STALL_ENDED)
+    stalled = result["stalled_robot_s"]
+    assert isinstance(stalled, float) and stalled >= ended - 1e-6
 
 
 def _wait(condition: Callable[[], bool], what: str, thread: threading.Thread,
