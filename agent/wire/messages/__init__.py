@@ -9,6 +9,12 @@ time in batch runs). Positions and velocities are in the world frame, SI units.
 them decodes in one ``np.frombuffer`` call (:func:`decode_batch`); ``Event``,
 ``RunInfo`` and ``Metrics`` carry strings and have a variable size.
 
+Versions: a message's layout only ever grows at its end, with its schema version bumped;
+decoders still read the earlier versions a class lists (a fixed message's ``PAST``,
+:class:`~.fixed.PastLayout`), filling the fields added since, so older logs and agents
+stay readable (``RobotState`` 2 added ``rank`` and ``stalled``). New ``EventKind``
+values keep the ``Event`` layout and its version.
+
 Decoding never raises anything but :class:`~agent.errors.WireError`: foreign bytes, a
 truncated payload, an unknown version or an out-of-range field all name the problem.
 Constructing a message with an out-of-range field raises the same error, so a value
@@ -36,7 +42,7 @@ from .base import (
     WireMessage,
 )
 from .batch import Batch, decode_batch, decode_concatenated
-from .fixed import FixedMessage, MocapPose, RobotState, VelocityCommand
+from .fixed import FixedMessage, MocapPose, PastLayout, RobotState, VelocityCommand
 from .registry import MESSAGE_CLASSES, Message, class_for_schema, decode, message_type
 from .variable import Event, EventKind, Metrics, RunInfo
 
@@ -57,6 +63,7 @@ __all__ = [
     "MessageType",
     "Metrics",
     "MocapPose",
+    "PastLayout",
     "RobotState",
     "RunInfo",
     "VelocityCommand",
