@@ -1208,6 +1208,7 @@ def test_an_agent_that_makes_no_progress_says_when_its_stall_begins_and_ends(
     (started,) = tap.events(EventKind.STALL_STARTED)
     assert started.value == pytest.approx(4.0)  # the task error, 4 m from its goal
     assert tap.of(RobotState)[-1].stalled and node.give_way.task.engaged
+    assert node.last_observation is not None and node.last_observation.routed
     begun_ns = started.stamp_ns
     _stall(node, net, clock, 0.0, 2.0, 2.0)
     _stall(node, net, clock, 0.0, 1.8, 0.05)  # 20 cm nearer: progress

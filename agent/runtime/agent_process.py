@@ -385,7 +385,7 @@ class AgentNode:
             ctrl = self.controller
             status = self.give_way.apply(ctrl.time_s, x, status, ctrl.stall.stalled,
                                          self.observer.peers)  # fmt: skip
-            obs = replace(obs, e=status.e)
+            obs = replace(obs, e=status.e, routed=self.give_way.task.engaged)
         self.progress.update(status)
         if self.unheard:  # a formation robot holds still until each graph neighbour is heard
             if not self._waiting_warned:
