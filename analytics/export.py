@@ -110,7 +110,7 @@ def write_states_log(
             qp_success=True,
             tasks_done=int(rows[f.TASKS_DONE][k]), at_goal=bool(rows[f.AT_GOAL][k]),
             radius=rows[f.RADIUS][k],
-            rank=RobotState.own_rank(robot, bool(rows[f.AT_GOAL][k])), stalled=False,
+            rank=RobotState.own_rank(robot, False, bool(rows[f.AT_GOAL][k])), stalled=False,
         )  # fmt: skip
         queue.append((stamp, 0, state))
     if events is not None:

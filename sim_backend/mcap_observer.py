@@ -10,8 +10,9 @@ of that instant, e.g. the last arrivals) and the run's ``Metrics``. Log time is
 simulated time [ns], so a batch log and a distributed log of the same scenario read the
 same way.
 
-A state's ``stalled`` flag is the controller's; its ``rank`` is the robot's own
-(:meth:`RobotState.own_rank`), not one it inherited while yielding (a frame does not
+A state's ``stalled`` flag says the controller has counted the robot stalled for at least
+its ``stall_act_s`` (as the runner's right of way reads it); its ``rank`` is the robot's
+own (:meth:`RobotState.own_rank`), not one it inherited while yielding (a frame does not
 carry the runner's right of way).
 
 The final state has no control cycle behind it: it carries the last cycle's command,
@@ -68,6 +69,7 @@ class McapObserver:
         self._token = run_token
         self._writer: LogWriter | None = None
         self._radii: dict[int, float] = {}
+        self._act_s: dict[int, float] = {}
         self._goal_count: dict[int, int] = {}
         self._last: dict[int, RobotState] = {}
         self._was_done: dict[int, bool] = {}
@@ -84,6 +86,8 @@ class McapObserver:
             self._writer.add_attachment(source.name, source.read_bytes(),
                                         media_type="application/toml")
         self._radii = {r.id: r.radius for r in scenario.robots}
+        self._act_s = {r.id: scenario.controller_config(r.id).stall_act_s
+                       for r in scenario.robots}
         self._goal_count = {r.id: 0 for r in scenario.robots}
         self._last = {}
         self._was_done = {r.id: False for r in scenario.robots}
@@ -104,6 +108,7 @@ class McapObserver:
                 c, s = math.cos(heading), math.sin(heading)
                 vx, vy = c * vx - s * vy, s * vx + c * vy
             omega = float(u[2]) if u.shape[0] >= 3 else 0.0
+            acting = out.stalled and out.stall_s >= self._act_s.get(rid, 0.0)
             state = RobotState(
                 robot_id=rid, stamp_ns=t, seq=frame.step, x=float(pose[0]), y=float(pose[1]),
                 heading=heading, vx=vx, vy=vy, omega=omega,
@@ -113,7 +118,7 @@ class McapObserver:
                 n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
                 tasks_done=self._goal_count.get(rid, 0), at_goal=bool(frame.done[i]),
                 radius=self._radii.get(rid, 0.0),
-                rank=RobotState.own_rank(rid, bool(frame.done[i])), stalled=out.stalled,
+                rank=RobotState.own_rank(rid, acting, bool(frame.done[i])), stalled=acting,
             )
             w.write(state, log_time_ns=t)
             self._last[rid] = state
@@ -162,12 +167,12 @@ class McapObserver:
                 omega=0.0, goal_error=0.0, risk=RiskLevel.COMPLETELY_FREE, D=math.inf,
                 theta=0.0, s=(1.0, 1.0), solve_time_us=0, cycle_time_us=0, n_constraints=0,
                 qp_success=True, tasks_done=0, at_goal=False, radius=self._radii.get(rid, 0.0),
-                rank=RobotState.own_rank(rid, False), stalled=False)
+                rank=RobotState.own_rank(rid, False, False), stalled=False)
             x, y = (float(v) for v in trace.positions[-1, i])
             state = replace(last, stamp_ns=end_ns, seq=trace.steps, x=x, y=y,
                             heading=float(trace.headings[-1, i]), goal_error=error,
                             at_goal=done, tasks_done=self._goal_count.get(rid, 0),
-                            rank=RobotState.own_rank(rid, done), stalled=False,
+                            rank=RobotState.own_rank(rid, False, done), stalled=False,
                             solve_time_us=0, cycle_time_us=0, n_constraints=0)
             w.write(state, log_time_ns=end_ns)
 

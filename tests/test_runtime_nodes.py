@@ -1202,24 +1202,28 @@ def test_an_agent_that_makes_no_progress_says_when_its_stall_begins_and_ends(
         setup: Setup) -> None:  # fmt: skip
     node, net, tap, clock = setup
     assert node.give_way is not None and not node.give_way.task.engaged
+    act_s = node.controller.config.stall_act_s
     _stall(node, net, clock, 0.0, 2.0, 4.5)  # swap3 robot 0 held at its start
     assert not tap.events(EventKind.STALL_STARTED) and not tap.of(RobotState)[-1].stalled
     _stall(node, net, clock, 0.0, 2.0, 1.0)
     (started,) = tap.events(EventKind.STALL_STARTED)
     assert started.value == pytest.approx(4.0)  # the task error, 4 m from its goal
-    assert tap.of(RobotState)[-1].stalled and node.give_way.task.engaged
+    assert not tap.of(RobotState)[-1].stalled  # named, not yet resolved
+    _stall(node, net, clock, 0.0, 2.0, act_s)
+    state = tap.of(RobotState)[-1]
+    assert state.stalled and node.give_way.task.engaged  # resolved: the route engaged
+    assert state.rank == RobotState.own_rank(0, True, False) < 0.0  # stalled robots first
     assert node.last_observation is not None and node.last_observation.routed
-    begun_ns = started.stamp_ns
-    _stall(node, net, clock, 0.0, 2.0, 2.0)
     _stall(node, net, clock, 0.0, 1.8, 0.05)  # 20 cm nearer: progress
     (ended,) = tap.events(EventKind.STALL_ENDED)
-    assert ended.value == pytest.approx((ended.stamp_ns - begun_ns) / 1e9)
-    assert 2.0 <= ended.value <= 3.0
+    assert ended.value == pytest.approx((ended.stamp_ns - started.stamp_ns) / 1e9)
+    assert act_s <= ended.value <= act_s + 1.0
     assert not tap.of(RobotState)[-1].stalled
     assert node.progress.stalled_since_ns is None
+    node.stop()
 
 
-def test_a_stalled_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherits_its_rank(
+def test_an_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherits_its_rank(
 ) -> None:  # fmt: skip
     bus = MemoryBus()
     clock = FakeClock()
@@ -1232,20 +1236,20 @@ def test_a_stalled_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherit
     ox, oy = load_scenario("swap3").robot(0).goal
     d = math.hypot(x - ox, y - oy)
     ahead = replace(_state(0, x + 0.5 * (x - ox) / d, y + 0.5 * (y - oy) / d, clock()),
-                    stalled=True, rank=0.0)  # robot 0 stalled, 10 cm away, robot 1 on its way
+                    stalled=True, rank=RobotState.own_rank(0, True, False))
+    # robot 0 stalled (its stall resolved), 10 cm away, robot 1 on its way to its goal
     assert node.give_way is not None
-    _stall(node, net, clock, x, y, 4.0, ahead)
-    own = [st for st in tap.of(RobotState) if st.robot_id == 1]
-    assert node.give_way.right_of_way.yielding_to is None and own[-1].rank == 1.0
-    _stall(node, net, clock, x, y, 1.5, ahead)
+    _stall(node, net, clock, x, y, 0.05)  # alone: not yielding
+    assert node.give_way.right_of_way.yielding_to is None
+    assert [st for st in tap.of(RobotState) if st.robot_id == 1][-1].rank == 1.0
+    _stall(node, net, clock, x, y, 0.1, ahead)
     assert node.give_way.settle(timeout_s=10.0)  # the refuge search, on the worker thread
     _stall(node, net, clock, x, y, 0.05, ahead)  # a cycle with its result
     assert node.give_way.settle(timeout_s=10.0)
-    assert tap.events(EventKind.STALL_STARTED)
     assert node.give_way.right_of_way.yielding_to == 0
     assert node.give_way.routes_built == 1  # robot 0's route, built when it was needed
     state = [st for st in tap.of(RobotState) if st.robot_id == 1][-1]
-    assert (state.rank, state.stalled) == (0.0, True)
+    assert (state.rank, state.stalled) == (ahead.rank, False)  # inherited; not stalled itself
     refuge = node.give_way.right_of_way.refuge
     assert refuge is not None
     e = node.last_observation.e if node.last_observation is not None else None
@@ -1291,6 +1295,7 @@ def test_a_slow_right_of_way_update_does_not_hold_up_the_cycle() -> None:
     and the next cycle after the search uses its refuge."""
     from agent.route import Route
     from agent.runtime.give_way import GiveWay
+    from agent.yielding import Peer
 
     scenario = load_scenario("swap3")
     task = scenario.task(1)
@@ -1301,13 +1306,14 @@ def test_a_slow_right_of_way_update_does_not_hold_up_the_cycle() -> None:
     way.right_of_way = slow  # type: ignore[assignment]
     x = np.array([1.0, 0.5])
     status = task.evaluate(x)
+    stalled = [Peer(id=0, p=(1.3, 0.5), radius=0.2, rank=-1.0, stalled=True)]
     try:
-        held = way.apply(6.0, x, status, True, [])
+        held = way.apply(6.0, x, status, True, stalled)
         assert not way.settle(0.0) and way.rank == 1.0  # returned, the update still running
         assert np.array_equal(held.e, way.task.evaluate(x).e)  # no refuge yet: the route
         slow.release.set()
         assert way.settle(timeout_s=10.0) and way.rank == 0.0
-        aimed = way.apply(6.05, x, status, True, [])
+        aimed = way.apply(6.05, x, status, True, stalled)
         cx, cy = refuge.carrot(1.0, 0.5)
         assert aimed.e.tolist() == pytest.approx([1.0 - cx, 0.5 - cy])
         assert not np.allclose(aimed.e, held.e)

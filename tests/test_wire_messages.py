@@ -322,8 +322,10 @@ def test_a_version_1_state_reads_as_not_stalled_ranked_by_id() -> None:
 def test_the_wire_ranks_done_robots_as_the_right_of_way_does() -> None:
     assert DONE_RANK_OFFSET == yielding.DONE_RANK_OFFSET
     rules = yielding.RightOfWay(4, 0.2, None, lambda _: None)  # type: ignore[arg-type]
-    assert RobotState.own_rank(4, True) == rules.own_rank(True)
-    assert RobotState.own_rank(4, False) == rules.own_rank(False) == 4.0
+    for stalled in (False, True):
+        for done in (False, True):
+            assert RobotState.own_rank(4, stalled, done) == rules.own_rank(stalled, done)
+    assert RobotState.own_rank(4, False, False) == 4.0
 
 
 def test_stall_events_round_trip() -> None:

@@ -11,8 +11,9 @@ process. Each cycle (Fig. 6 of the paper, one robot):
    robots, stale or lost ones as stationary disc obstacles at their last known
    position, the graph neighbours' positions as connectivity links (eq. 49b), the
    scenario's obstacles and bounds;
-3. with shaping on, a navigation robot that has stalled engages its route around the
-   static obstacles, and the right of way may send it to a refuge (:mod:`.give_way`);
+3. with shaping on, a navigation robot stalled for ``stall_act_s`` engages its route
+   around the static obstacles, and the right of way may send a robot to a refuge
+   (:mod:`.give_way`);
 4. run the deadlock-aware controller (CLF-MCBF-QP, eq. 6, with Algorithm 1);
 5. publish the ``VelocityCommand`` and the ``RobotState`` (pose, velocity, risk level,
    ``D`` of eqs. 35/40, CLF shape of eq. 30, solve statistics, rank and stall flag),
@@ -382,8 +383,7 @@ class AgentNode:
         obs, status, events = self.observer.build(x, now,
                                                   dict(self.radio.liveliness.dead_poses))
         if self.give_way is not None:
-            ctrl = self.controller
-            status = self.give_way.apply(ctrl.time_s, x, status, ctrl.stall.stalled,
+            status = self.give_way.apply(self.controller.time_s, x, status, self.acting,
                                          self.observer.peers)  # fmt: skip
             obs = replace(obs, e=status.e, routed=self.give_way.task.engaged)
         self.progress.update(status)
@@ -430,15 +430,22 @@ class AgentNode:
             cycle_time_us=min(int(out.cycle_time_s * 1e6), 0xFFFF_FFFF),
             n_constraints=min(out.n_constraints, 0xFFFF), qp_success=out.success,
             tasks_done=progress.tasks_counted, at_goal=progress.at_goal,
-            radius=self.spec.radius, rank=self.rank, stalled=out.stalled,
+            radius=self.spec.radius, rank=self.rank, stalled=self.acting,
         )  # fmt: skip
+
+    @property
+    def acting(self) -> bool:
+        """Whether the robot's stall is being resolved: its controller has counted it
+        stalled for at least ``stall_act_s`` (as of the last cycle)."""
+        c = self.controller
+        return c.stall.stalled and c.time_s - (c.stall.started_s or 0.0) >= c.config.stall_act_s
 
     @property
     def rank(self) -> float:
         """The robot's right of way as its state says (:mod:`agent.yielding`)."""
         if self.give_way is not None:
             return self.give_way.rank
-        return RobotState.own_rank(self.id, self.progress.at_goal)
+        return RobotState.own_rank(self.id, self.acting, self.progress.at_goal)
 
     # -- the loop ----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:

@@ -3,9 +3,9 @@
 The same behaviour as the batch runner with shaping on (``sim_backend.runner``), for one
 robot that knows its neighbours only by what they publish:
 
-- when the controller counts the robot stalled (:mod:`agent.control.stall`), its
-  :class:`~agent.tasks.RoutedNavigationTask` engages its route (from then on it aims at
-  the route's carrot);
+- when the controller has counted the robot stalled (:mod:`agent.control.stall`) for
+  its ``stall_act_s``, its :class:`~agent.tasks.RoutedNavigationTask` engages its route
+  (from then on it aims at the route's carrot);
 - a :class:`~agent.yielding.RightOfWay` decides each cycle whether the robot yields and
   to which refuge; while it yields, the task error is the offset from the refuge's
   carrot. Its peers are the live neighbours the observation senses as robots, at their
@@ -18,9 +18,9 @@ Two departures from the batch runner:
 - there, the route a robot yields from is the other robot's current one, its refuge's
   while the other yields itself. An agent does not know another's refuge (it is not on
   the wire), so it always takes the other robot's route to its goal;
-- the right of way of a robot that is stalled, done or yielding runs on a worker
-  thread, and the cycle waits for it at most :data:`WAIT_S` (a robot that is none of
-  these cannot start a yield: its update, which only sets its rank, runs in the cycle).
+- the right of way of a robot that yields, or that has a stalled neighbour it may yield
+  to, runs on a worker thread, and the cycle waits for it at most :data:`WAIT_S` (any
+  other update only sets the robot's rank, and runs in the cycle).
   Nearly every update takes well under a millisecond and is used in its own cycle, as
   in the batch runner; the one that starts a yield searches the map for a refuge
   (about 140 ms on circle20's map, 20 ms on swap3's), and a cycle that blocked for it
@@ -106,14 +106,15 @@ class GiveWay:
               peers: Sequence[Peer]) -> TaskStatus:  # fmt: skip
         """The status to control on this cycle, at time ``t_s`` [s] (the controller's
         clock) and position ``x``: the task's ``status``, re-evaluated on the route once
-        the robot is ``stalled``, with the refuge's carrot as its error while it yields."""
+        the robot is ``stalled`` (for ``stall_act_s``: its stall is being resolved), with
+        the refuge's carrot as its error while it yields."""
         if stalled and not self.task.engaged:
             self.task.engage()
             status = self.task.evaluate(x)
         p = (float(x[0]), float(x[1]))
-        if self._pending is None and not (stalled or status.done) and (
-                self.right_of_way.yielding_to is None):  # fmt: skip
-            # neither yielding nor able to start a yield: nothing to search, no thread
+        if self._pending is None and self.right_of_way.yielding_to is None and not any(
+                q.stalled for q in peers):  # fmt: skip
+            # not yielding, and no stalled neighbour to yield to: no search, no thread
             self._refuge, self.rank = self._update(t_s, p, stalled, status.done, peers)
         else:
             if self._pending is None:

@@ -221,13 +221,14 @@ def _unchecked(cls: type[_M], values: Sequence[Any]) -> _M:
 
 
 DONE_RANK_OFFSET = 1 << 20
-"""Added to a robot's rank once its task is done (``agent.yielding.DONE_RANK_OFFSET``,
-which a test holds equal: the wire does not load the route planner)."""
+"""Added to a robot's rank once its task is done, taken from it while it is stalled
+(``agent.yielding.DONE_RANK_OFFSET``, which a test holds equal: the wire does not load
+the route planner)."""
 
 
 def _v1_fill(v1: Any) -> dict[str, Any]:
     """``rank`` and ``stalled`` of ``RobotState`` version 1 (values or columns): not
-    stalled, ranked by id and whether the task is done."""
+    stalled, ranked by id and whether the task is done (:meth:`RobotState.own_rank`)."""
     at_goal = v1["at_goal"]
     return {"rank": 1.0 * v1["robot_id"] + float(DONE_RANK_OFFSET) * at_goal,
             "stalled": 0 * at_goal}
@@ -252,9 +253,11 @@ class RobotState(FixedMessage):
     eq. 30); ``solve_time_us`` QP time and ``cycle_time_us`` whole control step [us];
     ``n_constraints`` CBF rows in the QP; ``qp_success`` whether it solved;
     ``tasks_done`` completed tasks; ``at_goal``; ``radius`` bounding-disc radius [m];
-    ``rank`` the robot's right of way (:mod:`agent.yielding`: smaller is stronger; its id,
-    plus :data:`DONE_RANK_OFFSET` once its task is done, while it yields to nobody);
-    ``stalled`` whether it makes no progress on its task (:mod:`agent.control.stall`).
+    ``rank`` the robot's right of way (:mod:`agent.yielding`: smaller is stronger;
+    :meth:`own_rank` while it yields to nobody); ``stalled`` whether its stall is being
+    resolved: it has made no progress on its task (:mod:`agent.control.stall`) for at
+    least its controller's ``stall_act_s`` (what the right of way reads; the stall
+    itself begins and ends with ``STALL_STARTED`` and ``STALL_ENDED`` events).
 
     Version 2; version 1 lacks ``rank`` and ``stalled`` and reads as not stalled with the
     rank of a robot that yields to nobody.
@@ -339,10 +342,13 @@ class RobotState(FixedMessage):
     stalled: bool
 
     @staticmethod
-    def own_rank(robot_id: int, done: bool) -> float:
-        """The rank of a robot that yields to nobody: its id, after every robot not done
-        once its own task is done."""
-        return float(robot_id + (DONE_RANK_OFFSET if done else 0))
+    def own_rank(robot_id: int, stalled: bool, done: bool) -> float:
+        """The rank of a robot that yields to nobody: by id, a robot whose task is done
+        after every robot whose task is not, a stalled one before every robot that is
+        not."""
+        if done:
+            return float(robot_id + DONE_RANK_OFFSET)
+        return float(robot_id - DONE_RANK_OFFSET) if stalled else float(robot_id)
 
     def encode(self) -> bytes:
         s = self.s
