@@ -55,9 +55,9 @@ undirected, so each edge is entered once."""
 class RouteParams:
     """``cell`` grid resolution [m]; ``lookahead_m`` the farthest carrot along the route
     [m] and ``min_carrot_m`` the nearest; ``sight_margin_m`` the clearance beyond the
-    robot's half-width that a line of sight keeps [m]; ``preferred_clearance_m`` clearance below which route steps cost more, weighted
-    by ``clearance_weight``; ``margin_m`` around the map's extent when there are no
-    bounds [m]."""
+    robot's half-width that a line of sight keeps [m]; ``preferred_clearance_m``
+    clearance below which route steps cost more, weighted by ``clearance_weight``;
+    ``margin_m`` around the map's extent when there are no bounds [m]."""
 
     cell: float = 0.04
     lookahead_m: float = 3.0
@@ -158,11 +158,12 @@ class Route:
         self._clear_sight = clear >= half_width + prm.sight_margin_m
         self._clear_sight[gi, gj] = True
 
-    def grid_graph(self, passable: NDArray[np.bool_]) -> csr_matrix:
-        """The 8-connected graph over ``passable`` cells, steps weighted by clearance."""
+    def grid_graph(self, passable: NDArray[np.bool_], *, weighted: bool = True) -> csr_matrix:
+        """The 8-connected graph over ``passable`` cells, steps weighted by clearance (or
+        plain lengths [m] with ``weighted`` false)."""
         rows, cols = self.map.shape
         cell = self.map.params.cell
-        weight = self._weight
+        weight = self._weight if weighted else np.ones(self.map.shape)
         index = np.arange(rows * cols).reshape(rows, cols)
         src: list[IntArray] = []
         dst: list[IntArray] = []
