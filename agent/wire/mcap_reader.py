@@ -139,6 +139,18 @@ def _gather(
     return rows, sized
 
 
+def _merged(rows: NDArray[Any], valid: NDArray[np.bool_], more: NDArray[Any],
+            where: NDArray[np.bool_]) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+    """``rows`` of the payloads marked in ``valid`` and ``more`` of those in ``where`` (no
+    payload in both), as one array in payload order and the mask of either."""
+    either = valid | where
+    place = np.cumsum(either) - 1
+    out = np.empty(int(np.count_nonzero(either)), dtype=rows.dtype)
+    out[place[valid]] = rows
+    out[place[where]] = more
+    return out, either
+
+
 def _records(data: Buffer, dtype: np.dtype[Any]) -> NDArray[Any]:
     """A read-only view of ``data`` as overlapping ``dtype`` items, one at every byte
     offset: indexing it with offsets copies the items that start there."""
@@ -239,7 +251,12 @@ class LogContents:
         if not chans:
             empty = np.zeros(0, dtype=np.int64)
             return Table(np.zeros(0, dtype=cls.DTYPE), empty, empty.copy(), 0)
-        rows, valid = _gather([c.payloads for c in chans], cls.DTYPE)
+        parts = [c.payloads for c in chans]
+        rows, valid = _gather(parts, cls.DTYPE)
+        for codec in cls.PAST_BY_SIZE.values():  # earlier versions, upgraded in place
+            old, was = _gather(parts, codec.dtype)
+            if was.any():
+                rows, valid = _merged(rows, valid, codec.rows(cls, old), was)
         # in blocks that stay in the cache: each check reads every row's field
         good = np.empty(rows.size, dtype=np.bool_)
         for lo in range(0, rows.size, _BLOCK_ROWS):
