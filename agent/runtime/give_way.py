@@ -71,7 +71,7 @@ class GiveWay:
         self.task = task
         self._routes: dict[int, Route | None] = {}
         radius = scenario.robot(robot_id).radius
-        self.right_of_way = RightOfWay(robot_id, radius, task.route, self.route_of)
+        self.right_of_way = RightOfWay(robot_id, radius, lambda: task.route, self.route_of)
         """Touched by the worker alone while an update runs."""
         self.rank: float = self.right_of_way.rank
         self._refuge: Route | None = None
