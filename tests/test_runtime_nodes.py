@@ -75,7 +75,7 @@ def _state(robot_id: int, x: float, y: float, stamp_ns: int) -> RobotState:
         robot_id=robot_id, stamp_ns=stamp_ns, seq=1, x=x, y=y, heading=0.0, vx=0.0, vy=0.0,
         omega=0.0, goal_error=1.0, risk=RiskLevel.COMPLETELY_FREE, D=float("inf"), theta=0.0,
         s=(1.0, 1.0), solve_time_us=1, cycle_time_us=1, n_constraints=0, qp_success=True,
-        tasks_done=0, at_goal=False, radius=0.2,
+        tasks_done=0, at_goal=False, radius=0.2, rank=float(robot_id), stalled=False,
     )  # fmt: skip
 
 
@@ -1183,3 +1183,140 @@ def test_the_loop_cycles_in_the_phase_of_its_group(monkeypatch: pytest.MonkeyPat
         assert t >= firsts[0] + i * period - 1e-3
     lateness = sorted((t - firsts[0] + 1e-3) % period - 1e-3 for t in starts)
     assert lateness[len(starts) // 2] < 0.008  # most start at their slots (a loaded host: late)
+
+
+def _stall(node: AgentNode, net: MemoryTransport, clock: FakeClock, x: float, y: float,
+           seconds: float, neighbour: RobotState | None = None) -> None:
+    """Cycle the agent for ``seconds`` with its pose held at ``(x, y)`` (and a
+    neighbour's state re-published each cycle)."""
+    for _ in range(round(seconds / 0.05)):
+        if neighbour is not None:
+            _publish_state(net, replace(neighbour, stamp_ns=clock()))
+        pose = MocapPose(robot_id=node.id, stamp_ns=clock(), seq=node.outbox.seq + 1, x=x, y=y)
+        net.publish(keys.mocap_key(FLEET, node.id), pose.encode())
+        node.cycle()
+        clock.advance(0.05)
+
+
+def test_an_agent_that_makes_no_progress_says_when_its_stall_begins_and_ends(
+        setup: Setup) -> None:  # fmt: skip
+    node, net, tap, clock = setup
+    assert node.give_way is not None and not node.give_way.task.engaged
+    act_s = node.controller.config.stall_act_s
+    _stall(node, net, clock, 0.0, 2.0, 4.5)  # swap3 robot 0 held at its start
+    assert not tap.events(EventKind.STALL_STARTED) and not tap.of(RobotState)[-1].stalled
+    _stall(node, net, clock, 0.0, 2.0, 1.0)
+    (started,) = tap.events(EventKind.STALL_STARTED)
+    assert started.value == pytest.approx(4.0)  # the task error, 4 m from its goal
+    assert not tap.of(RobotState)[-1].stalled  # named, not yet resolved
+    _stall(node, net, clock, 0.0, 2.0, act_s)
+    state = tap.of(RobotState)[-1]
+    assert state.stalled and node.give_way.task.engaged  # resolved: the route engaged
+    assert state.rank == RobotState.own_rank(0, True, False) < 0.0  # stalled robots first
+    assert node.last_observation is not None and node.last_observation.routed
+    _stall(node, net, clock, 0.0, 1.8, 0.05)  # 20 cm nearer: progress
+    (ended,) = tap.events(EventKind.STALL_ENDED)
+    assert ended.value == pytest.approx((ended.stamp_ns - started.stamp_ns) / 1e9)
+    assert act_s <= ended.value <= act_s + 1.0
+    assert not tap.of(RobotState)[-1].stalled
+    assert node.progress.stalled_since_ns is None
+    node.stop()
+
+
+def test_an_agent_next_to_a_stronger_stalled_neighbour_yields_and_inherits_its_rank(
+) -> None:  # fmt: skip
+    bus = MemoryBus()
+    clock = FakeClock()
+    node = AgentNode(load_scenario("swap3"), AgentOptions(robot_id=1), MemoryTransport(bus),
+                     clock=clock)  # fmt: skip
+    tap = Tap(bus, keys.fleet_expr(FLEET))
+    node.start()
+    net = MemoryTransport(bus)
+    x, y = node.spec.start
+    ox, oy = load_scenario("swap3").robot(0).goal
+    d = math.hypot(x - ox, y - oy)
+    ahead = replace(_state(0, x + 0.5 * (x - ox) / d, y + 0.5 * (y - oy) / d, clock()),
+                    stalled=True, rank=RobotState.own_rank(0, True, False))
+    # robot 0 stalled (its stall resolved), 10 cm away, robot 1 on its way to its goal
+    assert node.give_way is not None
+    _stall(node, net, clock, x, y, 0.05)  # alone: not yielding
+    assert node.give_way.right_of_way.yielding_to is None
+    assert [st for st in tap.of(RobotState) if st.robot_id == 1][-1].rank == 1.0
+    _stall(node, net, clock, x, y, 0.1, ahead)
+    assert node.give_way.settle(timeout_s=10.0)  # the refuge search, on the worker thread
+    _stall(node, net, clock, x, y, 0.05, ahead)  # a cycle with its result
+    assert node.give_way.settle(timeout_s=10.0)
+    assert node.give_way.right_of_way.yielding_to == 0
+    assert node.give_way.routes_built == 1  # robot 0's route, built when it was needed
+    state = [st for st in tap.of(RobotState) if st.robot_id == 1][-1]
+    assert (state.rank, state.stalled) == (ahead.rank, False)  # inherited; not stalled itself
+    refuge = node.give_way.right_of_way.refuge
+    assert refuge is not None
+    e = node.last_observation.e if node.last_observation is not None else None
+    assert e is not None
+    cx, cy = refuge.carrot(x, y)
+    assert (float(e[0]), float(e[1])) == pytest.approx((x - cx, y - cy))  # aims at the refuge
+    node.stop()
+
+
+def test_a_version_1_neighbour_state_is_a_peer_that_is_not_stalled(setup: Setup) -> None:
+    node, net, _, clock = setup
+    _pose(net, clock, 0.0, 2.0)
+    node.cycle()
+    old = _state(1, 0.0, 1.4, clock()).encode()
+    v1 = bytearray(old[: -9])
+    v1[2] = 1
+    cell = keys.cell_of(0.0, 1.4, DEFAULT_CELL_SIZE)
+    net.publish(keys.state_key(FLEET, cell), bytes(v1))
+    _pose(net, clock, 0.0, 2.0, seq=2)
+    node.cycle()
+    (peer,) = node.observer.peers
+    assert (peer.id, peer.rank, peer.stalled) == (1, 1.0, False)
+    assert node.malformed.count == 0
+
+
+class _SlowRightOfWay:
+    """A right of way whose update waits until the test lets it finish."""
+
+    def __init__(self, refuge: object) -> None:
+        self.refuge = refuge
+        self.release = threading.Event()
+        self.rank = 1.0
+        self.yielding_to: int | None = None
+
+    def update(self, *_: object) -> object:
+        assert self.release.wait(timeout=10.0)
+        self.rank, self.yielding_to = 0.0, 0
+        return self.refuge
+
+
+def test_a_slow_right_of_way_update_does_not_hold_up_the_cycle() -> None:
+    """The refuge search runs on a worker thread: the cycle goes on with the last result,
+    and the next cycle after the search uses its refuge."""
+    from agent.route import Route
+    from agent.runtime.give_way import GiveWay
+    from agent.yielding import Peer
+
+    scenario = load_scenario("swap3")
+    task = scenario.task(1)
+    way = GiveWay.of(scenario, 1, task)
+    assert way is not None
+    refuge = Route(way.task.route.map, (-1.0, -1.5), way.task.route.half_width)
+    slow = _SlowRightOfWay(refuge)
+    way.right_of_way = slow  # type: ignore[assignment]
+    x = np.array([1.0, 0.5])
+    status = task.evaluate(x)
+    stalled = [Peer(id=0, p=(1.3, 0.5), radius=0.2, rank=-1.0, stalled=True)]
+    try:
+        held = way.apply(6.0, x, status, True, stalled)
+        assert not way.settle(0.0) and way.rank == 1.0  # returned, the update still running
+        assert np.array_equal(held.e, way.task.evaluate(x).e)  # no refuge yet: the route
+        slow.release.set()
+        assert way.settle(timeout_s=10.0) and way.rank == 0.0
+        aimed = way.apply(6.05, x, status, True, stalled)
+        cx, cy = refuge.carrot(1.0, 0.5)
+        assert aimed.e.tolist() == pytest.approx([1.0 - cx, 0.5 - cy])
+        assert not np.allclose(aimed.e, held.e)
+    finally:
+        slow.release.set()
+        way.close()

@@ -60,7 +60,7 @@ def state(i: int, robot: int) -> RobotState:
         heading=0.0, vx=0.02, vy=0.0, omega=0.0, goal_error=2.0 - 0.001 * i,
         risk=RiskLevel(i % 4), D=float("inf") if i % 4 == 0 else 0.5, theta=0.1,
         s=(1.0, 0.5), solve_time_us=100, cycle_time_us=900, n_constraints=2, qp_success=True,
-        tasks_done=0, at_goal=False, radius=0.2,
+        tasks_done=0, at_goal=False, radius=0.2, rank=float(robot), stalled=i % 7 == 0,
     )  # fmt: skip
 
 
@@ -121,7 +121,7 @@ def test_files_are_standard_mcap(tmp_path: Path) -> None:
         count = sum(1 for _ in reader.iter_messages())
     assert count == read_log(path).message_count
     assert schemas["unjam.RobotState"].encoding == "unjam-binary"
-    assert b"schema version 1" in schemas["unjam.RobotState"].data
+    assert b"schema version 2" in schemas["unjam.RobotState"].data
     assert channels[robot_topic(0, "state")].message_encoding == "unjam-binary"
     assert channels[robot_topic(0, "state")].metadata == {"robot_id": "0"}
     fox = schemas[foxglove.SCHEMA_NAME]
@@ -333,7 +333,8 @@ WRITER = textwrap.dedent(
                              vx=0.0, vy=0.0, omega=0.0, goal_error=1.0,
                              risk=RiskLevel.COMPLETELY_FREE, D=1.0, theta=0.0, s=(1.0, 1.0),
                              solve_time_us=0, cycle_time_us=0, n_constraints=0,
-                             qp_success=True, tasks_done=0, at_goal=False, radius=0.2),
+                             qp_success=True, tasks_done=0, at_goal=False, radius=0.2,
+                             rank=float(i % 5), stalled=False),
                   log_time_ns=i)
         i += 1
     """
@@ -391,3 +392,34 @@ def test_a_previous_log_is_set_aside_not_overwritten(tmp_path: Path) -> None:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(1_800_000_000))
     assert first.name == f"agent-3.{stamp}.mcap" and second.name == f"agent-3.{stamp}-2.mcap"
     assert first.read_bytes() == b"the crash's log" and second.read_bytes() == b"the next one"
+
+
+def _version_1(message: RobotState) -> bytes:
+    """``message`` in the ``RobotState`` layout before ``rank`` and ``stalled``."""
+    data = bytearray(message.encode()[: -9])
+    data[2] = 1
+    return bytes(data)
+
+
+def test_a_log_of_version_1_states_still_reads(tmp_path: Path) -> None:
+    """Logs recorded before states carried ``rank`` and ``stalled``: every state reads, in
+    bulk and one by one, not stalled and ranked by id; new and old states mix."""
+    from analytics.load import load_logs
+
+    path = tmp_path / "old.mcap"
+    states = [state(i, robot) for i in range(20) for robot in (0, 1)]
+    with LogWriter(path, source="test", scene=SCENE, run=RUN) as log:
+        for k, st in enumerate(states):
+            log.write(st, log_time_ns=st.stamp_ns, data=_version_1(st) if k < 20 else None)
+    contents = read_log(path)
+    table = contents.table(RobotState)
+    assert table.rejected == 0 and len(table.rows) == 40
+    rows = table.rows
+    assert (rows["rank"] == rows["robot_id"]).all()
+    stalled = {(int(r), int(q)) for r, q in zip(rows["robot_id"][rows["stalled"] == 1],
+                                                 rows["seq"][rows["stalled"] == 1], strict=True)}
+    assert stalled == {(s.robot_id, s.seq) for s in states[20:] if s.stalled} != set()
+    decoded = [m for _, m in contents.decoded(robot_topic(1, "state"))]
+    assert len(decoded) == 20 and all(isinstance(m, RobotState) for m in decoded)
+    runs = load_logs([path])
+    assert len(runs.states) == 40

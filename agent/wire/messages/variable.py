@@ -28,7 +28,12 @@ from .rules import I64_MAX, I64_MIN, U16, U32, check_int, check_not_nan, fail, i
 
 
 class EventKind(IntEnum):
-    """What an :class:`Event` reports."""
+    """What an :class:`Event` reports.
+
+    Kinds are only ever added, with new numbers, so the ``Event`` layout and its schema
+    version stay as they are and every log stays readable; a reader older than a kind
+    drops events of that kind as malformed (it cannot say what they mean).
+    """
 
     ENTERED_WEAK_DEADLOCK = 1
     """Risk level rose to weak deadlock (Sec. IV-B); ``value`` is ``D``."""
