@@ -211,11 +211,13 @@ def analyse(runs: Runs, options: AnalysisOptions | None = None) -> Analysis:
     options = options or AnalysisOptions()
     states = runs.states
     step_s = options.step_s or sample_period(states)
-    levels = cg.congestion_levels(states, thresholds=options.thresholds, step_s=step_s)
+    flags = cg.congested(states, options.thresholds)
+    levels = cg.congestion_levels(states, thresholds=options.thresholds, step_s=step_s,
+                                  flags=flags)  # fmt: skip
     deadlocks = nav.episodes(states, kind="deadlock", min_duration_s=options.min_episode_s)
     congestions = nav.episodes(
         states, kind="congestion", thresholds=options.thresholds,
-        min_duration_s=options.min_episode_s,
+        min_duration_s=options.min_episode_s, flags=flags,
     )  # fmt: skip
     tasks = nav.task_counts(states, runs.events)
     robots = _robot_table(runs, options, step_s)

@@ -20,8 +20,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from analytics.frames import GOAL_ERROR, T_S, TRIAL, speed
-from analytics.timebase import STEP, measured_speed, on_common_steps, sample_period
+from analytics.frames import GOAL_ERROR, ROBOT, T_S, TRIAL, VX, VY, X, Y, speed
+from analytics.timebase import STEP, common_slots, measured_speed, sample_period
 
 LEVEL = "level"
 """Share of congested robots [0, 1]."""
@@ -82,25 +82,67 @@ def congestion_levels(
     *,
     thresholds: CongestionThresholds = DEFAULT_THRESHOLDS,
     step_s: float | None = None,
+    flags: NDArray[np.bool_] | None = None,
 ) -> pd.DataFrame:
     """Congestion level per trial and common time step.
 
     ``states`` sorted by trial, robot, time. Robots are put on common steps of period
     ``step_s`` (default: the median sample period, see ``analytics.timebase``).
+    ``flags``, if given, is ``congested(states, thresholds)``, computed once by a caller
+    that needs it too; it is used when every row is on a step of its own (else the
+    flags of the rows kept on the common steps are computed here).
     Returns columns ``trial, step, t_s, robots, congested, level`` sorted by trial, time.
     """
     step = sample_period(states) if step_s is None else step_s
-    steps = on_common_steps(states, step)
-    flags = congested(steps, thresholds)
-    table = pd.DataFrame(
-        {TRIAL: steps[TRIAL], STEP: steps[STEP].to_numpy(), CONGESTED: flags.astype(np.int64)}
-    )
-    grouped = table.groupby([TRIAL, STEP], sort=True, observed=True)[CONGESTED]
-    out = grouped.agg(["size", "sum"]).reset_index()
-    out = out.rename(columns={"size": ROBOTS, "sum": CONGESTED})
+    slots, keep = common_slots(states, step)
+    if keep is None:
+        trial = states[TRIAL]
+        flagged = congested(states, thresholds) if flags is None else flags
+    else:
+        kept = states.loc[keep, [TRIAL, ROBOT, T_S, X, Y, VX, VY, GOAL_ERROR]]
+        kept = kept.reset_index(drop=True)
+        trial, slots = kept[TRIAL], slots[keep]
+        flagged = congested(kept, thresholds)
+    codes, trials = pd.factorize(trial, sort=True)
+    group, first = _groups_of(codes.astype(np.int64), slots)
+    robots = np.bincount(group, minlength=first.size)
+    counted = np.bincount(group[flagged[codes >= 0]], minlength=first.size)
+    out = pd.DataFrame({TRIAL: trials.take(codes[first]), STEP: slots[first]})
     out[T_S] = out[STEP].to_numpy(np.float64) * step
+    out[ROBOTS] = robots.astype(np.int64)
+    out[CONGESTED] = counted.astype(np.int64)
     out[LEVEL] = out[CONGESTED].to_numpy(np.float64) / out[ROBOTS].to_numpy(np.float64)
-    return out[[TRIAL, STEP, T_S, ROBOTS, CONGESTED, LEVEL]]
+    return out
+
+
+def _groups_of(
+    codes: NDArray[np.int64], slots: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Rows with a trial (``codes >= 0``): each one's (trial, slot) group, numbered in
+    trial then slot order, and one row of each group.
+
+    A dense count over every (trial, slot) pair when there are not many more pairs
+    than rows, else a sort."""
+    named = np.flatnonzero(codes >= 0)
+    if named.size < codes.size:
+        codes, slots = codes[named], slots[named]
+    if not codes.size:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    low = int(slots.min())
+    span = int(slots.max()) - low + 1
+    key = codes * span + (slots - low)
+    size = (int(codes.max()) + 1) * span
+    if size <= 4 * key.size + 65_536:
+        seen = np.zeros(size, dtype=np.int64)
+        seen[key] = 1
+        number = np.cumsum(seen) - 1
+        group = number[key]
+        first = np.zeros(int(number[-1]) + 1, dtype=np.int64)
+        first[group] = np.arange(key.size)
+    else:
+        unique, index, group = np.unique(key, return_index=True, return_inverse=True)
+        first = index.astype(np.int64)
+    return group.astype(np.int64), named[first]
 
 
 def congestion_by_trial_interval(levels: pd.DataFrame, *, interval_s: float = 60.0) -> pd.DataFrame:

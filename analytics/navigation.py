@@ -288,6 +288,7 @@ def episodes(
     kind: EpisodeKind = "deadlock",
     thresholds: CongestionThresholds = DEFAULT_THRESHOLDS,
     min_duration_s: float = 0.0,
+    flags: NDArray[np.bool_] | None = None,
 ) -> pd.DataFrame:
     """Contiguous runs, per robot, of deadlock (risk weak or strong) or of congestion.
 
@@ -295,12 +296,13 @@ def episodes(
     starts at its first flagged sample and ends at the next unflagged sample of the robot
     (or its last sample, if the log ends first); ``x, y`` is the mean position [m] and
     ``worst_risk`` the highest risk level during the run. Runs shorter than
-    ``min_duration_s`` are dropped.
+    ``min_duration_s`` are dropped. ``flags``, for ``kind="congestion"``, is
+    ``congested(states, thresholds)`` if the caller has it already.
     """
     if kind == "deadlock":
         flag = states[RISK].to_numpy(np.int64) >= int(RiskLevel.WEAK_DEADLOCK)
     elif kind == "congestion":
-        flag = congested(states, thresholds)
+        flag = congested(states, thresholds) if flags is None else flags
     else:
         raise ValueError(f"kind must be 'deadlock' or 'congestion', got {kind!r}")
     starts = group_starts(states)
@@ -321,7 +323,7 @@ def episodes(
         csum = np.r_[0.0, np.cumsum(states[column].to_numpy(np.float64))]
         out[column] = (csum[last + 1] - csum[first]) / np.maximum(counts, 1)
     flagged = np.flatnonzero(flag)
-    segment = np.flatnonzero(np.isin(flagged, first))
+    segment = np.searchsorted(flagged, first)  # where each run starts among the flagged
     risk = states[RISK].to_numpy(np.int64)[flagged]
     worst = np.maximum.reduceat(risk, segment) if first.size else risk[:0]
     table = pd.DataFrame(

@@ -58,6 +58,17 @@ def on_common_steps(states: pd.DataFrame, step_s: float | None = None) -> pd.Dat
     result keeps that order and adds the int column ``STEP``. ``step_s`` defaults to
     ``sample_period(states)``.
     """
+    slots, keep = common_slots(states, step_s)
+    if keep is None:
+        return states.assign(**{STEP: slots})
+    return states.loc[keep].assign(**{STEP: slots[keep]}).reset_index(drop=True)
+
+
+def common_slots(
+    states: pd.DataFrame, step_s: float | None = None
+) -> tuple[NDArray[np.int64], NDArray[np.bool_] | None]:
+    """Every row's slot index and which rows ``on_common_steps`` keeps (``None``: all of
+    them, each row alone in its robot's slot). ``states`` sorted by trial, robot, time."""
     step = sample_period(states) if step_s is None else step_s
     if step <= 0:
         raise ValueError(f"step_s must be positive, got {step}")
@@ -65,9 +76,7 @@ def on_common_steps(states: pd.DataFrame, step_s: float | None = None) -> pd.Dat
     keep = np.ones(len(states), dtype=bool)
     if len(states) > 1:
         keep[:-1] = group_starts(states)[1:] | (slots[1:] != slots[:-1])
-    if keep.all():
-        return states.assign(**{STEP: slots})
-    return states.loc[keep].assign(**{STEP: slots[keep]}).reset_index(drop=True)
+    return slots, None if keep.all() else keep
 
 
 def measured_speed(states: pd.DataFrame, window_s: float) -> NDArray[np.float64]:
