@@ -20,6 +20,7 @@ and return tidy DataFrames keyed by ``trial`` and ``robot``:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Literal
 
@@ -48,7 +49,7 @@ from analytics.frames import (
     X,
     Y,
 )
-from analytics.timebase import STEP, group_starts, on_common_steps
+from analytics.timebase import common_slots, group_starts
 
 FloatArray = NDArray[np.float64]
 EpisodeKind = Literal["deadlock", "congestion"]
@@ -61,6 +62,7 @@ OBSTACLE_CLEARANCE_M = "min_obstacle_clearance_m"
 TASKS = "tasks"
 
 _PAIR_BATCH = 4096
+_PAIR_STEPS = 65_536
 _POINT_BATCH = 131_072
 
 
@@ -149,18 +151,28 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
     steps of ``analytics.timebase`` (period ``step_s``, default the median sample
     period). Robots alone in their trial get ``inf``.
     """
-    steps = on_common_steps(states[[TRIAL, ROBOT, T_S, X, Y, RADIUS, HEADING]], step_s)
+    slots, keep = common_slots(states, step_s)
+    columns = [states[c].to_numpy(np.float64) for c in (X, Y, RADIUS, HEADING)]
+    robot = states[ROBOT].to_numpy(np.int64)
+    codes, trials = pd.factorize(states[TRIAL], sort=False)
+    if keep is not None:
+        columns = [c[keep] for c in columns]
+        robot, slots, codes = robot[keep], slots[keep], codes[keep]
     out = []
-    for trial, part in steps.groupby(TRIAL, sort=False, observed=True):
-        robots, robot_index = np.unique(part[ROBOT].to_numpy(np.int64), return_inverse=True)
-        slots, slot_index = np.unique(part[STEP].to_numpy(np.int64), return_inverse=True)
-        grid = np.full((4, slots.size, robots.size), np.nan)
-        for k, column in enumerate((X, Y, RADIUS, HEADING)):
-            grid[k, slot_index, robot_index] = part[column].to_numpy(np.float64)
+    for code, trial in enumerate(trials):
+        rows = np.flatnonzero(codes == code)
+        whole = rows.size == codes.size
+        robots, robot_index = _sorted_unique(robot if whole else robot[rows])
+        steps, slot_index = _sorted_unique(slots if whole else slots[rows])
+        # [x, y, radius, heading] x robots x steps: each robot's samples contiguous
+        grid = np.full((4, robots.size, steps.size), np.nan)
+        for k, column in enumerate(columns):
+            grid[k, robot_index, slot_index] = column if whole else column[rows]
         map_info = _map_of(maps, trial)
         if map_info is not None and any(int(r) in map_info.footprints for r in robots):
-            radii = np.nanmax(grid[2], axis=0)
-            best, _ = min_gaps_per_robot(np.stack([grid[0], grid[1]], axis=-1), grid[3],
+            radii = np.nanmax(grid[2], axis=1)
+            positions = np.stack([grid[0].T, grid[1].T], axis=-1)
+            best, _ = min_gaps_per_robot(positions, np.ascontiguousarray(grid[3].T),
                                          _bodies(robots, radii, map_info), chunk=_PAIR_BATCH)
             out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots, ROBOT_CLEARANCE_M: best}))
             continue
@@ -171,24 +183,76 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
     return pd.concat(out, ignore_index=True)
 
 
+def _sorted_unique(values: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(values, return_inverse=True)``, without a sort for values already in
+    order or spanning a range not much wider than their count."""
+    if values.size == 0:
+        return values.copy(), np.zeros(0, dtype=np.int64)
+    step = np.diff(values)
+    if bool((step >= 0).all()):
+        starts = np.r_[True, step > 0]
+        return values[starts], np.cumsum(starts, dtype=np.int64) - 1
+    low = int(values.min())
+    span = int(values.max()) - low + 1
+    if span > 4 * values.size + 65_536:
+        unique, inverse = np.unique(values, return_inverse=True)
+        return unique, inverse.astype(np.int64)
+    seen = np.zeros(span, dtype=bool)
+    seen[values - low] = True
+    number = np.cumsum(seen, dtype=np.int64) - 1
+    return np.flatnonzero(seen) + low, number[values - low]
+
+
+_SCREEN = 1e-9
+"""Relative margin of the exact minima of :func:`_min_gap`: about a million times the
+rounding by which ``sqrt(dx * dx + dy * dy)`` and ``np.hypot(dx, dy)`` can differ."""
+
+
+def _norm(dx: FloatArray, dy: FloatArray) -> FloatArray:
+    """``sqrt(dx^2 + dy^2)``: within a few units in the last place of ``np.hypot(dx, dy)``
+    (but for values near overflow), and many times faster."""
+    out: FloatArray = dx * dx
+    out += dy * dy
+    return np.sqrt(out, out=out)
+
+
+def _min_gap(dx: FloatArray, dy: FloatArray, offset: FloatArray, scale: float) -> float:
+    """``np.fmin.reduce(np.hypot(dx, dy) - offset)`` (NaN if every term is NaN), the same
+    bits, with ``hypot`` computed only for the terms whose fast estimate (``_norm``) lies
+    within ``_SCREEN`` of the smallest estimate; ``scale`` bounds ``|offset|``."""
+    estimate = _norm(dx, dy)
+    estimate -= offset
+    low = float(np.fmin.reduce(estimate)) if estimate.size else math.nan
+    if math.isnan(low):
+        return math.nan
+    limit = low + _SCREEN * (1.0 + abs(low) + scale)
+    if math.isfinite(limit):
+        near = np.flatnonzero(estimate <= limit)
+        dx, dy, offset = dx[near], dy[near], offset[near]
+    return float(np.fmin.reduce(np.hypot(dx, dy) - offset))
+
+
 def _disc_clearances(grid: FloatArray) -> FloatArray:
     """Per robot, the smallest ``||p_i - p_j|| - r_i - r_j`` over steps and other robots
-    (``inf`` if none), from ``grid`` [3 (x, y, r), steps, robots] (NaN: no sample).
-    Each unordered pair is computed once; a gap is symmetric in ``i, j``."""
-    robots = grid.shape[2]
+    (``inf`` if none), from ``grid`` [3 (x, y, r), robots, steps] (NaN: no sample).
+    Each unordered pair is computed once, over each robot's contiguous samples; a gap
+    is symmetric in ``i, j``."""
+    x, y, r = grid
+    robots = x.shape[0]
     best = np.full(robots, np.inf)
     if robots < 2:
         return best
-    first, second = np.triu_indices(robots, k=1)
-    pair_best = np.full(first.size, np.inf)
-    for lo in range(0, grid.shape[1], _PAIR_BATCH):
-        x, y, r = grid[:, lo : lo + _PAIR_BATCH]
-        gap = np.hypot(x[:, first] - x[:, second], y[:, first] - y[:, second])
-        gap -= r[:, first] + r[:, second]
-        pair_best = np.fmin(pair_best, np.fmin.reduce(gap, axis=0))
-    pair_best[np.isnan(pair_best)] = np.inf
-    np.minimum.at(best, first, pair_best)
-    np.minimum.at(best, second, pair_best)
+    scale = 2.0 * float(np.fmax.reduce(np.abs(r), axis=None))
+    for i in range(robots - 1):
+        for j in range(i + 1, robots):
+            gap = math.inf
+            for lo in range(0, x.shape[1], _PAIR_STEPS):
+                sl = slice(lo, lo + _PAIR_STEPS)
+                found = _min_gap(x[i, sl] - x[j, sl], y[i, sl] - y[j, sl],
+                                 r[i, sl] + r[j, sl], scale)  # fmt: skip
+                gap = gap if math.isnan(found) else min(gap, found)
+            best[i] = min(best[i], gap)
+            best[j] = min(best[j], gap)
     return best
 
 
