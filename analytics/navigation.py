@@ -21,7 +21,7 @@ and return tidy DataFrames keyed by ``trial`` and ``robot``:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Literal
 
 import numpy as np
@@ -258,6 +258,12 @@ def _disc_clearances(grid: FloatArray) -> FloatArray:
 
 def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> FloatArray:
     """Signed distance [N] from points to a simple polygon [V, 2] (negative inside)."""
+    return _polygon_distance(px, py, vertices, np.hypot)
+
+
+def _polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray,
+                      norm: Callable[[FloatArray, FloatArray], FloatArray]) -> FloatArray:  # fmt: skip
+    """:func:`polygon_distance` with the lengths of ``norm`` (``np.hypot`` or ``_norm``)."""
     a = vertices
     b = np.roll(vertices, -1, axis=0)
     ex, ey = (b - a)[:, 0], (b - a)[:, 1]
@@ -265,7 +271,7 @@ def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> Fl
     wy = py[:, None] - a[None, :, 1]
     length_sq = np.maximum(ex * ex + ey * ey, 1e-300)
     s = np.clip((wx * ex + wy * ey) / length_sq, 0.0, 1.0)
-    dist = np.hypot(wx - s * ex, wy - s * ey).min(axis=1)
+    dist = norm(wx - s * ex, wy - s * ey).min(axis=1)
     # Crossing-number test for inside.
     ay, by = a[None, :, 1], b[None, :, 1]
     straddles = (ay > py[:, None]) != (by > py[:, None])
@@ -277,18 +283,44 @@ def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> Fl
 
 
 def _obstacle_gap(
-    px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo
+    px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo,
+    norm: Callable[[FloatArray, FloatArray], FloatArray] = np.hypot,
 ) -> FloatArray:
+    """Each point's disc's gap [m] to the nearest obstacle, with the lengths of ``norm``."""
     gap = np.full(px.size, np.inf)
     circles = map_info.obstacles.circles
     for lo in range(0, px.size, _POINT_BATCH):
         sl = slice(lo, lo + _POINT_BATCH)
         if circles.shape[0]:
-            d = np.hypot(px[sl, None] - circles[None, :, 0], py[sl, None] - circles[None, :, 1])
+            d = norm(px[sl, None] - circles[None, :, 0], py[sl, None] - circles[None, :, 1])
             gap[sl] = np.minimum(gap[sl], (d - circles[None, :, 2]).min(axis=1))
         for polygon in map_info.obstacles.polygons:
-            gap[sl] = np.minimum(gap[sl], polygon_distance(px[sl], py[sl], polygon.vertices))
+            gap[sl] = np.minimum(gap[sl], _polygon_distance(px[sl], py[sl], polygon.vertices,
+                                                            norm))  # fmt: skip
     return gap - radius
+
+
+def _least_obstacle_gaps(px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo,
+                         starts: NDArray[np.int64]) -> FloatArray:  # fmt: skip
+    """Per run of rows beginning at ``starts``: the smallest ``_obstacle_gap`` (NaN counts
+    as ``inf``), the same bits as computing it for every row, with ``hypot`` only for
+    the rows whose fast estimate (``_norm``) lies within ``_SCREEN`` of their run's
+    smallest estimate."""
+    estimate = _obstacle_gap(px, py, radius, map_info, _norm)
+    estimate[np.isnan(estimate)] = np.inf
+    low = np.minimum.reduceat(estimate, starts)
+    circles = map_info.obstacles.circles
+    scale = float(np.abs(circles[:, 2]).max()) if circles.shape[0] else 0.0
+    scale += float(np.fmax.reduce(np.abs(radius))) if radius.size else 0.0
+    limit = low + _SCREEN * (1.0 + np.abs(low) + scale)
+    sizes = np.diff(np.r_[starts, px.size])
+    run = np.repeat(np.arange(starts.size), sizes)
+    limit = np.where(np.isfinite(limit), limit, np.inf)  # unbounded: every row of the run
+    near = np.flatnonzero(estimate <= limit[run])
+    exact = _obstacle_gap(px[near], py[near], radius[near], map_info)
+    best = np.full(starts.size, np.inf)
+    np.minimum.at(best, run[near], np.where(np.isnan(exact), np.inf, exact))
+    return best
 
 
 def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
@@ -301,26 +333,28 @@ def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
     px = states[X].to_numpy(np.float64)
     py = states[Y].to_numpy(np.float64)
     radius = states[RADIUS].to_numpy(np.float64)
-    gap = np.full(len(states), np.inf)
-    codes, labels = pd.factorize(states[TRIAL])
+    starts = np.flatnonzero(group_starts(states))
+    ends = np.r_[starts[1:], len(states)]
+    codes, labels = pd.factorize(keys[TRIAL])
+    best = np.full(len(keys), np.inf)
     polygonal = np.zeros(len(keys), dtype=bool)
     for code, label in enumerate(labels):
         trial = str(label)
         map_info = _map_of(maps, trial)
         if map_info is None:
             continue
-        rows = np.flatnonzero(codes == code)
-        whole = rows.size == px.size
-        gap[rows] = _obstacle_gap(px if whole else px[rows], py if whole else py[rows],
-                                  radius if whole else radius[rows], map_info)  # fmt: skip
+        groups = np.flatnonzero(codes == code)
+        sizes = ends[groups] - starts[groups]
+        if bool((np.diff(groups) == 1).all()):  # sorted by trial: one run of rows
+            rows: slice | NDArray[np.int64] = slice(int(starts[groups[0]]), int(ends[groups[-1]]))
+        else:
+            rows = np.concatenate([np.arange(starts[g], ends[g]) for g in groups.tolist()])
+        first = np.r_[0, np.cumsum(sizes)[:-1]]
+        best[groups] = _least_obstacle_gaps(px[rows], py[rows], radius[rows], map_info, first)
         if map_info.footprints:
-            in_trial = keys[TRIAL].astype(str).to_numpy() == str(trial)
-            polygonal |= in_trial & keys[ROBOT].isin(list(map_info.footprints)).to_numpy()
-    best = np.full(len(keys), np.inf)
-    np.minimum.at(best, gid, np.where(np.isnan(gap), np.inf, gap))
+            robots = keys[ROBOT].iloc[groups]
+            polygonal[groups] = robots.isin(list(map_info.footprints)).to_numpy()
     heading = states[HEADING].to_numpy(np.float64)
-    starts = np.flatnonzero(group_starts(states))
-    ends = np.r_[starts[1:], len(states)]
     for g in np.flatnonzero(polygonal):  # footprint robots: exact polygon gaps
         map_info = _map_of(maps, keys[TRIAL].iloc[g])
         assert map_info is not None
