@@ -68,6 +68,7 @@ SHARE_LABEL = "% of the interval's logged time"
 _EPS_S = 1e-9
 
 _BATCH = 262_144
+_BLOCK = 16_384
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -302,7 +303,10 @@ def _stamp_discs(samples: _Samples, grid: _Geometry) -> FloatArray:
     """Each sample's weight on the cells with centre inside its disc (or holding its centre).
 
     Per covered row, the covered columns form one run ``lo..hi``: add the weight at
-    ``lo`` and subtract it at ``hi + 1`` of a difference array, then sum along x.
+    ``lo`` and subtract it at ``hi + 1`` of a difference array, then sum along x. The
+    runs are found in blocks of ``_BLOCK`` samples (their temporaries stay in the
+    cache) and added to the difference array ``_BATCH`` samples at a time, in sample
+    order.
     """
     intervals, height, width = grid.shape
     stride = width + 1
@@ -310,28 +314,58 @@ def _stamp_discs(samples: _Samples, grid: _Geometry) -> FloatArray:
     diff = np.zeros(total, dtype=np.float64)
     if samples.x.size == 0:
         return diff.reshape(intervals, height, stride)[:, :, :width]
-    x0, y0, cell = grid.x0, grid.y0, grid.cell
-    # Row offset k from the centre's row is at least (|k| - 0.5) cells from the centre,
-    # so no row beyond ceil(r / cell + 0.5) can meet a disc of radius r.
-    reach = int(np.ceil(float(samples.radius.max()) / cell + 0.5))
-    offsets = np.arange(-reach, reach + 1, dtype=np.int64)
-    centre_row = offsets[None, :] == 0
+    offsets = _row_offsets(samples, grid)
     for start in range(0, samples.x.size, _BATCH):
-        sl = slice(start, start + _BATCH)
-        x, y, r = samples.x[sl, None], samples.y[sl, None], samples.radius[sl, None]
-        ic = np.floor((x - x0) / cell).astype(np.int64)
-        j = np.floor((y - y0) / cell).astype(np.int64) + offsets[None, :]
-        dy = y0 + (j + 0.5) * cell - y
-        half_sq = r * r - dy * dy
-        half = np.sqrt(np.maximum(half_sq, 0.0))
-        lo = np.ceil((x - half - x0) / cell - 0.5).astype(np.int64)
-        hi = np.floor((x + half - x0) / cell - 0.5).astype(np.int64)
-        lo = np.maximum(np.where(centre_row, np.minimum(lo, ic), lo), 0)
-        hi = np.minimum(np.where(centre_row, np.maximum(hi, ic), hi), width - 1)
-        valid = ((half_sq >= 0) | centre_row) & (lo <= hi) & (j >= 0) & (j < height)
-        base = (samples.interval[sl, None] * height + j) * stride
-        w = np.broadcast_to(samples.weight[sl, None], valid.shape)[valid]
-        diff += np.bincount((base + lo)[valid], weights=w, minlength=total)
-        diff -= np.bincount((base + hi + 1)[valid], weights=w, minlength=total)
+        runs = [_runs(samples, grid, offsets, lo, min(lo + _BLOCK, start + _BATCH))
+                for lo in range(start, min(start + _BATCH, samples.x.size), _BLOCK)]
+        begin, end, weight = (np.concatenate(part) for part in zip(*runs, strict=True))
+        diff += np.bincount(begin, weights=weight, minlength=total)
+        diff -= np.bincount(end, weights=weight, minlength=total)
     filled = np.cumsum(diff.reshape(intervals, height, stride), axis=2)
     return np.ascontiguousarray(filled[:, :, :width])
+
+
+def _row_offsets(samples: _Samples, grid: _Geometry) -> NDArray[np.int64]:
+    """The rows, relative to a disc's centre row, that some disc of ``samples`` can meet.
+
+    Row offset ``k`` from the centre's row is at least ``(|k| - 0.5)`` cells from the
+    centre, so no row beyond ``r / cell + 0.5`` can meet a disc of radius ``r``; the
+    rows kept allow a margin far above the rounding of the positions.
+    """
+    radius = float(samples.radius.max())
+    size = max(abs(grid.y0), float(np.abs(samples.y).max())) if samples.y.size else 0.0
+    margin = 1e-9 * (1.0 + radius + size + grid.cell)
+    reach = int(np.ceil(radius / grid.cell + 0.5))
+    offsets = np.arange(-reach, reach + 1, dtype=np.int64)
+    return offsets[(np.abs(offsets) - 0.5) * grid.cell <= radius + margin]
+
+
+def _runs(samples: _Samples, grid: _Geometry, offsets: NDArray[np.int64], start: int,
+          stop: int) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:  # fmt: skip
+    """Samples ``start:stop``: where each covered run of cells starts and where the cell
+    after it lies in the flat difference array, and the sample's weight, in sample
+    order, then row order."""
+    _, height, width = grid.shape
+    stride = width + 1
+    x0, y0, cell = grid.x0, grid.y0, grid.cell
+    sl = slice(start, stop)
+    x, y, r = samples.x[sl, None], samples.y[sl, None], samples.radius[sl, None]
+    ic = np.floor((x - x0) / cell).astype(np.int64)
+    j = np.floor((y - y0) / cell).astype(np.int64) + offsets[None, :]
+    dy = y0 + (j + 0.5) * cell - y
+    half_sq = r * r - dy * dy
+    half = np.sqrt(np.maximum(half_sq, 0.0))
+    lo = np.ceil((x - half - x0) / cell - 0.5).astype(np.int64)
+    hi = np.floor((x + half - x0) / cell - 0.5).astype(np.int64)
+    centre = np.flatnonzero(offsets == 0)
+    lo[:, centre] = np.minimum(lo[:, centre], ic)
+    hi[:, centre] = np.maximum(hi[:, centre], ic)
+    np.maximum(lo, 0, out=lo)
+    np.minimum(hi, width - 1, out=hi)
+    valid = half_sq >= 0
+    valid[:, centre] = True
+    valid &= (lo <= hi) & (j >= 0) & (j < height)
+    base = (samples.interval[sl, None] * height + j) * stride
+    base = base[valid]
+    weight = np.broadcast_to(samples.weight[sl, None], valid.shape)[valid]
+    return base + lo[valid], base + hi[valid] + 1, weight
