@@ -21,7 +21,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from analytics.frames import GOAL_ERROR, ROBOT, T_S, TRIAL, VX, VY, X, Y, speed
-from analytics.timebase import STEP, common_slots, measured_speed, sample_period
+from analytics.timebase import STEP, common_slots, measured_speed_at_most, sample_period
 
 LEVEL = "level"
 """Share of congested robots [0, 1]."""
@@ -72,8 +72,11 @@ def congested(
     """
     error = states[GOAL_ERROR].to_numpy(np.float64)
     window = thresholds.speed_window_s
-    v = speed(states) if window is None else measured_speed(states, window)
-    stopped = v <= thresholds.speed_max + _ROUNDING
+    limit = thresholds.speed_max + _ROUNDING
+    if window is None:
+        stopped = speed(states) <= limit
+    else:
+        stopped = measured_speed_at_most(states, window, limit)
     return stopped & (error > thresholds.goal_error_min + _ROUNDING)
 
 

@@ -49,6 +49,7 @@ from analytics.frames import (
     X,
     Y,
 )
+from analytics.screen import SCREEN, norm_estimate
 from analytics.timebase import common_slots, group_starts
 
 FloatArray = NDArray[np.float64]
@@ -203,29 +204,16 @@ def _sorted_unique(values: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArra
     return np.flatnonzero(seen) + low, number[values - low]
 
 
-_SCREEN = 1e-9
-"""Relative margin of the exact minima of :func:`_min_gap`: about a million times the
-rounding by which ``sqrt(dx * dx + dy * dy)`` and ``np.hypot(dx, dy)`` can differ."""
-
-
-def _norm(dx: FloatArray, dy: FloatArray) -> FloatArray:
-    """``sqrt(dx^2 + dy^2)``: within a few units in the last place of ``np.hypot(dx, dy)``
-    (but for values near overflow), and many times faster."""
-    out: FloatArray = dx * dx
-    out += dy * dy
-    return np.sqrt(out, out=out)
-
-
 def _min_gap(dx: FloatArray, dy: FloatArray, offset: FloatArray, scale: float) -> float:
     """``np.fmin.reduce(np.hypot(dx, dy) - offset)`` (NaN if every term is NaN), the same
-    bits, with ``hypot`` computed only for the terms whose fast estimate (``_norm``) lies
-    within ``_SCREEN`` of the smallest estimate; ``scale`` bounds ``|offset|``."""
-    estimate = _norm(dx, dy)
+    bits, with ``hypot`` computed only for the terms whose fast estimate (``norm_estimate``) lies
+    within ``SCREEN`` of the smallest estimate; ``scale`` bounds ``|offset|``."""
+    estimate = norm_estimate(dx, dy)
     estimate -= offset
     low = float(np.fmin.reduce(estimate)) if estimate.size else math.nan
     if math.isnan(low):
         return math.nan
-    limit = low + _SCREEN * (1.0 + abs(low) + scale)
+    limit = low + SCREEN * (1.0 + abs(low) + scale)
     if math.isfinite(limit):
         near = np.flatnonzero(estimate <= limit)
         dx, dy, offset = dx[near], dy[near], offset[near]
@@ -263,7 +251,7 @@ def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> Fl
 
 def _polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray,
                       norm: Callable[[FloatArray, FloatArray], FloatArray]) -> FloatArray:  # fmt: skip
-    """:func:`polygon_distance` with the lengths of ``norm`` (``np.hypot`` or ``_norm``)."""
+    """:func:`polygon_distance` with the lengths of ``norm`` (``np.hypot`` or ``norm_estimate``)."""
     a = vertices
     b = np.roll(vertices, -1, axis=0)
     ex, ey = (b - a)[:, 0], (b - a)[:, 1]
@@ -304,15 +292,15 @@ def _least_obstacle_gaps(px: FloatArray, py: FloatArray, radius: FloatArray, map
                          starts: NDArray[np.int64]) -> FloatArray:  # fmt: skip
     """Per run of rows beginning at ``starts``: the smallest ``_obstacle_gap`` (NaN counts
     as ``inf``), the same bits as computing it for every row, with ``hypot`` only for
-    the rows whose fast estimate (``_norm``) lies within ``_SCREEN`` of their run's
+    the rows whose fast estimate (``norm_estimate``) lies within ``SCREEN`` of their run's
     smallest estimate."""
-    estimate = _obstacle_gap(px, py, radius, map_info, _norm)
+    estimate = _obstacle_gap(px, py, radius, map_info, norm_estimate)
     estimate[np.isnan(estimate)] = np.inf
     low = np.minimum.reduceat(estimate, starts)
     circles = map_info.obstacles.circles
     scale = float(np.abs(circles[:, 2]).max()) if circles.shape[0] else 0.0
     scale += float(np.fmax.reduce(np.abs(radius))) if radius.size else 0.0
-    limit = low + _SCREEN * (1.0 + np.abs(low) + scale)
+    limit = low + SCREEN * (1.0 + np.abs(low) + scale)
     sizes = np.diff(np.r_[starts, px.size])
     run = np.repeat(np.arange(starts.size), sizes)
     limit = np.where(np.isfinite(limit), limit, np.inf)  # unbounded: every row of the run

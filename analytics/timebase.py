@@ -12,7 +12,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from analytics.frames import ROBOT, T_S, TRIAL, X, Y, speed
+from analytics.frames import ROBOT, T_S, TRIAL, VX, VY, X, Y, speed
+from analytics.screen import norm_estimate, unsure
 
 STEP = "step"
 """Column added by ``on_common_steps``: the slot index ``round(t_s / step_s)`` (int)."""
@@ -89,12 +90,51 @@ def measured_speed(states: pd.DataFrame, window_s: float) -> NDArray[np.float64]
     no other sample of its robot within the window keeps its logged velocity
     (:func:`analytics.frames.speed`). ``states`` sorted by trial, robot, time.
     """
-    if not window_s > 0:
-        raise ValueError(f"window_s must be positive, got {window_s}")
     n = len(states)
     if n == 0:
+        _window(states, window_s)
         return np.zeros(0)
+    dx, dy, span = _window(states, window_s)
+    logged = speed(states)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        moved = np.hypot(dx, dy) / span
+    result: NDArray[np.float64] = np.where(span > 0, moved, logged)
+    return result
+
+
+def measured_speed_at_most(states: pd.DataFrame, window_s: float,
+                           limit: float) -> NDArray[np.bool_]:  # fmt: skip
+    """[N] ``measured_speed(states, window_s) <= limit``, the same answer, with the
+    lengths' ``np.hypot`` computed only for the rows whose fast estimate lies near
+    ``limit`` (:mod:`analytics.screen`)."""
+    if len(states) == 0:
+        _window(states, window_s)
+        return np.zeros(0, dtype=bool)
+    dx, dy, span = _window(states, window_s)
+    vx = states[VX].to_numpy(np.float64)
+    vy = states[VY].to_numpy(np.float64)
+    moving = span > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        estimate = np.where(moving, norm_estimate(dx, dy) / span, norm_estimate(vx, vy))
+        result: NDArray[np.bool_] = estimate <= limit
+        rows = np.flatnonzero(unsure(estimate, limit))
+        exact = np.where(moving[rows], np.hypot(dx[rows], dy[rows]) / span[rows],
+                         np.hypot(vx[rows], vy[rows]))  # fmt: skip
+    result[rows] = exact <= limit
+    return result
+
+
+def _window(states: pd.DataFrame, window_s: float) -> tuple[NDArray[np.float64],
+                                                           NDArray[np.float64],
+                                                           NDArray[np.float64]]:  # fmt: skip
+    """Per row, the displacement ``dx, dy`` [m] and the time ``span`` [s] between the
+    robot's first and last samples within ``window_s`` around it."""
+    if not window_s > 0:
+        raise ValueError(f"window_s must be positive, got {window_s}")
     t = states[T_S].to_numpy(np.float64)
+    if t.size == 0:
+        empty = np.zeros(0)
+        return empty, empty, empty
     gid = np.cumsum(group_starts(states)) - 1
     # One sorted key for all robots: each robot's times on a stretch of their own.
     stride = float(t.max() - t.min()) + 2.0 * window_s + 1.0
@@ -105,8 +145,4 @@ def measured_speed(states: pd.DataFrame, window_s: float) -> NDArray[np.float64]
     span = t[hi] - t[lo]
     x = states[X].to_numpy(np.float64)
     y = states[Y].to_numpy(np.float64)
-    logged = speed(states)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        moved = np.hypot(x[hi] - x[lo], y[hi] - y[lo]) / span
-    result: NDArray[np.float64] = np.where(span > 0, moved, logged)
-    return result
+    return x[hi] - x[lo], y[hi] - y[lo], span
