@@ -131,12 +131,31 @@ def _gather(
             same += 1
         starts = np.concatenate([p.starts for p in parts[k:same]])
         keep = np.concatenate([p.lengths == dtype.itemsize for p in parts[k:same]])
-        items = _records(parts[k].data, np.dtype((np.void, dtype.itemsize)))[starts[keep]]
-        pieces.append(items.view(dtype))
+        pieces.append(_take(parts[k].data, starts[keep], dtype))
         k = same
     rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
                                                             np.zeros(0, dtype=dtype))  # fmt: skip
     return rows, sized
+
+
+def _take(data: Buffer, starts: NDArray[np.int64], dtype: np.dtype[Any]) -> NDArray[Any]:
+    """The ``dtype`` items of ``data`` at byte offsets ``starts``, in that order (a copy).
+
+    The buffer is read in file order, ``_BLOCK_ROWS`` items at a time, each block put in
+    its place: channels interleave in the file, and reading one channel after another
+    would jump through the whole buffer once per channel.
+    """
+    item = np.dtype((np.void, dtype.itemsize))
+    records = _records(data, item)
+    order = np.argsort(starts, kind="stable")
+    out = np.empty(starts.size, dtype=item)
+    if starts.size and bool((order == np.arange(starts.size)).all()):
+        out[:] = records[starts]
+        return out.view(dtype)
+    ordered = starts[order]
+    for lo in range(0, starts.size, _BLOCK_ROWS):
+        out[order[lo : lo + _BLOCK_ROWS]] = records[ordered[lo : lo + _BLOCK_ROWS]]
+    return out.view(dtype)
 
 
 def _records(data: Buffer, dtype: np.dtype[Any]) -> NDArray[Any]:
