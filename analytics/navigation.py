@@ -116,11 +116,14 @@ def path_lengths(states: pd.DataFrame) -> pd.DataFrame:
 def compute_times(states: pd.DataFrame) -> pd.DataFrame:
     """Per trial: QP solve and whole-cycle compute time, mean / p50 / p99 [ms] (``T_c``)."""
     rows = []
-    times = states[[TRIAL, SOLVE_TIME_US, CYCLE_TIME_US]]
-    for trial, part in times.groupby(TRIAL, sort=False, observed=True):
+    codes, trials = pd.factorize(states[TRIAL], sort=False)
+    columns = {c: states[c].to_numpy(np.float64) for c in (SOLVE_TIME_US, CYCLE_TIME_US)}
+    for code, trial in enumerate(trials):
+        mine = np.flatnonzero(codes == code) if len(trials) > 1 or (codes < 0).any() else None
         row: dict[str, object] = {TRIAL: trial}
         for column, name in ((SOLVE_TIME_US, "solve"), (CYCLE_TIME_US, "cycle")):
-            ms = part[column].to_numpy(np.float64) / 1000.0
+            values = columns[column]
+            ms = (values if mine is None else values[mine]) / 1000.0
             ms = ms[np.isfinite(ms)]
             stats = (ms.mean(), *np.percentile(ms, [50, 99])) if ms.size else (np.nan,) * 3
             row |= {f"{name}_mean_ms": stats[0], f"{name}_p50_ms": stats[1],
@@ -456,7 +459,9 @@ def task_counts(states: pd.DataFrame, events: pd.DataFrame | None = None) -> pd.
 
     tasks_done = states[TASKS_DONE].to_numpy(np.int64)
     increased = np.r_[False, (np.diff(tasks_done) > 0) & ~starts[1:]]
-    increased &= ~states[TRIAL].astype(str).isin(event_trials).to_numpy()
+    codes, labels = pd.factorize(states[TRIAL])
+    by_events = np.array([str(t) in event_trials for t in labels] + [False], dtype=bool)
+    increased &= ~by_events[codes]  # code -1 (no trial): the appended False
     frames.append(
         pd.DataFrame(
             {

@@ -210,9 +210,12 @@ def _hold(
     dt[:-1] = ts[1:] - ts[:-1]
     dt[last] = np.nan
     usable = ~last & (dt > 0)
-    period = pd.Series(dt[usable]).groupby(key[usable]).median()
     by_key = np.zeros(int(key.max()) + 1)
-    by_key[period.index.to_numpy(np.int64)] = period.to_numpy(np.float64)
+    steps, owner = dt[usable], key[usable]  # ``owner`` sorted: one run per robot
+    if owner.size:
+        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        for lo, hi in zip(first.tolist(), [*first[1:].tolist(), owner.size], strict=True):
+            by_key[owner[lo]] = np.median(steps[lo:hi])
     period_s = by_key[key]
     boundary = (np.floor(ts / interval_s) + 1.0) * interval_s
     gap = dt > np.maximum(MAX_HOLD * period_s, GAP_MIN_S)  # a slower loop is no gap
