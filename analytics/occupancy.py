@@ -140,7 +140,7 @@ def occupancy(
     else:
         raise ValueError(f"footprint must be 'disc' or 'centre', got {footprint!r}")
     trial_code = pd.factorize(states[TRIAL])[0].astype(np.int64)[ok]
-    robot_code = pd.factorize(states[ROBOT])[0].astype(np.int64)[ok]
+    robot_code = _robot_codes(states[ROBOT].to_numpy(np.int64))[ok]
     held = _hold(trial_code, robot_code, t[ok], interval_s)
     pieces = _split(held.begin, held.end, interval_s)
     intervals = int(pieces.interval.max()) + 1 if pieces.interval.size else 0
@@ -175,6 +175,17 @@ def occupancy(
         footprint=footprint,
         trials=trials,
     )
+
+
+def _robot_codes(robot: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Small non-negative numbers, one per robot id (ids minus the smallest when they
+    span a range not much wider than the rows, else numbered by first appearance)."""
+    if robot.size == 0:
+        return robot
+    low = int(robot.min())
+    if int(robot.max()) - low <= 4 * robot.size + 65_536:
+        return robot - low
+    return pd.factorize(robot)[0].astype(np.int64)
 
 
 class _Held(NamedTuple):
@@ -355,11 +366,23 @@ def _runs(samples: _Samples, grid: _Geometry, offsets: NDArray[np.int64], start:
     x, y, r = samples.x[sl, None], samples.y[sl, None], samples.radius[sl, None]
     ic = np.floor((x - x0) / cell).astype(np.int64)
     j = np.floor((y - y0) / cell).astype(np.int64) + offsets[None, :]
-    dy = y0 + (j + 0.5) * cell - y
+    dy = (j + 0.5) * cell
+    if y0 != 0.0:  # adding 0.0 changes no value that follows
+        dy += y0
+    dy -= y
     half_sq = r * r - dy * dy
     half = np.sqrt(np.maximum(half_sq, 0.0))
-    lo = np.ceil((x - half - x0) / cell - 0.5).astype(np.int64)
-    hi = np.floor((x + half - x0) / cell - 0.5).astype(np.int64)
+    left = x - half
+    right = np.add(x, half, out=half)
+    if x0 != 0.0:
+        left -= x0
+        right -= x0
+    left /= cell
+    left -= 0.5
+    right /= cell
+    right -= 0.5
+    lo = np.ceil(left, out=left).astype(np.int64)
+    hi = np.floor(right, out=right).astype(np.int64)
     centre = np.flatnonzero(offsets == 0)
     lo[:, centre] = np.minimum(lo[:, centre], ic)
     hi[:, centre] = np.maximum(hi[:, centre], ic)
