@@ -143,7 +143,7 @@ def _groups_of(
         first = np.zeros(int(number[-1]) + 1, dtype=np.int64)
         first[group] = np.arange(key.size)
     else:
-        unique, index, group = np.unique(key, return_index=True, return_inverse=True)
+        _, index, group = np.unique(key, return_index=True, return_inverse=True)
         first = index.astype(np.int64)
     return group.astype(np.int64), named[first]
 

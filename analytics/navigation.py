@@ -54,6 +54,8 @@ from analytics.timebase import common_slots, group_starts
 
 FloatArray = NDArray[np.float64]
 EpisodeKind = Literal["deadlock", "congestion"]
+Norm = Callable[[FloatArray, FloatArray], FloatArray]
+"""Lengths of vectors ``(dx, dy)``: ``np.hypot``, or ``norm_estimate`` for an estimate."""
 
 REACHED = "reached"
 COMPLETION_S = "completion_s"
@@ -209,8 +211,9 @@ def _sorted_unique(values: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArra
 
 def _min_gap(dx: FloatArray, dy: FloatArray, offset: FloatArray, scale: float) -> float:
     """``np.fmin.reduce(np.hypot(dx, dy) - offset)`` (NaN if every term is NaN), the same
-    bits, with ``hypot`` computed only for the terms whose fast estimate (``norm_estimate``) lies
-    within ``SCREEN`` of the smallest estimate; ``scale`` bounds ``|offset|``."""
+    bits, with ``hypot`` computed only for the terms whose fast estimate
+    (``norm_estimate``) lies within ``SCREEN`` of the smallest estimate; ``scale`` bounds
+    ``|offset|``."""
     estimate = norm_estimate(dx, dy)
     estimate -= offset
     low = float(np.fmin.reduce(estimate)) if estimate.size else math.nan
@@ -252,9 +255,11 @@ def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> Fl
     return _polygon_distance(px, py, vertices, np.hypot)
 
 
-def _polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray,
-                      norm: Callable[[FloatArray, FloatArray], FloatArray]) -> FloatArray:  # fmt: skip
-    """:func:`polygon_distance` with the lengths of ``norm`` (``np.hypot`` or ``norm_estimate``)."""
+def _polygon_distance(
+    px: FloatArray, py: FloatArray, vertices: FloatArray, norm: Norm
+) -> FloatArray:
+    """:func:`polygon_distance` with the lengths of ``norm`` (``np.hypot``, or
+    ``norm_estimate`` for an estimate)."""
     a = vertices
     b = np.roll(vertices, -1, axis=0)
     ex, ey = (b - a)[:, 0], (b - a)[:, 1]
@@ -275,7 +280,7 @@ def _polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray,
 
 def _obstacle_gap(
     px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo,
-    norm: Callable[[FloatArray, FloatArray], FloatArray] = np.hypot,
+    norm: Norm = np.hypot,
 ) -> FloatArray:
     """Each point's disc's gap [m] to the nearest obstacle, with the lengths of ``norm``."""
     gap = np.full(px.size, np.inf)
@@ -320,7 +325,7 @@ def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
     ``maps`` one map for all trials or one per trial label; ``inf`` without obstacles.
     The body is the robot's disc, or its footprint polygon if the map has one.
     """
-    gid, keys = _groups(states)
+    _, keys = _groups(states)
     px = states[X].to_numpy(np.float64)
     py = states[Y].to_numpy(np.float64)
     radius = states[RADIUS].to_numpy(np.float64)

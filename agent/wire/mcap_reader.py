@@ -7,7 +7,7 @@ gathers every message's channel, log and publish times and payload offset with n
 decoding no payload and making no object per message. A channel's payloads are a
 :class:`Payloads` (offsets into that buffer, read as ``bytes`` one by one);
 :meth:`LogContents.table` gathers a fixed-size class's records straight from the buffer
-into one structured array.
+into one structured array, reading the buffer in file order.
 
 Why a reader of its own, beside the mcap library that writes the files: it is faster,
 and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
