@@ -139,13 +139,15 @@ def occupancy(
         radius = np.zeros(len(states))
     else:
         raise ValueError(f"footprint must be 'disc' or 'centre', got {footprint!r}")
+    if not ok.all():
+        px, py, t, radius = px[ok], py[ok], t[ok], radius[ok]
     trial_code = pd.factorize(states[TRIAL])[0].astype(np.int64)[ok]
     robot_code = _robot_codes(states[ROBOT].to_numpy(np.int64))[ok]
-    held = _hold(trial_code, robot_code, t[ok], interval_s)
+    held = _hold(trial_code, robot_code, t, interval_s)
     pieces = _split(held.begin, held.end, interval_s)
     intervals = int(pieces.interval.max()) + 1 if pieces.interval.size else 0
-    samples = _Samples(x=px[ok][pieces.sample], y=py[ok][pieces.sample],
-                       radius=np.maximum(radius[ok], 0.0)[pieces.sample],
+    samples = _Samples(x=px[pieces.sample], y=py[pieces.sample],
+                       radius=np.maximum(radius, 0.0)[pieces.sample],
                        interval=pieces.interval, weight=pieces.duration)  # fmt: skip
 
     starts = interval_s * np.arange(intervals, dtype=np.float64)
@@ -390,7 +392,9 @@ def _runs(samples: _Samples, grid: _Geometry, offsets: NDArray[np.int64], start:
     np.minimum(hi, width - 1, out=hi)
     valid = half_sq >= 0
     valid[:, centre] = True
-    valid &= (lo <= hi) & (j >= 0) & (j < height)
+    valid &= lo <= hi
+    if j.size and not (int(j[:, 0].min()) >= 0 and int(j[:, -1].max()) < height):
+        valid &= (j >= 0) & (j < height)  # some row off the grid
     base = (samples.interval[sl, None] * height + j) * stride
     base = base[valid]
     weight = np.broadcast_to(samples.weight[sl, None], valid.shape)[valid]
