@@ -20,7 +20,8 @@ and return tidy DataFrames keyed by ``trial`` and ``robot``:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 from typing import Literal
 
 import numpy as np
@@ -48,10 +49,13 @@ from analytics.frames import (
     X,
     Y,
 )
-from analytics.timebase import STEP, group_starts, on_common_steps
+from analytics.screen import SCREEN, norm_estimate
+from analytics.timebase import common_slots, group_starts
 
 FloatArray = NDArray[np.float64]
 EpisodeKind = Literal["deadlock", "congestion"]
+Norm = Callable[[FloatArray, FloatArray], FloatArray]
+"""Lengths of vectors ``(dx, dy)``: ``np.hypot``, or ``norm_estimate`` for an estimate."""
 
 REACHED = "reached"
 COMPLETION_S = "completion_s"
@@ -61,6 +65,7 @@ OBSTACLE_CLEARANCE_M = "min_obstacle_clearance_m"
 TASKS = "tasks"
 
 _PAIR_BATCH = 4096
+_PAIR_STEPS = 65_536
 _POINT_BATCH = 131_072
 
 
@@ -113,11 +118,14 @@ def path_lengths(states: pd.DataFrame) -> pd.DataFrame:
 def compute_times(states: pd.DataFrame) -> pd.DataFrame:
     """Per trial: QP solve and whole-cycle compute time, mean / p50 / p99 [ms] (``T_c``)."""
     rows = []
-    times = states[[TRIAL, SOLVE_TIME_US, CYCLE_TIME_US]]
-    for trial, part in times.groupby(TRIAL, sort=False, observed=True):
+    codes, trials = pd.factorize(states[TRIAL], sort=False)
+    columns = {c: states[c].to_numpy(np.float64) for c in (SOLVE_TIME_US, CYCLE_TIME_US)}
+    for code, trial in enumerate(trials):
+        mine = np.flatnonzero(codes == code) if len(trials) > 1 or (codes < 0).any() else None
         row: dict[str, object] = {TRIAL: trial}
         for column, name in ((SOLVE_TIME_US, "solve"), (CYCLE_TIME_US, "cycle")):
-            ms = part[column].to_numpy(np.float64) / 1000.0
+            values = columns[column]
+            ms = (values if mine is None else values[mine]) / 1000.0
             ms = ms[np.isfinite(ms)]
             stats = (ms.mean(), *np.percentile(ms, [50, 99])) if ms.size else (np.nan,) * 3
             row |= {f"{name}_mean_ms": stats[0], f"{name}_p50_ms": stats[1],
@@ -149,18 +157,28 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
     steps of ``analytics.timebase`` (period ``step_s``, default the median sample
     period). Robots alone in their trial get ``inf``.
     """
-    steps = on_common_steps(states[[TRIAL, ROBOT, T_S, X, Y, RADIUS, HEADING]], step_s)
+    slots, keep = common_slots(states, step_s)
+    columns = [states[c].to_numpy(np.float64) for c in (X, Y, RADIUS, HEADING)]
+    robot = states[ROBOT].to_numpy(np.int64)
+    codes, trials = pd.factorize(states[TRIAL], sort=False)
+    if keep is not None:
+        columns = [c[keep] for c in columns]
+        robot, slots, codes = robot[keep], slots[keep], codes[keep]
     out = []
-    for trial, part in steps.groupby(TRIAL, sort=False, observed=True):
-        robots, robot_index = np.unique(part[ROBOT].to_numpy(np.int64), return_inverse=True)
-        slots, slot_index = np.unique(part[STEP].to_numpy(np.int64), return_inverse=True)
-        grid = np.full((4, slots.size, robots.size), np.nan)
-        for k, column in enumerate((X, Y, RADIUS, HEADING)):
-            grid[k, slot_index, robot_index] = part[column].to_numpy(np.float64)
+    for code, trial in enumerate(trials):
+        rows = np.flatnonzero(codes == code)
+        whole = rows.size == codes.size
+        robots, robot_index = _sorted_unique(robot if whole else robot[rows])
+        steps, slot_index = _sorted_unique(slots if whole else slots[rows])
+        # [x, y, radius, heading] x robots x steps: each robot's samples contiguous
+        grid = np.full((4, robots.size, steps.size), np.nan)
+        for k, column in enumerate(columns):
+            grid[k, robot_index, slot_index] = column if whole else column[rows]
         map_info = _map_of(maps, trial)
         if map_info is not None and any(int(r) in map_info.footprints for r in robots):
-            radii = np.nanmax(grid[2], axis=0)
-            best, _ = min_gaps_per_robot(np.stack([grid[0], grid[1]], axis=-1), grid[3],
+            radii = np.nanmax(grid[2], axis=1)
+            positions = np.stack([grid[0].T, grid[1].T], axis=-1)
+            best, _ = min_gaps_per_robot(positions, np.ascontiguousarray(grid[3].T),
                                          _bodies(robots, radii, map_info), chunk=_PAIR_BATCH)
             out.append(pd.DataFrame({TRIAL: trial, ROBOT: robots, ROBOT_CLEARANCE_M: best}))
             continue
@@ -171,29 +189,77 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
     return pd.concat(out, ignore_index=True)
 
 
+def _sorted_unique(values: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(values, return_inverse=True)``, without a sort for values already in
+    order or spanning a range not much wider than their count."""
+    if values.size == 0:
+        return values.copy(), np.zeros(0, dtype=np.int64)
+    step = np.diff(values)
+    if bool((step >= 0).all()):
+        starts = np.r_[True, step > 0]
+        return values[starts], np.cumsum(starts, dtype=np.int64) - 1
+    low = int(values.min())
+    span = int(values.max()) - low + 1
+    if span > 4 * values.size + 65_536:
+        unique, inverse = np.unique(values, return_inverse=True)
+        return unique, inverse.astype(np.int64)
+    seen = np.zeros(span, dtype=bool)
+    seen[values - low] = True
+    number = np.cumsum(seen, dtype=np.int64) - 1
+    return np.flatnonzero(seen) + low, number[values - low]
+
+
+def _min_gap(dx: FloatArray, dy: FloatArray, offset: FloatArray, scale: float) -> float:
+    """``np.fmin.reduce(np.hypot(dx, dy) - offset)`` (NaN if every term is NaN), the same
+    bits, with ``hypot`` computed only for the terms whose fast estimate
+    (``norm_estimate``) lies within ``SCREEN`` of the smallest estimate; ``scale`` bounds
+    ``|offset|``."""
+    estimate = norm_estimate(dx, dy)
+    estimate -= offset
+    low = float(np.fmin.reduce(estimate)) if estimate.size else math.nan
+    if math.isnan(low):
+        return math.nan
+    limit = low + SCREEN * (1.0 + abs(low) + scale)
+    if math.isfinite(limit):
+        near = np.flatnonzero(estimate <= limit)
+        dx, dy, offset = dx[near], dy[near], offset[near]
+    return float(np.fmin.reduce(np.hypot(dx, dy) - offset))
+
+
 def _disc_clearances(grid: FloatArray) -> FloatArray:
     """Per robot, the smallest ``||p_i - p_j|| - r_i - r_j`` over steps and other robots
-    (``inf`` if none), from ``grid`` [3 (x, y, r), steps, robots] (NaN: no sample).
-    Each unordered pair is computed once; a gap is symmetric in ``i, j``."""
-    robots = grid.shape[2]
+    (``inf`` if none), from ``grid`` [3 (x, y, r), robots, steps] (NaN: no sample).
+    Each unordered pair is computed once, over each robot's contiguous samples; a gap
+    is symmetric in ``i, j``."""
+    x, y, r = grid
+    robots = x.shape[0]
     best = np.full(robots, np.inf)
     if robots < 2:
         return best
-    first, second = np.triu_indices(robots, k=1)
-    pair_best = np.full(first.size, np.inf)
-    for lo in range(0, grid.shape[1], _PAIR_BATCH):
-        x, y, r = grid[:, lo : lo + _PAIR_BATCH]
-        gap = np.hypot(x[:, first] - x[:, second], y[:, first] - y[:, second])
-        gap -= r[:, first] + r[:, second]
-        pair_best = np.fmin(pair_best, np.fmin.reduce(gap, axis=0))
-    pair_best[np.isnan(pair_best)] = np.inf
-    np.minimum.at(best, first, pair_best)
-    np.minimum.at(best, second, pair_best)
+    scale = 2.0 * float(np.fmax.reduce(np.abs(r), axis=None))
+    for i in range(robots - 1):
+        for j in range(i + 1, robots):
+            gap = math.inf
+            for lo in range(0, x.shape[1], _PAIR_STEPS):
+                sl = slice(lo, lo + _PAIR_STEPS)
+                found = _min_gap(x[i, sl] - x[j, sl], y[i, sl] - y[j, sl],
+                                 r[i, sl] + r[j, sl], scale)  # fmt: skip
+                gap = gap if math.isnan(found) else min(gap, found)
+            best[i] = min(best[i], gap)
+            best[j] = min(best[j], gap)
     return best
 
 
 def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> FloatArray:
     """Signed distance [N] from points to a simple polygon [V, 2] (negative inside)."""
+    return _polygon_distance(px, py, vertices, np.hypot)
+
+
+def _polygon_distance(
+    px: FloatArray, py: FloatArray, vertices: FloatArray, norm: Norm
+) -> FloatArray:
+    """:func:`polygon_distance` with the lengths of ``norm`` (``np.hypot``, or
+    ``norm_estimate`` for an estimate)."""
     a = vertices
     b = np.roll(vertices, -1, axis=0)
     ex, ey = (b - a)[:, 0], (b - a)[:, 1]
@@ -201,7 +267,7 @@ def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> Fl
     wy = py[:, None] - a[None, :, 1]
     length_sq = np.maximum(ex * ex + ey * ey, 1e-300)
     s = np.clip((wx * ex + wy * ey) / length_sq, 0.0, 1.0)
-    dist = np.hypot(wx - s * ex, wy - s * ey).min(axis=1)
+    dist = norm(wx - s * ex, wy - s * ey).min(axis=1)
     # Crossing-number test for inside.
     ay, by = a[None, :, 1], b[None, :, 1]
     straddles = (ay > py[:, None]) != (by > py[:, None])
@@ -213,18 +279,44 @@ def polygon_distance(px: FloatArray, py: FloatArray, vertices: FloatArray) -> Fl
 
 
 def _obstacle_gap(
-    px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo
+    px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo,
+    norm: Norm = np.hypot,
 ) -> FloatArray:
+    """Each point's disc's gap [m] to the nearest obstacle, with the lengths of ``norm``."""
     gap = np.full(px.size, np.inf)
     circles = map_info.obstacles.circles
     for lo in range(0, px.size, _POINT_BATCH):
         sl = slice(lo, lo + _POINT_BATCH)
         if circles.shape[0]:
-            d = np.hypot(px[sl, None] - circles[None, :, 0], py[sl, None] - circles[None, :, 1])
+            d = norm(px[sl, None] - circles[None, :, 0], py[sl, None] - circles[None, :, 1])
             gap[sl] = np.minimum(gap[sl], (d - circles[None, :, 2]).min(axis=1))
         for polygon in map_info.obstacles.polygons:
-            gap[sl] = np.minimum(gap[sl], polygon_distance(px[sl], py[sl], polygon.vertices))
+            gap[sl] = np.minimum(gap[sl], _polygon_distance(px[sl], py[sl], polygon.vertices,
+                                                            norm))  # fmt: skip
     return gap - radius
+
+
+def _least_obstacle_gaps(px: FloatArray, py: FloatArray, radius: FloatArray, map_info: MapInfo,
+                         starts: NDArray[np.int64]) -> FloatArray:  # fmt: skip
+    """Per run of rows beginning at ``starts``: the smallest ``_obstacle_gap`` (NaN counts
+    as ``inf``), the same bits as computing it for every row, with ``hypot`` only for
+    the rows whose fast estimate (``norm_estimate``) lies within ``SCREEN`` of their run's
+    smallest estimate."""
+    estimate = _obstacle_gap(px, py, radius, map_info, norm_estimate)
+    estimate[np.isnan(estimate)] = np.inf
+    low = np.minimum.reduceat(estimate, starts)
+    circles = map_info.obstacles.circles
+    scale = float(np.abs(circles[:, 2]).max()) if circles.shape[0] else 0.0
+    scale += float(np.fmax.reduce(np.abs(radius))) if radius.size else 0.0
+    limit = low + SCREEN * (1.0 + np.abs(low) + scale)
+    sizes = np.diff(np.r_[starts, px.size])
+    run = np.repeat(np.arange(starts.size), sizes)
+    limit = np.where(np.isfinite(limit), limit, np.inf)  # unbounded: every row of the run
+    near = np.flatnonzero(estimate <= limit[run])
+    exact = _obstacle_gap(px[near], py[near], radius[near], map_info)
+    best = np.full(starts.size, np.inf)
+    np.minimum.at(best, run[near], np.where(np.isnan(exact), np.inf, exact))
+    return best
 
 
 def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
@@ -233,30 +325,32 @@ def obstacle_clearances(states: pd.DataFrame, maps: Maps) -> pd.DataFrame:
     ``maps`` one map for all trials or one per trial label; ``inf`` without obstacles.
     The body is the robot's disc, or its footprint polygon if the map has one.
     """
-    gid, keys = _groups(states)
+    _, keys = _groups(states)
     px = states[X].to_numpy(np.float64)
     py = states[Y].to_numpy(np.float64)
     radius = states[RADIUS].to_numpy(np.float64)
-    gap = np.full(len(states), np.inf)
-    codes, labels = pd.factorize(states[TRIAL])
+    starts = np.flatnonzero(group_starts(states))
+    ends = np.r_[starts[1:], len(states)]
+    codes, labels = pd.factorize(keys[TRIAL])
+    best = np.full(len(keys), np.inf)
     polygonal = np.zeros(len(keys), dtype=bool)
     for code, label in enumerate(labels):
         trial = str(label)
         map_info = _map_of(maps, trial)
         if map_info is None:
             continue
-        rows = np.flatnonzero(codes == code)
-        whole = rows.size == px.size
-        gap[rows] = _obstacle_gap(px if whole else px[rows], py if whole else py[rows],
-                                  radius if whole else radius[rows], map_info)  # fmt: skip
+        groups = np.flatnonzero(codes == code)
+        sizes = ends[groups] - starts[groups]
+        if bool((np.diff(groups) == 1).all()):  # sorted by trial: one run of rows
+            rows: slice | NDArray[np.int64] = slice(int(starts[groups[0]]), int(ends[groups[-1]]))
+        else:
+            rows = np.concatenate([np.arange(starts[g], ends[g]) for g in groups.tolist()])
+        first = np.r_[0, np.cumsum(sizes)[:-1]]
+        best[groups] = _least_obstacle_gaps(px[rows], py[rows], radius[rows], map_info, first)
         if map_info.footprints:
-            in_trial = keys[TRIAL].astype(str).to_numpy() == str(trial)
-            polygonal |= in_trial & keys[ROBOT].isin(list(map_info.footprints)).to_numpy()
-    best = np.full(len(keys), np.inf)
-    np.minimum.at(best, gid, np.where(np.isnan(gap), np.inf, gap))
+            robots = keys[ROBOT].iloc[groups]
+            polygonal[groups] = robots.isin(list(map_info.footprints)).to_numpy()
     heading = states[HEADING].to_numpy(np.float64)
-    starts = np.flatnonzero(group_starts(states))
-    ends = np.r_[starts[1:], len(states)]
     for g in np.flatnonzero(polygonal):  # footprint robots: exact polygon gaps
         map_info = _map_of(maps, keys[TRIAL].iloc[g])
         assert map_info is not None
@@ -288,6 +382,7 @@ def episodes(
     kind: EpisodeKind = "deadlock",
     thresholds: CongestionThresholds = DEFAULT_THRESHOLDS,
     min_duration_s: float = 0.0,
+    flags: NDArray[np.bool_] | None = None,
 ) -> pd.DataFrame:
     """Contiguous runs, per robot, of deadlock (risk weak or strong) or of congestion.
 
@@ -295,12 +390,13 @@ def episodes(
     starts at its first flagged sample and ends at the next unflagged sample of the robot
     (or its last sample, if the log ends first); ``x, y`` is the mean position [m] and
     ``worst_risk`` the highest risk level during the run. Runs shorter than
-    ``min_duration_s`` are dropped.
+    ``min_duration_s`` are dropped. ``flags``, for ``kind="congestion"``, is
+    ``congested(states, thresholds)`` if the caller has it already.
     """
     if kind == "deadlock":
         flag = states[RISK].to_numpy(np.int64) >= int(RiskLevel.WEAK_DEADLOCK)
     elif kind == "congestion":
-        flag = congested(states, thresholds)
+        flag = congested(states, thresholds) if flags is None else flags
     else:
         raise ValueError(f"kind must be 'deadlock' or 'congestion', got {kind!r}")
     starts = group_starts(states)
@@ -321,7 +417,7 @@ def episodes(
         csum = np.r_[0.0, np.cumsum(states[column].to_numpy(np.float64))]
         out[column] = (csum[last + 1] - csum[first]) / np.maximum(counts, 1)
     flagged = np.flatnonzero(flag)
-    segment = np.flatnonzero(np.isin(flagged, first))
+    segment = np.searchsorted(flagged, first)  # where each run starts among the flagged
     risk = states[RISK].to_numpy(np.int64)[flagged]
     worst = np.maximum.reduceat(risk, segment) if first.size else risk[:0]
     table = pd.DataFrame(
@@ -368,7 +464,9 @@ def task_counts(states: pd.DataFrame, events: pd.DataFrame | None = None) -> pd.
 
     tasks_done = states[TASKS_DONE].to_numpy(np.int64)
     increased = np.r_[False, (np.diff(tasks_done) > 0) & ~starts[1:]]
-    increased &= ~states[TRIAL].astype(str).isin(event_trials).to_numpy()
+    codes, labels = pd.factorize(states[TRIAL])
+    by_events = np.array([str(t) in event_trials for t in labels] + [False], dtype=bool)
+    increased &= ~by_events[codes]  # code -1 (no trial): the appended False
     frames.append(
         pd.DataFrame(
             {

@@ -68,6 +68,7 @@ SHARE_LABEL = "% of the interval's logged time"
 _EPS_S = 1e-9
 
 _BATCH = 262_144
+_BLOCK = 16_384
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -138,13 +139,15 @@ def occupancy(
         radius = np.zeros(len(states))
     else:
         raise ValueError(f"footprint must be 'disc' or 'centre', got {footprint!r}")
+    if not ok.all():
+        px, py, t, radius = px[ok], py[ok], t[ok], radius[ok]
     trial_code = pd.factorize(states[TRIAL])[0].astype(np.int64)[ok]
-    robot_code = pd.factorize(states[ROBOT])[0].astype(np.int64)[ok]
-    held = _hold(trial_code, robot_code, t[ok], interval_s)
+    robot_code = _robot_codes(states[ROBOT].to_numpy(np.int64))[ok]
+    held = _hold(trial_code, robot_code, t, interval_s)
     pieces = _split(held.begin, held.end, interval_s)
     intervals = int(pieces.interval.max()) + 1 if pieces.interval.size else 0
-    samples = _Samples(x=px[ok][pieces.sample], y=py[ok][pieces.sample],
-                       radius=np.maximum(radius[ok], 0.0)[pieces.sample],
+    samples = _Samples(x=px[pieces.sample], y=py[pieces.sample],
+                       radius=np.maximum(radius, 0.0)[pieces.sample],
                        interval=pieces.interval, weight=pieces.duration)  # fmt: skip
 
     starts = interval_s * np.arange(intervals, dtype=np.float64)
@@ -174,6 +177,17 @@ def occupancy(
         footprint=footprint,
         trials=trials,
     )
+
+
+def _robot_codes(robot: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Small non-negative numbers, one per robot id (ids minus the smallest when they
+    span a range not much wider than the rows, else numbered by first appearance)."""
+    if robot.size == 0:
+        return robot
+    low = int(robot.min())
+    if int(robot.max()) - low <= 4 * robot.size + 65_536:
+        return robot - low
+    return pd.factorize(robot)[0].astype(np.int64)
 
 
 class _Held(NamedTuple):
@@ -209,9 +223,12 @@ def _hold(
     dt[:-1] = ts[1:] - ts[:-1]
     dt[last] = np.nan
     usable = ~last & (dt > 0)
-    period = pd.Series(dt[usable]).groupby(key[usable]).median()
     by_key = np.zeros(int(key.max()) + 1)
-    by_key[period.index.to_numpy(np.int64)] = period.to_numpy(np.float64)
+    steps, owner = dt[usable], key[usable]  # ``owner`` sorted: one run per robot
+    if owner.size:
+        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        for lo, hi in zip(first.tolist(), [*first[1:].tolist(), owner.size], strict=True):
+            by_key[owner[lo]] = np.median(steps[lo:hi])
     period_s = by_key[key]
     boundary = (np.floor(ts / interval_s) + 1.0) * interval_s
     gap = dt > np.maximum(MAX_HOLD * period_s, GAP_MIN_S)  # a slower loop is no gap
@@ -302,7 +319,10 @@ def _stamp_discs(samples: _Samples, grid: _Geometry) -> FloatArray:
     """Each sample's weight on the cells with centre inside its disc (or holding its centre).
 
     Per covered row, the covered columns form one run ``lo..hi``: add the weight at
-    ``lo`` and subtract it at ``hi + 1`` of a difference array, then sum along x.
+    ``lo`` and subtract it at ``hi + 1`` of a difference array, then sum along x. The
+    runs are found in blocks of ``_BLOCK`` samples (their temporaries stay in the
+    cache) and added to the difference array ``_BATCH`` samples at a time, in sample
+    order.
     """
     intervals, height, width = grid.shape
     stride = width + 1
@@ -310,28 +330,72 @@ def _stamp_discs(samples: _Samples, grid: _Geometry) -> FloatArray:
     diff = np.zeros(total, dtype=np.float64)
     if samples.x.size == 0:
         return diff.reshape(intervals, height, stride)[:, :, :width]
-    x0, y0, cell = grid.x0, grid.y0, grid.cell
-    # Row offset k from the centre's row is at least (|k| - 0.5) cells from the centre,
-    # so no row beyond ceil(r / cell + 0.5) can meet a disc of radius r.
-    reach = int(np.ceil(float(samples.radius.max()) / cell + 0.5))
-    offsets = np.arange(-reach, reach + 1, dtype=np.int64)
-    centre_row = offsets[None, :] == 0
+    offsets = _row_offsets(samples, grid)
     for start in range(0, samples.x.size, _BATCH):
-        sl = slice(start, start + _BATCH)
-        x, y, r = samples.x[sl, None], samples.y[sl, None], samples.radius[sl, None]
-        ic = np.floor((x - x0) / cell).astype(np.int64)
-        j = np.floor((y - y0) / cell).astype(np.int64) + offsets[None, :]
-        dy = y0 + (j + 0.5) * cell - y
-        half_sq = r * r - dy * dy
-        half = np.sqrt(np.maximum(half_sq, 0.0))
-        lo = np.ceil((x - half - x0) / cell - 0.5).astype(np.int64)
-        hi = np.floor((x + half - x0) / cell - 0.5).astype(np.int64)
-        lo = np.maximum(np.where(centre_row, np.minimum(lo, ic), lo), 0)
-        hi = np.minimum(np.where(centre_row, np.maximum(hi, ic), hi), width - 1)
-        valid = ((half_sq >= 0) | centre_row) & (lo <= hi) & (j >= 0) & (j < height)
-        base = (samples.interval[sl, None] * height + j) * stride
-        w = np.broadcast_to(samples.weight[sl, None], valid.shape)[valid]
-        diff += np.bincount((base + lo)[valid], weights=w, minlength=total)
-        diff -= np.bincount((base + hi + 1)[valid], weights=w, minlength=total)
+        runs = [_runs(samples, grid, offsets, lo, min(lo + _BLOCK, start + _BATCH))
+                for lo in range(start, min(start + _BATCH, samples.x.size), _BLOCK)]
+        begin, end, weight = (np.concatenate(part) for part in zip(*runs, strict=True))
+        diff += np.bincount(begin, weights=weight, minlength=total)
+        diff -= np.bincount(end, weights=weight, minlength=total)
     filled = np.cumsum(diff.reshape(intervals, height, stride), axis=2)
     return np.ascontiguousarray(filled[:, :, :width])
+
+
+def _row_offsets(samples: _Samples, grid: _Geometry) -> NDArray[np.int64]:
+    """The rows, relative to a disc's centre row, that some disc of ``samples`` can meet.
+
+    Row offset ``k`` from the centre's row is at least ``(|k| - 0.5)`` cells from the
+    centre, so no row beyond ``r / cell + 0.5`` can meet a disc of radius ``r``; the
+    rows kept allow a margin far above the rounding of the positions.
+    """
+    radius = float(samples.radius.max())
+    size = max(abs(grid.y0), float(np.abs(samples.y).max())) if samples.y.size else 0.0
+    margin = 1e-9 * (1.0 + radius + size + grid.cell)
+    reach = int(np.ceil(radius / grid.cell + 0.5))
+    offsets = np.arange(-reach, reach + 1, dtype=np.int64)
+    return offsets[(np.abs(offsets) - 0.5) * grid.cell <= radius + margin]
+
+
+def _runs(samples: _Samples, grid: _Geometry, offsets: NDArray[np.int64], start: int,
+          stop: int) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:  # fmt: skip
+    """Samples ``start:stop``: where each covered run of cells starts and where the cell
+    after it lies in the flat difference array, and the sample's weight, in sample
+    order, then row order."""
+    _, height, width = grid.shape
+    stride = width + 1
+    x0, y0, cell = grid.x0, grid.y0, grid.cell
+    sl = slice(start, stop)
+    x, y, r = samples.x[sl, None], samples.y[sl, None], samples.radius[sl, None]
+    ic = np.floor((x - x0) / cell).astype(np.int64)
+    j = np.floor((y - y0) / cell).astype(np.int64) + offsets[None, :]
+    dy = (j + 0.5) * cell
+    if y0 != 0.0:  # adding 0.0 changes no value that follows
+        dy += y0
+    dy -= y
+    half_sq = r * r - dy * dy
+    half = np.sqrt(np.maximum(half_sq, 0.0))
+    left = x - half
+    right = np.add(x, half, out=half)
+    if x0 != 0.0:
+        left -= x0
+        right -= x0
+    left /= cell
+    left -= 0.5
+    right /= cell
+    right -= 0.5
+    lo = np.ceil(left, out=left).astype(np.int64)
+    hi = np.floor(right, out=right).astype(np.int64)
+    centre = np.flatnonzero(offsets == 0)
+    lo[:, centre] = np.minimum(lo[:, centre], ic)
+    hi[:, centre] = np.maximum(hi[:, centre], ic)
+    np.maximum(lo, 0, out=lo)
+    np.minimum(hi, width - 1, out=hi)
+    valid = half_sq >= 0
+    valid[:, centre] = True
+    valid &= lo <= hi
+    if j.size and not (int(j[:, 0].min()) >= 0 and int(j[:, -1].max()) < height):
+        valid &= (j >= 0) & (j < height)  # some row off the grid
+    base = (samples.interval[sl, None] * height + j) * stride
+    base = base[valid]
+    weight = np.broadcast_to(samples.weight[sl, None], valid.shape)[valid]
+    return base + lo[valid], base + hi[valid] + 1, weight

@@ -7,7 +7,7 @@ gathers every message's channel, log and publish times and payload offset with n
 decoding no payload and making no object per message. A channel's payloads are a
 :class:`Payloads` (offsets into that buffer, read as ``bytes`` one by one);
 :meth:`LogContents.table` gathers a fixed-size class's records straight from the buffer
-into one structured array.
+into one structured array, reading the buffer in file order.
 
 Why a reader of its own, beside the mcap library that writes the files: it is faster,
 and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
@@ -131,8 +131,7 @@ def _gather(
             same += 1
         starts = np.concatenate([p.starts for p in parts[k:same]])
         keep = np.concatenate([p.lengths == dtype.itemsize for p in parts[k:same]])
-        items = _records(parts[k].data, np.dtype((np.void, dtype.itemsize)))[starts[keep]]
-        pieces.append(items.view(dtype))
+        pieces.append(_take(parts[k].data, starts[keep], dtype))
         k = same
     rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
                                                             np.zeros(0, dtype=dtype))  # fmt: skip
@@ -149,6 +148,26 @@ def _merged(rows: NDArray[Any], valid: NDArray[np.bool_], more: NDArray[Any],
     out[place[valid]] = rows
     out[place[where]] = more
     return out, either
+
+
+def _take(data: Buffer, starts: NDArray[np.int64], dtype: np.dtype[Any]) -> NDArray[Any]:
+    """The ``dtype`` items of ``data`` at byte offsets ``starts``, in that order (a copy).
+
+    The buffer is read in file order, ``_BLOCK_ROWS`` items at a time, each block put in
+    its place: channels interleave in the file, and reading one channel after another
+    would jump through the whole buffer once per channel.
+    """
+    item = np.dtype((np.void, dtype.itemsize))
+    records = _records(data, item)
+    order = np.argsort(starts, kind="stable")
+    out = np.empty(starts.size, dtype=item)
+    if starts.size and bool((order == np.arange(starts.size)).all()):
+        out[:] = records[starts]
+        return out.view(dtype)
+    ordered = starts[order]
+    for lo in range(0, starts.size, _BLOCK_ROWS):
+        out[order[lo : lo + _BLOCK_ROWS]] = records[ordered[lo : lo + _BLOCK_ROWS]]
+    return out.view(dtype)
 
 
 def _records(data: Buffer, dtype: np.dtype[Any]) -> NDArray[Any]:
