@@ -1,0 +1,132 @@
+"""Message payloads of an MCAP log kept where they were read: offsets into one buffer.
+
+:class:`Payloads` is a channel's payloads as a sequence of ``bytes`` made on demand;
+the functions below gather fixed-size records from such buffers into structured numpy
+arrays without a Python object per message (:mod:`agent.wire.mcap_reader`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import Any, overload
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .messages import Buffer
+
+BLOCK_ROWS = 8192
+"""Rows of a structured array checked or split into columns at a time (a few 100 kB)."""
+
+
+class Payloads(Sequence[bytes]):
+    """The payloads of one channel's messages, in file order, as slices of one buffer.
+
+    ``data`` the bytes they lie in (shared by every channel of a log), ``starts`` and
+    ``lengths`` [N] each payload's offset in it and its size. An item is a ``bytes``
+    copy of its slice; :meth:`fixed` gathers payloads of one size into an array.
+    """
+
+    __slots__ = ("data", "lengths", "starts")
+
+    def __init__(self, data: Buffer, starts: NDArray[np.int64], lengths: NDArray[np.int64]) -> None:
+        self.data, self.starts, self.lengths = data, starts, lengths
+
+    @classmethod
+    def of(cls, payloads: Sequence[bytes]) -> Payloads:
+        """``payloads`` laid end to end in a buffer of their own."""
+        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+        starts = np.zeros(lengths.size, dtype=np.int64)
+        np.cumsum(lengths[:-1], out=starts[1:])
+        return cls(b"".join(payloads), starts, lengths)
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    @overload
+    def __getitem__(self, index: int) -> bytes: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Payloads: ...
+
+    def __getitem__(self, index: int | slice) -> bytes | Payloads:
+        if isinstance(index, slice):
+            return Payloads(self.data, self.starts[index], self.lengths[index])
+        start = int(self.starts[index])
+        return bytes(memoryview(self.data)[start : start + int(self.lengths[index])])
+
+    def __iter__(self) -> Iterator[bytes]:
+        view = memoryview(self.data)
+        for start, length in zip(self.starts.tolist(), self.lengths.tolist(), strict=True):
+            yield bytes(view[start : start + length])
+
+    def fixed(self, dtype: np.dtype[Any]) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+        """The payloads of ``dtype.itemsize`` bytes as one array of ``dtype`` (a copy),
+        and [N] which payloads had that size."""
+        return gather([self], dtype)
+
+
+def gather(
+    parts: Sequence[Payloads], dtype: np.dtype[Any]
+) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+    """The ``dtype.itemsize``-byte payloads of ``parts`` in order as one ``dtype`` array,
+    and which payloads had that size; one gather per distinct buffer."""
+    lengths = np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64)
+    sized = lengths == dtype.itemsize
+    pieces: list[NDArray[Any]] = []
+    k = 0
+    while k < len(parts):
+        same = k + 1
+        while same < len(parts) and parts[same].data is parts[k].data:
+            same += 1
+        starts = np.concatenate([p.starts for p in parts[k:same]])
+        keep = np.concatenate([p.lengths == dtype.itemsize for p in parts[k:same]])
+        pieces.append(take(parts[k].data, starts[keep], dtype))
+        k = same
+    rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
+                                                            np.zeros(0, dtype=dtype))  # fmt: skip
+    return rows, sized
+
+
+def merged(rows: NDArray[Any], valid: NDArray[np.bool_], more: NDArray[Any],
+            where: NDArray[np.bool_]) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+    """``rows`` of the payloads marked in ``valid`` and ``more`` of those in ``where`` (no
+    payload in both), as one array in payload order and the mask of either."""
+    either = valid | where
+    place = np.cumsum(either) - 1
+    out = np.empty(int(np.count_nonzero(either)), dtype=rows.dtype)
+    out[place[valid]] = rows
+    out[place[where]] = more
+    return out, either
+
+
+def take(data: Buffer, starts: NDArray[np.int64], dtype: np.dtype[Any]) -> NDArray[Any]:
+    """The ``dtype`` items of ``data`` at byte offsets ``starts``, in that order (a copy).
+
+    The buffer is read in file order, ``BLOCK_ROWS`` items at a time, each block put in
+    its place: channels interleave in the file, and reading one channel after another
+    would jump through the whole buffer once per channel.
+    """
+    item = np.dtype((np.void, dtype.itemsize))
+    items = records(data, item)
+    order = np.argsort(starts, kind="stable")
+    out = np.empty(starts.size, dtype=item)
+    if starts.size and bool((order == np.arange(starts.size)).all()):
+        out[:] = items[starts]
+        return out.view(dtype)
+    ordered = starts[order]
+    for lo in range(0, starts.size, BLOCK_ROWS):
+        out[order[lo : lo + BLOCK_ROWS]] = items[ordered[lo : lo + BLOCK_ROWS]]
+    return out.view(dtype)
+
+
+def records(data: Buffer, dtype: np.dtype[Any]) -> NDArray[Any]:
+    """A read-only view of ``data`` as overlapping ``dtype`` items, one at every byte
+    offset: indexing it with offsets copies the items that start there."""
+    size = len(memoryview(data).cast("B"))
+    count = size - dtype.itemsize + 1
+    if count <= 0:
+        return np.zeros(0, dtype=dtype)
+    view: NDArray[Any] = np.ndarray((count,), dtype=dtype, buffer=data, strides=(1,))
+    view.flags.writeable = False
+    return view
