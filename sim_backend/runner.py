@@ -297,13 +297,15 @@ class Simulation:
                 ids=self.ids[idx], positions=P[idx], radii=r[idx], headings=headings[idx],
                 footprints=None if fps is None else tuple(fps[j] for j in idx),
             )
-            link_ids = self.tasks[i].links
+            task = self.tasks[i]
+            link_ids = task.links
             links = (P[[self._index[j] for j in link_ids]] if link_ids
                      else np.zeros((0, 2)))
+            routed = isinstance(task, RoutedNavigationTask) and task.engaged
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
                                    obstacles=seen[i], u_bar=status.u_bar, links=links,
                                    done=status.done, progress_m=status.progress_m,
-                                   routed=getattr(self.tasks[i], "engaged", False)))
+                                   routed=routed))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],
