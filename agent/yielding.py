@@ -70,13 +70,11 @@ when no full refuge is that close."""
 class YieldParams:
     """``contact_m`` [m] surface gap within which a stronger stalled robot makes a robot
     yield; ``clearance_m`` [m] extra distance a refuge keeps from the other's route;
-    ``max_yield_s`` [s] the longest a robot yields to one other; ``arrive_m`` [m] how
-    close to its refuge a yielding robot counts as there."""
+    ``max_yield_s`` [s] the longest a robot yields to one other."""
 
     contact_m: float = 0.3
     clearance_m: float = 0.1
     max_yield_s: float = 30.0
-    arrive_m: float = 0.1
 
 
 def rank_origin(rank: float) -> int:
