@@ -92,6 +92,8 @@ def merged(rows: NDArray[Any], valid: NDArray[np.bool_], more: NDArray[Any],
             where: NDArray[np.bool_]) -> tuple[NDArray[Any], NDArray[np.bool_]]:
     """``rows`` of the payloads marked in ``valid`` and ``more`` of those in ``where`` (no
     payload in both), as one array in payload order and the mask of either."""
+    if not valid.any():  # only the other layout: its rows are every row, in order
+        return more, where.copy()
     either = valid | where
     place = np.cumsum(either) - 1
     out = np.empty(int(np.count_nonzero(either)), dtype=rows.dtype)

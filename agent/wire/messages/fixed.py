@@ -71,7 +71,7 @@ class PastCodec:
     """A :class:`PastLayout` of one class, compiled: its ``struct``, ``dtype`` and
     header bytes, and the upgrade of its payloads to the current layout."""
 
-    __slots__ = ("dtype", "header_bytes", "layout", "names", "past", "size", "struct")
+    __slots__ = ("dtype", "header_bytes", "layout", "names", "past", "prefix", "size", "struct")
 
     def __init__(self, cls: type[FixedMessage], past: PastLayout) -> None:
         if not 0 < past.version < cls.VERSION or not len(HEADER_LAYOUT) < past.fields < len(
@@ -83,6 +83,11 @@ class PastCodec:
         self.struct = struct.Struct("<" + "".join(code for _, code in self.layout))
         self.dtype = np.dtype([(name, _NUMPY_CODES[code]) for name, code in self.layout])
         self.size = self.struct.size
+        old_at: dict[str, Any] = dict(self.dtype.fields or {})
+        new_at: dict[str, Any] = dict(cls.DTYPE.fields or {})
+        self.prefix = self.dtype.itemsize == self.size and all(
+            old_at[n][1] == new_at[n][1] for n in self.names)  # fmt: skip
+        """Whether the old fields are the new layout's first ``size`` bytes, as they are."""
         self.header_bytes = HEADER.pack(MAGIC, past.version, cls.TYPE)
 
     def values(self, cls: type[FixedMessage], data: Buffer) -> tuple[Any, ...]:
@@ -94,9 +99,15 @@ class PastCodec:
     def rows(self, cls: type[FixedMessage], old: NDArray[np.void]) -> NDArray[np.void]:
         """Rows of this layout as rows of the current ``DTYPE``; a row whose version byte
         is not this layout's gets version 0, which no validation accepts."""
-        new = np.zeros(old.shape[0], dtype=cls.DTYPE)
-        for name in self.names:
-            new[name] = old[name]
+        n = old.shape[0]
+        new = np.empty(n, dtype=cls.DTYPE)
+        if self.prefix:  # the old fields are the first bytes of the new: one 2-D copy
+            wide = new.view(np.uint8).reshape(n, cls.DTYPE.itemsize)
+            wide[:, : self.size] = np.ascontiguousarray(old).view(np.uint8).reshape(n, self.size)
+        else:
+            new[...] = 0
+            for name in self.names:
+                new[name] = old[name]
         new["version"] = np.where(old["version"] == self.past.version, cls.VERSION, 0)
         for name, column in self.past.fill(old).items():
             new[name] = column
