@@ -67,10 +67,16 @@ class Payloads(Sequence[bytes]):
 
 
 def gather(
-    parts: Sequence[Payloads], dtype: np.dtype[Any]
+    parts: Sequence[Payloads], dtype: np.dtype[Any], width: int | None = None
 ) -> tuple[NDArray[Any], NDArray[np.bool_]]:
     """The ``dtype.itemsize``-byte payloads of ``parts`` in order as one ``dtype`` array,
-    and which payloads had that size; one gather per distinct buffer."""
+    and which payloads had that size; one gather per distinct buffer.
+
+    With ``width`` (more than the item size) each row is ``width`` bytes, its first
+    ``dtype.itemsize`` the payload and the rest whatever follows it (zeros past the
+    buffer's end): the room of fields a caller fills in place.
+    """
+    wide = dtype if width is None else padded(dtype, width)
     lengths = np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64)
     sized = lengths == dtype.itemsize
     pieces: list[NDArray[Any]] = []
@@ -81,11 +87,19 @@ def gather(
             same += 1
         starts = np.concatenate([p.starts for p in parts[k:same]])
         keep = np.concatenate([p.lengths == dtype.itemsize for p in parts[k:same]])
-        pieces.append(take(parts[k].data, starts[keep], dtype))
+        pieces.append(take(parts[k].data, starts[keep], wide))
         k = same
     rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
-                                                            np.zeros(0, dtype=dtype))  # fmt: skip
+                                                            np.zeros(0, dtype=wide))  # fmt: skip
     return rows, sized
+
+
+def padded(dtype: np.dtype[Any], width: int) -> np.dtype[Any]:
+    """``dtype`` with its fields where they are, in items of ``width`` bytes."""
+    fields = dict(dtype.fields or {})
+    names = list(dtype.names or ())
+    return np.dtype({"names": names, "formats": [fields[n][0] for n in names],
+                     "offsets": [fields[n][1] for n in names], "itemsize": width})  # fmt: skip
 
 
 def merged(rows: NDArray[Any], valid: NDArray[np.bool_], more: NDArray[Any],
@@ -103,7 +117,8 @@ def merged(rows: NDArray[Any], valid: NDArray[np.bool_], more: NDArray[Any],
 
 
 def take(data: Buffer, starts: NDArray[np.int64], dtype: np.dtype[Any]) -> NDArray[Any]:
-    """The ``dtype`` items of ``data`` at byte offsets ``starts``, in that order (a copy).
+    """The ``dtype`` items of ``data`` at byte offsets ``starts``, in that order (a copy;
+    an item running past the end of ``data`` is padded with zeros).
 
     The buffer is read in file order, ``BLOCK_ROWS`` items at a time, each block put in
     its place: channels interleave in the file, and reading one channel after another
@@ -113,12 +128,23 @@ def take(data: Buffer, starts: NDArray[np.int64], dtype: np.dtype[Any]) -> NDArr
     items = records(data, item)
     order = np.argsort(starts, kind="stable")
     out = np.empty(starts.size, dtype=item)
+    over = starts >= items.size  # items that run past the buffer's end (a wide dtype)
+    last: NDArray[Any] | None = None
+    if over.any():
+        size = len(memoryview(data).cast("B"))
+        low = int(starts[over].min())
+        tail = np.zeros(size - low + dtype.itemsize, dtype=np.uint8)
+        tail[: size - low] = np.frombuffer(data, dtype=np.uint8, count=size - low, offset=low)
+        last = records(tail.tobytes(), item)[starts[over] - low]
+        starts = np.where(over, 0, starts)  # read anything there, then put the tail back
     if starts.size and bool((order == np.arange(starts.size)).all()):
         out[:] = items[starts]
-        return out.view(dtype)
-    ordered = starts[order]
-    for lo in range(0, starts.size, BLOCK_ROWS):
-        out[order[lo : lo + BLOCK_ROWS]] = items[ordered[lo : lo + BLOCK_ROWS]]
+    else:
+        ordered = starts[order]
+        for lo in range(0, starts.size, BLOCK_ROWS):
+            out[order[lo : lo + BLOCK_ROWS]] = items[ordered[lo : lo + BLOCK_ROWS]]
+    if last is not None:
+        out[over] = last
     return out.view(dtype)
 
 

@@ -158,7 +158,7 @@ class LogContents:
         parts = [c.payloads for c in chans]
         rows, valid = gather(parts, cls.DTYPE)
         for codec in cls.PAST_BY_SIZE.values():  # earlier versions, upgraded in place
-            old, was = gather(parts, codec.dtype)
+            old, was = gather(parts, codec.dtype, cls.DTYPE.itemsize if codec.prefix else None)
             if was.any():
                 rows, valid = merged(rows, valid, codec.rows(cls, old), was)
         # in blocks that stay in the cache: each check reads every row's field

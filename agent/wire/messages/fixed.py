@@ -98,18 +98,23 @@ class PastCodec:
 
     def rows(self, cls: type[FixedMessage], old: NDArray[np.void]) -> NDArray[np.void]:
         """Rows of this layout as rows of the current ``DTYPE``; a row whose version byte
-        is not this layout's gets version 0, which no validation accepts."""
+        is not this layout's gets version 0, which no validation accepts. Rows gathered
+        ``DTYPE.itemsize`` wide (:func:`~agent.wire.mcap_payloads.gather`) are upgraded
+        in place."""
         n = old.shape[0]
-        new = np.empty(n, dtype=cls.DTYPE)
-        if self.prefix:  # the old fields are the first bytes of the new: one 2-D copy
+        if self.prefix and old.dtype.itemsize == cls.DTYPE.itemsize:
+            new = old.view(cls.DTYPE)  # gathered wide (``gather(..., width)``): in place
+        elif self.prefix:  # the old fields are the first bytes of the new: one 2-D copy
+            new = np.empty(n, dtype=cls.DTYPE)
             wide = new.view(np.uint8).reshape(n, cls.DTYPE.itemsize)
             wide[:, : self.size] = np.ascontiguousarray(old).view(np.uint8).reshape(n, self.size)
         else:
-            new[...] = 0
+            new = np.zeros(n, dtype=cls.DTYPE)
             for name in self.names:
                 new[name] = old[name]
+        extra = self.past.fill(old)  # before ``new`` (maybe ``old`` itself) is written
         new["version"] = np.where(old["version"] == self.past.version, cls.VERSION, 0)
-        for name, column in self.past.fill(old).items():
+        for name, column in extra.items():
             new[name] = column
         return new
 
