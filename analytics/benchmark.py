@@ -39,8 +39,12 @@ from analytics import frames as f
 from analytics.export import write_states_log
 from analytics.synthetic import synthetic_run
 
-GENERATOR_VERSION = 2
-"""Bumped when the synthetic log changes, so cached logs are rewritten."""
+GENERATOR_VERSION = 3
+"""Bumped when the synthetic log changes, so cached logs are rewritten.
+
+3: the log carries ``RobotState`` version 2 (the right of way's rank and stall flag),
+as the current ``LogWriter`` writes it; logs of version 2 hold version-1 states, which
+the loader upgrades on every read."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
