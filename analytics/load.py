@@ -101,8 +101,25 @@ _WIRE_TO_STATES = {
     "n_constraints": "n_constraints", "seq": SEQ,
 }  # fmt: skip
 """``robot_state_columns`` key -> states column (extra columns after ``STATE_COLUMNS``)."""
-_BLOCK_ROWS = 8192
-"""``RobotState`` rows split into columns at a time (about 1 MB: stays in the cache)."""
+
+
+def _field_dtype(wire: str) -> np.dtype[Any]:
+    """The dtype a ``RobotState`` field is read into: its states column's, else its own
+    (flags as bool, the shape scales as float64)."""
+    if wire in ("qp_success", "at_goal"):
+        return np.dtype(np.bool_)
+    named = STATE_COLUMNS.get(_WIRE_TO_STATES.get(wire, ""))
+    return RobotState.DTYPE[wire] if named is None or wire in ("s0", "s1") else np.dtype(named)
+
+
+_STATE_FIELDS: dict[str, np.dtype[Any]] = {
+    wire: _field_dtype(wire) for wire in RobotState.DTYPE.names or ()
+    if wire not in ("magic", "version", "type")
+}  # fmt: skip
+"""``RobotState`` field -> dtype of its ``LogFile.states`` array: every field but the
+header, which is the same in every valid state. Each conversion keeps every value a
+valid state can have (flags are 0 or 1, the risk at most 3), so two states are the same
+bytes exactly when their fields' values are the same bits."""
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class LogFile:
@@ -110,16 +127,17 @@ class LogFile:
 
     ``trial`` its run label (``labelled``: named by the file, else its file name);
     ``source`` the writer (``recorder``, ``agent``, ``batch``
-    or ``unknown``); ``rows`` its ``RobotState`` messages as ``RobotState.DTYPE`` rows
-    and ``stamps`` their publish times [ns]; ``run_start_ns`` the ``RunInfo`` stamp, if
-    any; ``problems`` what the reader lost; ``rejected`` payloads that did not decode.
+    or ``unknown``); ``states`` its ``RobotState`` messages, one array per field
+    (``_STATE_FIELDS``), and ``stamps`` their publish times [ns]; ``run_start_ns`` the
+    ``RunInfo`` stamp, if any; ``problems`` what the reader lost; ``rejected`` payloads
+    that did not decode.
     """
 
     path: str
     trial: str
     labelled: bool
     source: str
-    rows: NDArray[np.void]
+    states: dict[str, NDArray[Any]]
     stamps: NDArray[np.int64]
     commands: dict[str, NDArray[np.generic]]
     events: pd.DataFrame
@@ -170,7 +188,7 @@ def read_file(path: str | Path) -> LogFile:
     contents = read_log(name, warn=False)
     label, run_start, info = _trial_of(contents)
     trial = label or Path(name).stem
-    table = contents.table(RobotState)
+    table = contents.columns(RobotState, _STATE_FIELDS)
     cmd = contents.table(VelocityCommand)
     commands: dict[str, NDArray[np.generic]] = {
         ROBOT: cmd.rows["robot_id"].astype(np.int64), STAMP_NS: cmd.publish_time_ns,
@@ -181,7 +199,7 @@ def read_file(path: str | Path) -> LogFile:
         trial=trial,
         labelled=label is not None,
         source=contents.source.get("source", "unknown"),
-        rows=table.rows,
+        states=table.columns,
         stamps=table.publish_time_ns,
         commands=commands,
         events=_events_of(contents, trial),
@@ -256,36 +274,25 @@ def _trial_start(files: Sequence[LogFile], stamps: NDArray[np.int64]) -> int:
 
 
 def _state_columns(
-    rows: NDArray[np.void], index: NDArray[np.int64] | None
+    fields: dict[str, NDArray[Any]], index: NDArray[np.int64] | None
 ) -> dict[str, NDArray[Any]]:
-    """States columns of ``rows[index]`` (all rows, in order, if ``index`` is None), one
-    array per column in its ``STATE_COLUMNS`` dtype (no intermediate table), filled in
-    blocks of rows that stay in the cache.
+    """States columns of the ``RobotState`` fields (``LogFile.states``) at ``index``
+    (all, in order and without a copy, if ``index`` is None), each in its
+    ``STATE_COLUMNS`` dtype.
 
-    As ``agent.wire.state_rows.robot_state_columns``: flags become bool and shape scales
+    As ``agent.wire.state_rows.robot_state_columns``: flags are bool and shape scales
     beyond the message's ``s_count`` are NaN.
     """
-    n = rows.size if index is None else index.size
+    def pick(values: NDArray[Any]) -> NDArray[Any]:
+        return values if index is None else values[index]
+
+    count = pick(fields["s_count"])
     out: dict[str, NDArray[Any]] = {}
     for wire, column in _WIRE_TO_STATES.items():
-        dtype: np.dtype[Any]
-        if wire in ("qp_success", "at_goal"):
-            dtype = np.dtype(np.bool_)
-        elif wire in ("s0", "s1"):
-            dtype = np.dtype(np.float64)
+        if wire in ("s0", "s1"):
+            out[column] = np.where(count > int(wire[1]), pick(fields[wire]), np.nan)
         else:
-            named = STATE_COLUMNS.get(column)
-            dtype = rows.dtype[wire] if named is None else np.dtype(named)
-        out[column] = np.empty(n, dtype=dtype)
-    for lo in range(0, n, _BLOCK_ROWS):
-        block = rows[lo : lo + _BLOCK_ROWS] if index is None else rows[index[lo : lo + _BLOCK_ROWS]]
-        count = block["s_count"]
-        for wire, column in _WIRE_TO_STATES.items():
-            target = out[column][lo : lo + _BLOCK_ROWS]
-            if wire in ("s0", "s1"):
-                target[:] = np.where(count > int(wire[1]), block[wire], np.nan)
-            else:
-                target[:] = block[wire]
+            out[column] = pick(fields[wire])
     no_cycle = ~ran_a_cycle(out[SOLVE_TIME_US], out[CYCLE_TIME_US])
     if no_cycle.any():
         for column in (SOLVE_TIME_US, CYCLE_TIME_US):
@@ -306,20 +313,24 @@ def _order(robot: NDArray[Any], stamps: NDArray[np.int64],
     return keep[np.lexsort((t, r))]
 
 
-def _check_copies(files: Sequence[LogFile], rows: NDArray[np.void],
-                  stamps: NDArray[np.int64]) -> None:
+def _check_copies(files: Sequence[LogFile], fields: dict[str, NDArray[Any]],
+                  stamps: NDArray[np.int64]) -> None:  # fmt: skip
     """``LogError`` if a copy of a state differs from the first state under its key
-    (robot, ``stamp_ns``, ``seq``; the one ``_unique_rows`` keeps): the files hold
-    different runs."""
-    order = np.lexsort((rows["seq"], stamps, rows["robot_id"]))  # stable: input order
+    (robot, ``stamp_ns``, ``seq``; the one ``_unique_rows`` keeps) in any field, bit for
+    bit: the files hold different runs."""
+    robot, seq = fields["robot_id"], fields["seq"]
+    order = np.lexsort((seq, stamps, robot))  # stable: input order
     same_key = np.ones(max(order.size - 1, 0), dtype=bool)
-    for key in (rows["robot_id"], stamps, rows["seq"]):
+    for key in (robot, stamps, seq):
         same_key &= key[order][1:] == key[order][:-1]
     if not same_key.any():
         return
-    raw = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.dtype.itemsize)))[order]
     first = np.maximum.accumulate(np.where(np.r_[True, ~same_key], np.arange(order.size), 0))
-    differ = np.flatnonzero(raw != raw[first])
+    different = np.zeros(order.size, dtype=bool)
+    for values in fields.values():
+        bits = values.view(f"u{values.dtype.itemsize}")[order]
+        different |= bits != bits[first]
+    differ = np.flatnonzero(different)
     if not differ.size:
         return
     owner = np.repeat(np.arange(len(files)), [f.stamps.size for f in files])
@@ -329,7 +340,7 @@ def _check_copies(files: Sequence[LogFile], rows: NDArray[np.void],
         path=f"{fa} and {fb}",
         problem=f"both claim trial {files[0].trial!r}, but {differ.size} robot states with "
         f"the same robot, stamp and seq differ between them (first: robot "
-        f"{int(rows['robot_id'][b])}, seq {int(rows['seq'][b])}): they are different runs "
+        f"{int(robot[b])}, seq {int(seq[b])}): they are different runs "
         "under one run id; load them separately",
     )
 
@@ -337,16 +348,16 @@ def _check_copies(files: Sequence[LogFile], rows: NDArray[np.void],
 def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd.DataFrame,
                                                                  pd.DataFrame, int]:  # fmt: skip
     """States, commands and events of one trial's files, merged, deduplicated, sorted."""
-    rows = np.concatenate([f.rows for f in files]) if len(files) > 1 else files[0].rows
+    fields = _concat([f.states for f in files]) if len(files) > 1 else files[0].states
     stamps = np.concatenate([f.stamps for f in files]) if len(files) > 1 else files[0].stamps
     commands = _concat([f.commands for f in files])
     dropped = 0
-    robot = rows["robot_id"]
+    robot = fields["robot_id"]
     if len(files) > 1:
-        keep = _unique_rows(robot, stamps, rows["seq"])
+        keep = _unique_rows(robot, stamps, fields["seq"])
         dropped = stamps.size - keep.size
         if dropped:
-            _check_copies(files, rows, stamps)
+            _check_copies(files, fields, stamps)
         keep_cmd = _unique_rows(commands[ROBOT], commands[STAMP_NS])
         commands = {k: v[keep_cmd] for k, v in commands.items()}
     else:
@@ -354,7 +365,7 @@ def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd
     t0 = _trial_start(files, stamps)
     index = _order(robot, stamps, keep)
     sorted_stamps = stamps if index is None else stamps[index]
-    columns: dict[str, Any] = dict(_state_columns(rows, index))
+    columns: dict[str, Any] = dict(_state_columns(fields, index))
     columns[TRIAL] = pd.Categorical.from_codes(np.zeros(sorted_stamps.size, np.int32),
                                                pd.Index([trial]))  # fmt: skip
     columns[T_S] = (sorted_stamps - t0) * 1e-9

@@ -29,9 +29,12 @@ STALL_COLUMNS = (TRIAL, ROBOT, START_S, END_S, DURATION_S, OPEN)
 def stalls(states: pd.DataFrame, events: pd.DataFrame | None) -> pd.DataFrame:
     """Every stall of every trial of ``states`` (module docstring)."""
     rows: list[tuple[str, int, float, float, float, bool]] = []
+    marked = None
     if events is not None and len(events) and len(states):
         marked = events.loc[events[KIND].isin((STALL_STARTED, STALL_ENDED))]
-        ends = states.groupby(states[TRIAL].astype(str), observed=True)[T_S].max()
+    if marked is not None and len(marked):
+        ends = states.groupby(TRIAL, observed=True, sort=False)[T_S].max()
+        ends.index = ends.index.astype(str)
         for trial, part in marked.groupby(marked[TRIAL].astype(str), observed=True):
             if trial not in ends.index:
                 continue

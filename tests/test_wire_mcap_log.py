@@ -423,3 +423,55 @@ def test_a_log_of_version_1_states_still_reads(tmp_path: Path) -> None:
     assert len(decoded) == 20 and all(isinstance(m, RobotState) for m in decoded)
     runs = load_logs([path])
     assert len(runs.states) == 40
+
+
+def test_columns_are_the_table_split_by_field(tmp_path: Path) -> None:
+    """``LogContents.columns`` reads each field straight from the buffer: the same values,
+    times and rejections as the table's rows, with version-1 states, foreign payloads and
+    states a rule refuses mixed into the channels, over more than one block of rows."""
+    import dataclasses
+
+    from agent.wire import mcap_payloads
+
+    rng = np.random.default_rng(5)
+    path = tmp_path / "mixed.mcap"
+    steps = mcap_payloads.BLOCK_ROWS + 1000
+    states = [dataclasses.replace(state(i % 1500, robot), stamp_ns=i * 50_000_000, seq=i)
+              for i in range(steps) for robot in (0, 1, 2)]  # fmt: skip
+    with LogWriter(path, source="test", scene=SCENE, run=RUN) as log:
+        for k, st in enumerate(states):
+            data, u = st.encode(), rng.random()
+            if u < 0.3:
+                data = _version_1(st)
+            elif u < 0.32:
+                data = data[:-1]  # no layout's size
+            elif u < 0.34:
+                data = data[:20] + np.float64(np.nan).tobytes() + data[28:]  # x is NaN
+            elif u < 0.36:
+                data = data[:2] + bytes([9]) + data[3:]  # unknown version
+            if st.robot_id == 2 and len(data) != RobotState.SIZE:
+                data = st.encode()  # a channel of one size
+            log.write(st, log_time_ns=st.stamp_ns + k, data=data)
+    contents = read_log(path)
+    table = contents.table(RobotState)
+    dtypes = {name: RobotState.DTYPE[name] for name in RobotState.DTYPE.names or ()}
+    dtypes |= {"robot_id": np.dtype(np.int64), "at_goal": np.dtype(np.bool_),
+               "solve_time_us": np.dtype(np.float64)}  # fmt: skip
+    split = contents.columns(RobotState, dtypes)
+    assert split.rejected == table.rejected > 0
+    assert len(table.rows) > 2 * mcap_payloads.BLOCK_ROWS
+    np.testing.assert_array_equal(split.log_time_ns, table.log_time_ns)
+    np.testing.assert_array_equal(split.publish_time_ns, table.publish_time_ns)
+    assert list(split.columns) == list(dtypes)
+    for name, dtype in dtypes.items():
+        column = split.columns[name]
+        assert column.dtype == dtype, name
+        expected = table.rows[name].astype(dtype)
+        assert column.tobytes() == expected.tobytes(), name
+    assert (split.columns["version"] == RobotState.VERSION).all()
+    empty = tmp_path / "empty.mcap"
+    with LogWriter(empty, source="test", run=RUN):
+        pass
+    nothing = read_log(empty).columns(RobotState, dtypes)
+    assert nothing.rejected == 0 and nothing.publish_time_ns.size == 0
+    assert {name: c.dtype for name, c in nothing.columns.items()} == dtypes

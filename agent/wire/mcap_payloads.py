@@ -7,16 +7,17 @@ arrays without a Python object per message (:mod:`agent.wire.mcap_reader`).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, overload
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import DTypeLike, NDArray
 
-from .messages import Buffer
+from .messages import Buffer, FixedMessage
+from .messages.fixed import PastCodec
 
 BLOCK_ROWS = 8192
-"""Rows of a structured array checked or split into columns at a time (a few 100 kB)."""
+"""Rows of a structured array checked or split into columns at a time (about 1 MB)."""
 
 
 class Payloads(Sequence[bytes]):
@@ -92,6 +93,70 @@ def gather(
     rows = np.concatenate(pieces) if len(pieces) > 1 else (pieces[0] if pieces else
                                                             np.zeros(0, dtype=wide))  # fmt: skip
     return rows, sized
+
+
+def split(
+    parts: Sequence[Payloads], cls: type[FixedMessage], dtypes: Mapping[str, DTypeLike]
+) -> tuple[dict[str, NDArray[Any]], NDArray[np.bool_]]:
+    """The fields of the ``cls`` payloads of ``parts`` that ``cls.valid_rows`` accepts,
+    one array per field of ``dtypes`` (field name -> dtype), and [N] which payloads those
+    were: ``{name: rows[name].astype(dtype)}`` of the rows that ``gather``, the upgrade of
+    earlier versions and ``valid_rows`` give, read from the buffer straight into the
+    columns ``BLOCK_ROWS`` payloads at a time, with no array of every row.
+
+    A block of one part's payloads is gathered, upgraded, checked and copied into every
+    column while it is in the cache.
+    """
+    pasts = {codec.size: codec for codec in cls.PAST_BY_SIZE.values()}
+    known = [np.isin(p.lengths, [cls.SIZE, *pasts]) for p in parts]
+    starts = [p.starts[mine] for p, mine in zip(parts, known, strict=True)]
+    lengths = [p.lengths[mine] for p, mine in zip(parts, known, strict=True)]
+    at = np.cumsum([0, *(s.size for s in starts)])
+    total = int(at[-1])
+    out = {name: np.empty(total, dtype=np.dtype(dtype)) for name, dtype in dtypes.items()}
+    good = np.empty(total, dtype=np.bool_)
+    item = np.dtype((np.void, cls.DTYPE.itemsize))
+    items = [records(p.data, item) if bool((n == cls.SIZE).all()) else None
+             for p, n in zip(parts, lengths, strict=True)]  # fmt: skip
+    # blocks in the order of their first payload: the blocks of all parts (a robot's
+    # channel each) over one stretch of the file are read one after the other, while
+    # that stretch is in the cache
+    blocks = sorted((int(s[lo]), k, lo) for k, s in enumerate(starts)
+                    for lo in range(0, s.size, BLOCK_ROWS))  # fmt: skip
+    for _, k, lo in blocks:
+        block = starts[k][lo : lo + BLOCK_ROWS]
+        whole = items[k]
+        if whole is not None:
+            rows = whole[block].view(cls.DTYPE)
+        else:
+            rows = _upgraded(cls, parts[k].data, block, lengths[k][lo : lo + BLOCK_ROWS], pasts)
+        first = int(at[k]) + lo
+        done = first + block.size
+        good[first:done] = cls.valid_rows(rows)
+        for name, column in out.items():
+            np.copyto(column[first:done], rows[name], casting="unsafe")
+    valid = np.concatenate(known) if known else np.zeros(0, dtype=np.bool_)
+    valid[valid] = good
+    if not good.all():
+        out = {name: column[good] for name, column in out.items()}
+    return out, valid
+
+
+def _upgraded(cls: type[FixedMessage], data: Buffer, starts: NDArray[np.int64],
+              lengths: NDArray[np.int64], pasts: Mapping[int, PastCodec]) -> NDArray[np.void]:
+    """The payloads at ``starts`` (each of the size of the current layout or an earlier
+    one) as rows of ``cls.DTYPE``, the earlier ones upgraded as ``LogContents.table``
+    upgrades them."""
+    rows = np.empty(starts.size, dtype=cls.DTYPE)
+    now = lengths == cls.SIZE
+    if now.any():
+        rows[now] = take(data, starts[now], cls.DTYPE)
+    for size, codec in pasts.items():
+        was = lengths == size
+        if was.any():
+            wide = padded(codec.dtype, cls.DTYPE.itemsize) if codec.prefix else codec.dtype
+            rows[was] = codec.rows(cls, take(data, starts[was], wide))
+    return rows
 
 
 def padded(dtype: np.dtype[Any], width: int) -> np.dtype[Any]:

@@ -7,7 +7,8 @@ gathers every message's channel, log and publish times and payload offset with n
 decoding no payload and making no object per message. A channel's payloads are a
 :class:`Payloads` (offsets into that buffer, read as ``bytes`` one by one);
 :meth:`LogContents.table` gathers a fixed-size class's records straight from the buffer
-into one structured array, reading the buffer in file order.
+into one structured array, reading the buffer in file order, and
+:meth:`LogContents.columns` splits them straight into one array per field.
 
 Why a reader of its own, beside the mcap library that writes the files: it is faster,
 and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
@@ -40,12 +41,12 @@ from pathlib import Path
 from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import DTypeLike, NDArray
 
 from agent.errors import ConfigError, LogError, WireError
 
 from .mcap_layout import EVENTS_TOPIC, LOG_METADATA, MAGIC, RUN_TOPIC, SCENE_METADATA
-from .mcap_payloads import BLOCK_ROWS, Payloads, gather, merged, records
+from .mcap_payloads import BLOCK_ROWS, Payloads, gather, merged, records, split
 from .messages import Buffer, Event, FixedMessage, Message, RunInfo, decode
 from .scene import LogScene
 
@@ -95,6 +96,18 @@ class Table(NamedTuple):
     publish_time_ns: NDArray[np.int64]
     rejected: int
 
+
+class Columns(NamedTuple):
+    """Fixed-size messages of one class from a log, one array per field.
+
+    ``columns`` field name -> values, as :attr:`Table.rows` of that field would give
+    them; ``log_time_ns``, ``publish_time_ns`` and ``rejected`` as in :class:`Table`.
+    """
+
+    columns: dict[str, NDArray[Any]]
+    log_time_ns: NDArray[np.int64]
+    publish_time_ns: NDArray[np.int64]
+    rejected: int
 
 
 class LogMessage(NamedTuple):
@@ -173,6 +186,22 @@ class LogContents:
         if not valid.all():
             log, pub = log[valid], pub[valid]
         return Table(rows, log, pub, int(valid.size - np.count_nonzero(valid)))
+
+    def columns(self, cls: type[FixedMessage], dtypes: Mapping[str, DTypeLike]) -> Columns:
+        """The fields ``dtypes`` names (field -> dtype) of every message of fixed-size class
+        ``cls``: ``table(cls).rows[field].astype(dtype)`` for each, read from the buffer
+        straight into the columns (:func:`~agent.wire.mcap_payloads.split`), without
+        the table's array of every row."""
+        chans = [c for c in self.by_schema(cls.SCHEMA_NAME) if len(c)]
+        columns, valid = split([c.payloads for c in chans], cls, dtypes)
+        if not chans:
+            empty = np.zeros(0, dtype=np.int64)
+            return Columns(columns, empty, empty.copy(), 0)
+        log = np.concatenate([c.log_time_ns for c in chans])
+        pub = np.concatenate([c.publish_time_ns for c in chans])
+        if not valid.all():
+            log, pub = log[valid], pub[valid]
+        return Columns(columns, log, pub, int(valid.size - np.count_nonzero(valid)))
 
     def decoded(self, topic: str) -> list[tuple[int, Message]]:
         """``(log_time_ns, message)`` of every message on ``topic`` that decodes."""
@@ -577,6 +606,7 @@ __all__ = [
     "Attachment",
     "ChannelData",
     "ChannelInfo",
+    "Columns",
     "LogContents",
     "LogDamagedWarning",
     "LogMessage",

@@ -136,6 +136,8 @@ class FixedMessage(WireMessage):
     SIZE: ClassVar[int]
     HEADER_BYTES: ClassVar[bytes]
     """The four header bytes every payload of the class starts with."""
+    HEADER_WORD: ClassVar[int]
+    """``HEADER_BYTES`` as a little-endian ``u32``."""
     VALIDATION: ClassVar[Validation]
     SETTERS: ClassVar[tuple[Callable[[Any, Any], None], ...]]
     """Each field's slot setter, in field order (for :func:`_unchecked`)."""
@@ -161,11 +163,13 @@ class FixedMessage(WireMessage):
     @classmethod
     def valid_rows(cls, rows: NDArray[np.void]) -> NDArray[np.bool_]:
         """Which rows of a ``DTYPE`` array :meth:`decode` would accept (vectorised)."""
-        ok: NDArray[np.bool_] = (
-            (rows["magic"] == MAGIC) & (rows["version"] == cls.VERSION)
-            & (rows["type"] == cls.TYPE)
-        )  # fmt: skip
-        return ok & cls.VALIDATION.rows(rows)
+        ok: NDArray[np.bool_]
+        if rows.dtype == cls.DTYPE:  # the four header bytes at once
+            ok = rows.view(_HEADER_WORD.with_size(cls.SIZE))["header"] == cls.HEADER_WORD
+        else:
+            ok = ((rows["magic"] == MAGIC) & (rows["version"] == cls.VERSION)
+                  & (rows["type"] == cls.TYPE))  # fmt: skip
+        return cls.VALIDATION.rows(rows, ok)
 
     @classmethod
     def body_text(cls) -> list[str]:
@@ -203,6 +207,25 @@ HEADER_LAYOUT = (("magic", "2s"), ("version", "B"), ("type", "B"))
 """The header as ``LAYOUT`` entries."""
 
 
+class _HeaderWord:
+    """Structured dtypes with one field, ``header``: a payload's four header bytes as a
+    little-endian ``u32``, in items of a payload's size (a view of its rows)."""
+
+    def __init__(self) -> None:
+        self._sized: dict[int, np.dtype[np.void]] = {}
+
+    def with_size(self, size: int) -> np.dtype[np.void]:
+        dtype = self._sized.get(size)
+        if dtype is None:
+            dtype = np.dtype({"names": ["header"], "formats": ["<u4"], "offsets": [0],
+                              "itemsize": size})  # fmt: skip
+            self._sized[size] = dtype
+        return dtype
+
+
+_HEADER_WORD = _HeaderWord()
+
+
 def _fixed_layout(cls: type[_M]) -> type[_M]:
     """Class decorator (over ``@dataclass``): derive ``STRUCT``, ``DTYPE`` and ``SIZE``
     from ``LAYOUT``, ``VALIDATION`` from ``RULES`` and ``SETTERS`` from the fields."""
@@ -211,6 +234,7 @@ def _fixed_layout(cls: type[_M]) -> type[_M]:
     cls.SIZE = cls.STRUCT.size
     assert cls.DTYPE.itemsize == cls.SIZE
     cls.HEADER_BYTES = HEADER.pack(MAGIC, cls.VERSION, cls.TYPE)
+    cls.HEADER_WORD = int.from_bytes(cls.HEADER_BYTES, "little")
     names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
     cls.VALIDATION = compile_rules(cls, names, cls.RULES)
     cls.SETTERS = tuple(getattr(cls, name).__set__ for name in names)

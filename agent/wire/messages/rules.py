@@ -119,9 +119,15 @@ class Integer(Rule):
     def rows(self, rows: Rows) -> Mask | None:
         column = rows[self.name]
         info = np.iinfo(column.dtype)
-        if info.min >= self.low and info.max <= self.top:
-            return None
-        ok: Mask = (column >= self.low) & (column <= self.top)
+        ok: Mask
+        if info.min >= self.low:  # only the top can be passed (an unsigned field)
+            if info.max <= self.top:
+                return None
+            ok = column <= self.top
+        elif info.max <= self.top:
+            ok = column >= self.low
+        else:
+            ok = (column >= self.low) & (column <= self.top)
         return ok
 
 
@@ -152,8 +158,10 @@ class Finite(Rule):
         return " and ".join([*(f"type({n}) is float" for n in self.names), finite])
 
     def rows(self, rows: Rows) -> Mask | None:
-        ok = np.ones(rows.shape[0], dtype=np.bool_)
-        for name in self.names:
+        if not self.names:
+            return None
+        ok: Mask = np.isfinite(rows[self.names[0]])
+        for name in self.names[1:]:
             ok &= np.isfinite(rows[name])
         return ok
 
@@ -317,9 +325,11 @@ class Validation:
         for rule in self.rules:
             rule.explain(self.cls, values)
 
-    def rows(self, rows: Rows) -> Mask:
-        """Which rows of a structured array of payloads every rule accepts."""
-        ok = np.ones(rows.shape[0], dtype=np.bool_)
+    def rows(self, rows: Rows, ok: Mask | None = None) -> Mask:
+        """Which rows of a structured array of payloads every rule accepts (and ``ok``
+        marks, if given: it is updated in place)."""
+        if ok is None:
+            ok = np.ones(rows.shape[0], dtype=np.bool_)
         for rule in self.rules:
             passed = rule.rows(rows)
             if passed is not None:
