@@ -114,12 +114,18 @@ def _field_dtype(wire: str) -> np.dtype[Any]:
 
 _STATE_FIELDS: dict[str, np.dtype[Any]] = {
     wire: _field_dtype(wire) for wire in RobotState.DTYPE.names or ()
-    if wire not in ("magic", "version", "type")
+    if wire in _WIRE_TO_STATES or wire == "s_count"
 }  # fmt: skip
-"""``RobotState`` field -> dtype of its ``LogFile.states`` array: every field but the
-header, which is the same in every valid state. Each conversion keeps every value a
-valid state can have (flags are 0 or 1, the risk at most 3), so two states are the same
-bytes exactly when their fields' values are the same bits."""
+"""``RobotState`` field -> dtype of its ``LogFile.states`` array: the fields of the
+states table, and the count of the shape scales."""
+_COPY_FIELDS: dict[str, np.dtype[Any]] = {
+    wire: _field_dtype(wire) for wire in RobotState.DTYPE.names or ()
+    if wire not in _STATE_FIELDS and wire not in ("magic", "version", "type")
+}  # fmt: skip
+"""The other fields, but the header (the same in every valid state), read when several
+files are loaded: with them, two states of two files are the same bytes exactly when
+their fields are the same bits, since each conversion keeps every value a valid state
+can have (flags are 0 or 1, the risk at most 3)."""
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class LogFile:
@@ -128,7 +134,8 @@ class LogFile:
     ``trial`` its run label (``labelled``: named by the file, else its file name);
     ``source`` the writer (``recorder``, ``agent``, ``batch``
     or ``unknown``); ``states`` its ``RobotState`` messages, one array per field
-    (``_STATE_FIELDS``), and ``stamps`` their publish times [ns]; ``run_start_ns`` the
+    (``_STATE_FIELDS``, and ``_COPY_FIELDS`` if it is read to be merged with other
+    files), and ``stamps`` their publish times [ns]; ``run_start_ns`` the
     ``RunInfo`` stamp, if any; ``problems`` what the reader lost; ``rejected`` payloads
     that did not decode.
     """
@@ -182,13 +189,16 @@ def _events_of(contents: LogContents, trial: str) -> pd.DataFrame:
     )
 
 
-def read_file(path: str | Path) -> LogFile:
-    """One log file's contents as columns; ``LogError`` if it is not an MCAP log."""
+def read_file(path: str | Path, *, to_merge: bool = True) -> LogFile:
+    """One log file's contents as columns; ``LogError`` if it is not an MCAP log.
+    ``to_merge``: with every field of its states (``_COPY_FIELDS``), to tell copies of a
+    state in several files apart from different states."""
     name = str(path)
     contents = read_log(name, warn=False)
     label, run_start, info = _trial_of(contents)
     trial = label or Path(name).stem
-    table = contents.columns(RobotState, _STATE_FIELDS)
+    table = contents.columns(RobotState, _STATE_FIELDS | _COPY_FIELDS if to_merge
+                             else _STATE_FIELDS)  # fmt: skip
     cmd = contents.table(VelocityCommand)
     commands: dict[str, NDArray[np.generic]] = {
         ROBOT: cmd.rows["robot_id"].astype(np.int64), STAMP_NS: cmd.publish_time_ns,
@@ -277,8 +287,8 @@ def _state_columns(
     fields: dict[str, NDArray[Any]], index: NDArray[np.int64] | None
 ) -> dict[str, NDArray[Any]]:
     """States columns of the ``RobotState`` fields (``LogFile.states``) at ``index``
-    (all, in order and without a copy, if ``index`` is None), each in its
-    ``STATE_COLUMNS`` dtype.
+    (all, in order, if ``index`` is None: the fields' own arrays, the shape scales
+    changed in place), each in its ``STATE_COLUMNS`` dtype.
 
     As ``agent.wire.state_rows.robot_state_columns``: flags are bool and shape scales
     beyond the message's ``s_count`` are NaN.
@@ -289,10 +299,9 @@ def _state_columns(
     count = pick(fields["s_count"])
     out: dict[str, NDArray[Any]] = {}
     for wire, column in _WIRE_TO_STATES.items():
+        out[column] = pick(fields[wire])
         if wire in ("s0", "s1"):
-            out[column] = np.where(count > int(wire[1]), pick(fields[wire]), np.nan)
-        else:
-            out[column] = pick(fields[wire])
+            np.copyto(out[column], np.nan, where=count <= int(wire[1]))
     no_cycle = ~ran_a_cycle(out[SOLVE_TIME_US], out[CYCLE_TIME_US])
     if no_cycle.any():
         for column in (SOLVE_TIME_US, CYCLE_TIME_US):
@@ -347,7 +356,9 @@ def _check_copies(files: Sequence[LogFile], fields: dict[str, NDArray[Any]],
 
 def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd.DataFrame,
                                                                  pd.DataFrame, int]:  # fmt: skip
-    """States, commands and events of one trial's files, merged, deduplicated, sorted."""
+    """States, commands and events of one trial's files, merged, deduplicated, sorted.
+    The states frame takes over the arrays of a single file's states in order, without a
+    copy (``_state_columns``)."""
     fields = _concat([f.states for f in files]) if len(files) > 1 else files[0].states
     stamps = np.concatenate([f.stamps for f in files]) if len(files) > 1 else files[0].stamps
     commands = _concat([f.commands for f in files])
@@ -366,10 +377,10 @@ def _merge_trial(trial: str, files: Sequence[LogFile]) -> tuple[pd.DataFrame, pd
     index = _order(robot, stamps, keep)
     sorted_stamps = stamps if index is None else stamps[index]
     columns: dict[str, Any] = dict(_state_columns(fields, index))
-    columns[TRIAL] = pd.Categorical.from_codes(np.zeros(sorted_stamps.size, np.int32),
+    columns[TRIAL] = pd.Categorical.from_codes(np.zeros(sorted_stamps.size, np.int8),
                                                pd.Index([trial]))  # fmt: skip
     columns[T_S] = (sorted_stamps - t0) * 1e-9
-    columns[STAMP_NS] = sorted_stamps.copy() if index is None else sorted_stamps
+    columns[STAMP_NS] = sorted_stamps
     order = [*STATE_COLUMNS, *[c for c in columns if c not in STATE_COLUMNS]]
     frame = pd.DataFrame({c: columns[c] for c in order}, copy=False)
 
@@ -465,7 +476,8 @@ def load_logs(paths: Iterable[str | Path], *, warn: bool = True) -> Runs:
     files give what is intact, one ``LogDamagedWarning`` each (unless ``warn=False``)
     and a line in ``Runs.warnings``.
     """
-    files = [read_file(p) for p in paths]
+    paths = list(paths)
+    files = [read_file(p, to_merge=len(paths) > 1) for p in paths]
     if not files:
         raise LogError(path="", problem="no log files given")
     by_trial = group_by_trial(files)
