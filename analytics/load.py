@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from agent.control.types import Obstacles, Polygon
 from agent.errors import LogError
 from agent.wire.mcap_log import LogContents, LogDamagedWarning, read_log
-from agent.wire.messages import NO_ROBOT, RobotState, VelocityCommand
+from agent.wire.messages import NO_ROBOT, EventKind, RobotState, VelocityCommand
 from agent.wire.scene import LogScene
 from agent.wire.state_rows import ran_a_cycle
 from analytics.frames import (
@@ -170,21 +170,24 @@ def _trial_of(contents: LogContents) -> tuple[str | None, int | None, dict[str, 
     return contents.source.get("run_id") or None, None, {}
 
 
+_KIND_NAMES = np.array([""] * 256, dtype=object)
+_KIND_NAMES[[int(k) for k in EventKind]] = [k.name.lower() for k in EventKind]
+"""Event kind number -> its name in the events table."""
+
+
 def _events_of(contents: LogContents, trial: str) -> pd.DataFrame:
-    decoded = contents.events()
-    if not decoded:
+    table = contents.event_table()
+    if not table.kind.size:
         return empty_events()
     return pd.DataFrame(
         {
             TRIAL: trial,
-            STAMP_NS: np.array([e.stamp_ns for _, e in decoded], dtype=np.int64),
-            ROBOT: np.array([-1 if e.robot_id == NO_ROBOT else e.robot_id for _, e in decoded],
-                            dtype=np.int64),
-            KIND: [e.kind.name.lower() for _, e in decoded],
-            VALUE: np.array([e.value for _, e in decoded], dtype=np.float64),
-            DETAIL: [e.detail for _, e in decoded],
-            OTHER: np.array([-1 if e.other is None else e.other for _, e in decoded],
-                            dtype=np.int64),
+            STAMP_NS: table.stamp_ns.astype(np.int64),
+            ROBOT: np.where(table.robot_id == NO_ROBOT, -1, table.robot_id.astype(np.int64)),
+            KIND: _KIND_NAMES[table.kind].tolist(),
+            VALUE: table.value.astype(np.float64),
+            DETAIL: table.detail,
+            OTHER: np.where(table.other == NO_ROBOT, -1, table.other.astype(np.int64)),
         }
     )
 

@@ -475,3 +475,46 @@ def test_columns_are_the_table_split_by_field(tmp_path: Path) -> None:
     nothing = read_log(empty).columns(RobotState, dtypes)
     assert nothing.rejected == 0 and nothing.publish_time_ns.size == 0
     assert {name: c.dtype for name, c in nothing.columns.items()} == dtypes
+
+
+def test_the_event_table_is_what_the_events_decode_to(tmp_path: Path) -> None:
+    """``LogContents.event_table`` keeps the payloads ``Event.decode`` accepts, with the
+    same fields, and rejects the rest: short, cut or padded payloads, an unknown kind or
+    version, another message type, a NaN value, a detail that is not UTF-8."""
+    rng = np.random.default_rng(8)
+    good = [Event(robot_id=int(rng.integers(0, 5)), stamp_ns=int(rng.integers(-9, 10**12)),
+                  kind=EventKind(int(rng.choice([int(k) for k in EventKind]))),
+                  value=float(rng.choice([0.5, -0.0, np.inf, 3.25])),
+                  other=None if k % 3 else int(rng.integers(0, 7)),
+                  detail=["", "qp", "läuft ✓"][k % 3]) for k in range(300)]  # fmt: skip
+    good.append(Event(robot_id=0xFFFF_FFFF, stamp_ns=1, kind=EventKind.RUN_STARTED))
+    raw = [e.encode() for e in good]
+    nan = np.float64(np.nan).tobytes()
+    bad = [b"", b"UJ", raw[0][:29], raw[1][:-1], raw[2] + b"\0", raw[0][:29] + b"\x05",
+           raw[3][:28] + bytes([0, 0]), raw[4][:28] + bytes([99, 0]),
+           raw[5][:2] + b"\x02" + raw[5][3:], raw[6][:3] + b"\x05" + raw[6][4:],
+           raw[7][:20] + nan + raw[7][28:], raw[8][:29] + b"\x02\xff\xfe",
+           RUN.encode()]  # fmt: skip
+    payloads = [*raw, *bad]
+    order = rng.permutation(len(payloads))
+    path = tmp_path / "events.mcap"
+    with LogWriter(path, source="test", run=RUN) as log:
+        for k in order.tolist():
+            log.write(good[0], log_time_ns=k, data=payloads[k])
+    contents = read_log(path)
+    expected = contents.events()
+    table = contents.event_table()
+    assert len(expected) == len(good) and table.rejected == len(bad)
+    assert table.log_time_ns.tolist() == [t for t, _ in expected]
+    assert table.robot_id.tolist() == [e.robot_id for _, e in expected]
+    assert table.other.tolist() == [0xFFFF_FFFF if e.other is None else e.other
+                                    for _, e in expected]  # fmt: skip
+    assert table.stamp_ns.tolist() == [e.stamp_ns for _, e in expected]
+    assert table.value.tobytes() == np.array([e.value for _, e in expected]).tobytes()
+    assert [EventKind(k) for k in table.kind.tolist()] == [e.kind for _, e in expected]
+    assert table.detail == [e.detail for _, e in expected]
+    quiet = tmp_path / "quiet.mcap"
+    with LogWriter(quiet, source="test", run=RUN):
+        pass
+    nothing = read_log(quiet).event_table()
+    assert nothing.kind.size == nothing.rejected == 0 and nothing.detail == []

@@ -8,7 +8,8 @@ decoding no payload and making no object per message. A channel's payloads are a
 :class:`Payloads` (offsets into that buffer, read as ``bytes`` one by one);
 :meth:`LogContents.table` gathers a fixed-size class's records straight from the buffer
 into one structured array, reading the buffer in file order, and
-:meth:`LogContents.columns` splits them straight into one array per field.
+:meth:`LogContents.columns` splits them straight into one array per field;
+:meth:`LogContents.event_table` decodes the events in bulk.
 
 Why a reader of its own, beside the mcap library that writes the files: it is faster,
 and it tolerates damage chunk by chunk. On the 124.5 MB, 1,463,119-message log of ``unjam bench
@@ -47,7 +48,7 @@ from agent.errors import ConfigError, LogError, WireError
 
 from .mcap_layout import EVENTS_TOPIC, LOG_METADATA, MAGIC, RUN_TOPIC, SCENE_METADATA
 from .mcap_payloads import BLOCK_ROWS, Payloads, gather, merged, records, split
-from .messages import Buffer, Event, FixedMessage, Message, RunInfo, decode
+from .messages import Buffer, Event, EventKind, FixedMessage, Message, RunInfo, decode
 from .scene import LogScene
 
 
@@ -108,6 +109,32 @@ class Columns(NamedTuple):
     log_time_ns: NDArray[np.int64]
     publish_time_ns: NDArray[np.int64]
     rejected: int
+
+
+class EventTable(NamedTuple):
+    """The ``Event`` messages of a log's events topic, decoded together, in file order:
+    what :meth:`LogContents.events` gives, one array per field.
+
+    ``robot_id``, ``other`` (``NO_ROBOT`` for none), ``stamp_ns``, ``value`` and ``kind``
+    (``EventKind`` values) arrays, ``detail`` a list; ``log_time_ns`` [N];
+    ``rejected`` payloads that are not a valid ``Event``.
+    """
+
+    robot_id: NDArray[np.uint32]
+    other: NDArray[np.uint32]
+    stamp_ns: NDArray[np.int64]
+    value: NDArray[np.float64]
+    kind: NDArray[np.uint8]
+    detail: list[str]
+    log_time_ns: NDArray[np.int64]
+    rejected: int
+
+
+_EVENT_HEAD = np.dtype([("header", "<u4"), ("robot_id", "<u4"), ("other", "<u4"),
+                        ("stamp_ns", "<i8"), ("value", "<f8"), ("kind", "u1"),
+                        ("length", "u1")])  # fmt: skip
+"""An ``Event`` payload up to its detail: the header as one word, then the body."""
+_EVENT_KINDS = np.array([int(k) for k in EventKind], dtype=np.uint8)
 
 
 class LogMessage(NamedTuple):
@@ -218,6 +245,46 @@ class LogContents:
 
     def events(self) -> list[tuple[int, Event]]:
         return [(t, m) for t, m in self.decoded(EVENTS_TOPIC) if isinstance(m, Event)]
+
+    def event_table(self) -> EventTable:
+        """The events of :meth:`events` as arrays, decoded in bulk: a payload is kept
+        when ``Event.decode`` accepts it (its header, its size, a known kind, a value
+        that is a number and a UTF-8 detail), with no object per event."""
+        data = self.channel(EVENTS_TOPIC)
+        if data is None:
+            none = np.zeros(0, dtype=_EVENT_HEAD)
+            return EventTable(none["robot_id"], none["other"], none["stamp_ns"], none["value"],
+                              none["kind"], [], np.zeros(0, np.int64), 0)  # fmt: skip
+        payloads = data.payloads
+        lengths = payloads.lengths
+        sized = lengths >= _EVENT_HEAD.itemsize
+        head = records(payloads.data, _EVENT_HEAD)[payloads.starts[sized]]
+        n = head["length"].astype(np.int64)
+        value = head["value"]
+        valid = sized.copy()
+        valid[sized] = ((head["header"] == Event.HEADER_WORD)
+                        & (lengths[sized] == _EVENT_HEAD.itemsize + n)
+                        & np.isin(head["kind"], _EVENT_KINDS) & ~np.isnan(value))  # fmt: skip
+        head = head[valid[sized]]
+        detail = [""] * head.size
+        texts = np.flatnonzero(head["length"] > 0)
+        if texts.size:
+            view = memoryview(payloads.data).cast("B")
+            first = payloads.starts[valid][texts] + _EVENT_HEAD.itemsize
+            keep = np.ones(head.size, dtype=np.bool_)
+            for k, lo, size in zip(texts.tolist(), first.tolist(),
+                                   head["length"][texts].tolist(), strict=True):  # fmt: skip
+                try:
+                    detail[k] = bytes(view[lo : lo + size]).decode("utf-8")
+                except UnicodeDecodeError:
+                    keep[k] = False
+            if not keep.all():
+                valid[np.flatnonzero(valid)[~keep]] = False
+                head = head[keep]
+                detail = [d for d, kept in zip(detail, keep.tolist(), strict=True) if kept]
+        return EventTable(head["robot_id"], head["other"], head["stamp_ns"], head["value"],
+                          head["kind"], detail, data.log_time_ns[valid],
+                          int(valid.size - np.count_nonzero(valid)))  # fmt: skip
 
     def run_info(self) -> RunInfo | None:
         runs = [m for _, m in self.decoded(RUN_TOPIC) if isinstance(m, RunInfo)]
@@ -607,6 +674,7 @@ __all__ = [
     "ChannelData",
     "ChannelInfo",
     "Columns",
+    "EventTable",
     "LogContents",
     "LogDamagedWarning",
     "LogMessage",

@@ -154,6 +154,9 @@ class Event(VariableMessage):
         "body <IIqdBB: robot_id, other (0xFFFFFFFF none), stamp_ns, value, kind, detail "
         "length; then detail (UTF-8)")
 
+    HEADER_WORD: ClassVar[int]
+    """The four header bytes of an event as a little-endian ``u32`` (bulk decoding)."""
+
     robot_id: int
     stamp_ns: int
     kind: EventKind
@@ -196,6 +199,8 @@ class Event(VariableMessage):
             other=None if other == NO_ROBOT else other, detail=detail,
         )  # fmt: skip
 
+
+Event.HEADER_WORD = int.from_bytes(HEADER.pack(MAGIC, Event.VERSION, Event.TYPE), "little")
 
 _RUN_BODY = struct.Struct("<qQIBHHI")
 
