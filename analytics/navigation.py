@@ -21,7 +21,7 @@ and return tidy DataFrames keyed by ``trial`` and ``robot``:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
 import numpy as np
@@ -170,10 +170,15 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
         whole = rows.size == codes.size
         robots, robot_index = _sorted_unique(robot if whole else robot[rows])
         steps, slot_index = _sorted_unique(slots if whole else slots[rows])
-        # [x, y, radius, heading] x robots x steps: each robot's samples contiguous
-        grid = np.full((4, robots.size, steps.size), np.nan)
-        for k, column in enumerate(columns):
-            grid[k, robot_index, slot_index] = column if whole else column[rows]
+        # [x, y, radius, heading], each robots x steps: each robot's samples contiguous
+        shape = (robots.size, steps.size)
+        if whole and _fills_in_order(robot_index, slot_index, shape):
+            grid = [c.reshape(shape) for c in columns]  # the columns are the grid already
+        else:
+            full = np.full((4, *shape), np.nan)
+            for k, column in enumerate(columns):
+                full[k, robot_index, slot_index] = column if whole else column[rows]
+            grid = list(full)
         map_info = _map_of(maps, trial)
         if map_info is not None and any(int(r) in map_info.footprints for r in robots):
             radii = np.nanmax(grid[2], axis=1)
@@ -187,6 +192,15 @@ def robot_clearances(states: pd.DataFrame, *, step_s: float | None = None,
     if not out:
         return pd.DataFrame({TRIAL: [], ROBOT: [], ROBOT_CLEARANCE_M: []})
     return pd.concat(out, ignore_index=True)
+
+
+def _fills_in_order(row: NDArray[np.int64], column: NDArray[np.int64],
+                    shape: tuple[int, int]) -> bool:  # fmt: skip
+    """Whether ``(row, column)`` are every cell of a ``shape`` grid, in C order."""
+    if row.size != shape[0] * shape[1] or not row.size:
+        return False
+    cells = row * shape[1] + column
+    return bool(cells[0] == 0) and bool((np.diff(cells) == 1).all())
 
 
 def _sorted_unique(values: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -226,9 +240,9 @@ def _min_gap(dx: FloatArray, dy: FloatArray, offset: FloatArray, scale: float) -
     return float(np.fmin.reduce(np.hypot(dx, dy) - offset))
 
 
-def _disc_clearances(grid: FloatArray) -> FloatArray:
+def _disc_clearances(grid: Sequence[FloatArray]) -> FloatArray:
     """Per robot, the smallest ``||p_i - p_j|| - r_i - r_j`` over steps and other robots
-    (``inf`` if none), from ``grid`` [3 (x, y, r), robots, steps] (NaN: no sample).
+    (``inf`` if none), from ``grid``: x, y, r, each [robots, steps] (NaN: no sample).
     Each unordered pair is computed once, over each robot's contiguous samples; a gap
     is symmetric in ``i, j``."""
     x, y, r = grid

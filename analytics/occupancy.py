@@ -215,32 +215,46 @@ def _hold(
         return _Held(begin=empty, end=empty, trial_begin=empty, trial_end=empty)
     robots = int(robot.max()) + 1
     key = trial * robots + robot
-    order = np.lexsort((t, key)) if _unsorted(key, t) else np.arange(n)
-    key, ts = key[order], t[order]
+    order = np.lexsort((t, key)) if _unsorted(key, t) else None
+    ts = t if order is None else t[order]
+    if order is not None:
+        key = key[order]
     last = np.ones(n, dtype=bool)
-    last[:-1] = key[1:] != key[:-1]
+    np.not_equal(key[1:], key[:-1], out=last[:-1])
+    ends = np.flatnonzero(last)  # each robot's last sample
     dt = np.empty(n)
-    dt[:-1] = ts[1:] - ts[:-1]
-    dt[last] = np.nan
-    usable = ~last & (dt > 0)
+    np.subtract(ts[1:], ts[:-1], out=dt[:-1])
+    dt[ends] = np.nan
+    usable = dt > 0
+    usable[ends] = False
     by_key = np.zeros(int(key.max()) + 1)
     steps, owner = dt[usable], key[usable]  # ``owner`` sorted: one run per robot
     if owner.size:
         first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
         for lo, hi in zip(first.tolist(), [*first[1:].tolist(), owner.size], strict=True):
             by_key[owner[lo]] = np.median(steps[lo:hi])
+    del steps, owner, usable
     period_s = by_key[key]
-    boundary = (np.floor(ts / interval_s) + 1.0) * interval_s
-    gap = dt > np.maximum(MAX_HOLD * period_s, GAP_MIN_S)  # a slower loop is no gap
-    dt = np.where(last | gap, period_s, dt)  # a gap, or the end
-    hold = np.where(last, np.minimum(dt, boundary - ts), dt)
+    limit = period_s * MAX_HOLD
+    np.maximum(limit, GAP_MIN_S, out=limit)
+    gap = dt > limit  # a slower loop is no gap
+    gap[ends] = True
+    hold = dt
+    np.copyto(hold, period_s, where=gap)  # a gap, or the end
+    at_end = ts[ends]
+    boundary = (np.floor(at_end / interval_s) + 1.0) * interval_s
+    held = np.minimum(hold[ends], boundary - at_end)
     # A last sample right on a boundary (a batch log's final state, at the end of the run)
     # would open an interval of one period: it holds nothing.
-    hold[last & (np.abs(ts - (boundary - interval_s)) <= _EPS_S)] = 0.0
-    begin = np.empty(n)
-    end = np.empty(n)
-    begin[order] = ts
-    end[order] = ts + hold
+    held[np.abs(at_end - (boundary - interval_s)) <= _EPS_S] = 0.0
+    hold[ends] = held
+    if order is None:
+        begin, end = ts, ts + hold
+    else:
+        begin = np.empty(n)
+        end = np.empty(n)
+        begin[order] = ts
+        end[order] = ts + hold
     trials = int(trial.max()) + 1
     trial_begin = np.full(trials, np.inf)
     trial_end = np.full(trials, -np.inf)
