@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 from analytics.frames import ROBOT, T_S, TRIAL, VX, VY, X, Y, speed
 from analytics.screen import norm_estimate, unsure
 
+_BLOCK = 65_536
+"""Rows of a windowed speed computed at a time."""
 STEP = "step"
 """Column added by ``on_common_steps``: the slot index ``round(t_s / step_s)`` (int)."""
 
@@ -106,22 +108,50 @@ def measured_speed_at_most(states: pd.DataFrame, window_s: float,
                            limit: float) -> NDArray[np.bool_]:  # fmt: skip
     """[N] ``measured_speed(states, window_s) <= limit``, the same answer, with the
     lengths' ``np.hypot`` computed only for the rows whose fast estimate lies near
-    ``limit`` (:mod:`analytics.screen`)."""
+    ``limit`` (:mod:`analytics.screen`), ``_BLOCK`` rows at a time (their temporaries
+    stay in the cache)."""
     if len(states) == 0:
         _window(states, window_s)
         return np.zeros(0, dtype=bool)
-    dx, dy, span = _window(states, window_s)
+    t, key = _window_key(states, window_s)
+    half = 0.5 * window_s
+    x = states[X].to_numpy(np.float64)
+    y = states[Y].to_numpy(np.float64)
     vx = states[VX].to_numpy(np.float64)
     vy = states[VY].to_numpy(np.float64)
-    moving = span > 0
+    result = np.empty(t.size, dtype=bool)
     with np.errstate(divide="ignore", invalid="ignore"):
-        estimate = np.where(moving, norm_estimate(dx, dy) / span, norm_estimate(vx, vy))
-        result: NDArray[np.bool_] = estimate <= limit
-        rows = np.flatnonzero(unsure(estimate, limit))
-        exact = np.where(moving[rows], np.hypot(dx[rows], dy[rows]) / span[rows],
-                         np.hypot(vx[rows], vy[rows]))  # fmt: skip
-    result[rows] = exact <= limit
+        for start in range(0, t.size, _BLOCK):
+            rows = slice(start, start + _BLOCK)
+            lo = np.searchsorted(key, key[rows] - half, side="left")
+            hi = np.searchsorted(key, key[rows] + half, side="right") - 1
+            span = t[hi] - t[lo]
+            dx, dy = x[hi] - x[lo], y[hi] - y[lo]
+            wx, wy = vx[rows], vy[rows]
+            moving = span > 0
+            estimate = np.where(moving, norm_estimate(dx, dy) / span, norm_estimate(wx, wy))
+            part = estimate <= limit
+            near = np.flatnonzero(unsure(estimate, limit))
+            exact = np.where(moving[near], np.hypot(dx[near], dy[near]) / span[near],
+                             np.hypot(wx[near], wy[near]))  # fmt: skip
+            part[near] = exact <= limit
+            result[rows] = part
     return result
+
+
+def _window_key(states: pd.DataFrame,
+                window_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:  # fmt: skip
+    """The times [s] and one sorted key for all robots' times, each robot's on a stretch
+    of its own, on which a window of ``window_s`` around a row is a ``searchsorted``."""
+    if not window_s > 0:
+        raise ValueError(f"window_s must be positive, got {window_s}")
+    t = states[T_S].to_numpy(np.float64)
+    if t.size == 0:
+        return t, np.zeros(0)
+    gid = np.cumsum(group_starts(states)) - 1
+    stride = float(t.max() - t.min()) + 2.0 * window_s + 1.0
+    key = (t - t.min()) + gid * stride
+    return t, key
 
 
 def _window(states: pd.DataFrame, window_s: float) -> tuple[NDArray[np.float64],
@@ -129,16 +159,10 @@ def _window(states: pd.DataFrame, window_s: float) -> tuple[NDArray[np.float64],
                                                            NDArray[np.float64]]:  # fmt: skip
     """Per row, the displacement ``dx, dy`` [m] and the time ``span`` [s] between the
     robot's first and last samples within ``window_s`` around it."""
-    if not window_s > 0:
-        raise ValueError(f"window_s must be positive, got {window_s}")
-    t = states[T_S].to_numpy(np.float64)
+    t, key = _window_key(states, window_s)
     if t.size == 0:
         empty = np.zeros(0)
         return empty, empty, empty
-    gid = np.cumsum(group_starts(states)) - 1
-    # One sorted key for all robots: each robot's times on a stretch of their own.
-    stride = float(t.max() - t.min()) + 2.0 * window_s + 1.0
-    key = (t - t.min()) + gid * stride
     half = 0.5 * window_s
     lo = np.searchsorted(key, key - half, side="left")
     hi = np.searchsorted(key, key + half, side="right") - 1
