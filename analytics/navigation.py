@@ -67,6 +67,8 @@ TASKS = "tasks"
 _PAIR_BATCH = 4096
 _PAIR_STEPS = 65_536
 _POINT_BATCH = 131_072
+_GAP_BATCH = 16_384
+"""Points whose obstacle gaps are computed at a time (their temporaries stay in the cache)."""
 
 
 def _groups(states: pd.DataFrame) -> tuple[NDArray[np.int64], pd.DataFrame]:
@@ -299,8 +301,8 @@ def _obstacle_gap(
     """Each point's disc's gap [m] to the nearest obstacle, with the lengths of ``norm``."""
     gap = np.full(px.size, np.inf)
     circles = map_info.obstacles.circles
-    for lo in range(0, px.size, _POINT_BATCH):
-        sl = slice(lo, lo + _POINT_BATCH)
+    for lo in range(0, px.size, _GAP_BATCH):
+        sl = slice(lo, lo + _GAP_BATCH)
         if circles.shape[0]:
             d = norm(px[sl, None] - circles[None, :, 0], py[sl, None] - circles[None, :, 1])
             gap[sl] = np.minimum(gap[sl], (d - circles[None, :, 2]).min(axis=1))
