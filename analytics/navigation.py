@@ -50,7 +50,7 @@ from analytics.frames import (
     Y,
 )
 from analytics.screen import SCREEN, norm_estimate
-from analytics.timebase import common_slots, group_starts
+from analytics.timebase import common_slots, group_ids, group_starts
 
 FloatArray = NDArray[np.float64]
 EpisodeKind = Literal["deadlock", "congestion"]
@@ -74,7 +74,7 @@ _GAP_BATCH = 16_384
 def _groups(states: pd.DataFrame) -> tuple[NDArray[np.int64], pd.DataFrame]:
     """Group id of every row and the ``trial, robot`` key of each group."""
     starts = group_starts(states)
-    gid = np.cumsum(starts) - 1
+    gid = group_ids(starts)
     keys = states.loc[starts, [TRIAL, ROBOT]].reset_index(drop=True)
     return gid, keys
 
@@ -126,9 +126,8 @@ def compute_times(states: pd.DataFrame) -> pd.DataFrame:
         mine = np.flatnonzero(codes == code) if len(trials) > 1 or (codes < 0).any() else None
         row: dict[str, object] = {TRIAL: trial}
         for column, name in ((SOLVE_TIME_US, "solve"), (CYCLE_TIME_US, "cycle")):
-            values = columns[column]
-            ms = (values if mine is None else values[mine]) / 1000.0
-            ms = ms[np.isfinite(ms)]
+            values = columns[column] if mine is None else columns[column][mine]
+            ms = values[np.isfinite(values)] / 1000.0  # a finite time stays finite in ms
             stats = (ms.mean(), *np.percentile(ms, [50, 99])) if ms.size else (np.nan,) * 3
             row |= {f"{name}_mean_ms": stats[0], f"{name}_p50_ms": stats[1],
                     f"{name}_p99_ms": stats[2]}

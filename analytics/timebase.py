@@ -36,6 +36,19 @@ def group_starts(states: pd.DataFrame, keys: tuple[str, ...] = (TRIAL, ROBOT)) -
     return starts
 
 
+def group_ids(starts: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """[N] each row's group number, ``np.cumsum(starts) - 1`` for ``starts`` of
+    :func:`group_starts`: filled group by group when the groups are few."""
+    first = np.flatnonzero(starts)
+    if first.size > 256 or first.size == 0 or first[0] != 0:
+        return np.cumsum(starts) - 1
+    ids = np.empty(starts.size, dtype=np.int64)
+    for k, (lo, hi) in enumerate(zip(first.tolist(), [*first[1:].tolist(), starts.size],
+                                     strict=True)):  # fmt: skip
+        ids[lo:hi] = k
+    return ids
+
+
 def sample_period(states: pd.DataFrame) -> float:
     """Median interval between consecutive samples of one robot [s] (0.05 if unknown).
 
@@ -148,7 +161,7 @@ def _window_key(states: pd.DataFrame,
     t = states[T_S].to_numpy(np.float64)
     if t.size == 0:
         return t, np.zeros(0)
-    gid = np.cumsum(group_starts(states)) - 1
+    gid = group_ids(group_starts(states))
     stride = float(t.max() - t.min()) + 2.0 * window_s + 1.0
     key = (t - t.min()) + gid * stride
     return t, key
