@@ -136,14 +136,16 @@ def _trial_table(
     tasks: pd.DataFrame,
 ) -> pd.DataFrame:
     states = runs.states
-    by_trial = states.groupby(TRIAL, sort=False, observed=True)
-    trials = pd.DataFrame(
-        {
-            "robots": by_trial[ROBOT].nunique(),
-            "duration_s": by_trial[T_S].max() - by_trial[T_S].min(),
-            "samples": by_trial.size(),
-        }
-    )
+    trials = _one_trial_sizes(states)
+    if trials is None:
+        by_trial = states.groupby(TRIAL, sort=False, observed=True)
+        trials = pd.DataFrame(
+            {
+                "robots": by_trial[ROBOT].nunique(),
+                "duration_s": by_trial[T_S].max() - by_trial[T_S].min(),
+                "samples": by_trial.size(),
+            }
+        )
     trials.index = trials.index.astype(str)
     per_robot = robots.groupby(TRIAL, sort=False)
     expected = pd.Series({t: _scenario_robots(runs, t) for t in trials.index}, dtype=float)
@@ -178,6 +180,28 @@ def _trial_table(
     trials["tasks_per_min"] = trials["tasks"].to_numpy(np.float64) / minutes
     trials.index.name = TRIAL
     return trials.reset_index()
+
+
+def _one_trial_sizes(states: pd.DataFrame) -> pd.DataFrame | None:
+    """``robots``, ``duration_s`` and ``samples`` of a states table of one trial (a
+    categorical label, robots in order, no NaN time), as the trial groupby gives them;
+    ``None`` for any other table."""
+    trial = states[TRIAL]
+    if not len(states) or not isinstance(trial.dtype, pd.CategoricalDtype):
+        return None
+    codes = trial.cat.codes.to_numpy()
+    t = states[T_S].to_numpy(np.float64)
+    robot = states[ROBOT].to_numpy(np.int64)
+    step = np.diff(robot)
+    if codes[0] < 0 or not bool((codes == codes[0]).all()) or bool(np.isnan(t).any()) or bool(
+            (step < 0).any()):  # fmt: skip
+        return None
+    # the first largest and smallest time, as the groupby's max and min keep them
+    duration = t[int(np.argmax(t))] - t[int(np.argmin(t))]
+    index = pd.Index([trial.cat.categories[codes[0]]], name=TRIAL)
+    return pd.DataFrame({"robots": np.array([1 + np.count_nonzero(step)], dtype=np.int64),
+                         "duration_s": np.array([duration], dtype=np.float64),
+                         "samples": np.array([t.size], dtype=np.int64)}, index=index)  # fmt: skip
 
 
 def _scenario_robots(runs: Runs, trial: str) -> float:

@@ -128,7 +128,9 @@ def compute_times(states: pd.DataFrame) -> pd.DataFrame:
         for column, name in ((SOLVE_TIME_US, "solve"), (CYCLE_TIME_US, "cycle")):
             values = columns[column] if mine is None else columns[column][mine]
             ms = values[np.isfinite(values)] / 1000.0  # a finite time stays finite in ms
-            stats = (ms.mean(), *np.percentile(ms, [50, 99])) if ms.size else (np.nan,) * 3
+            # ``ms`` is this loop's own: the percentiles may sort it in place, after its mean
+            stats = ((ms.mean(), *np.percentile(ms, [50, 99], overwrite_input=True))
+                     if ms.size else (np.nan,) * 3)  # fmt: skip
             row |= {f"{name}_mean_ms": stats[0], f"{name}_p50_ms": stats[1],
                     f"{name}_p99_ms": stats[2]}
         rows.append(row)
