@@ -15,8 +15,9 @@ simulator logs, of one or several runs, and returns one ``Runs``:
   are the same message, byte for byte; two files whose states share a key but differ
   (two different runs under one run id) raise ``LogError`` naming both files, rather
   than splicing the runs into one trial.
-* ``RobotState`` payloads are decoded together (``LogContents.table``, one
-  ``np.frombuffer`` per file), never one Python object per message.
+* ``RobotState`` payloads are split from the read buffer straight into one array per
+  field (``LogContents.columns``) and events are decoded in bulk
+  (``LogContents.event_table``), never one Python object per message.
 * time ``t_s`` is the message's ``stamp_ns`` (fleet clock) in seconds from the run's
   start: the ``RunInfo`` stamp if it lies at most ``RUN_START_SLACK_S`` before the first
   state, else the first state of the trial.
