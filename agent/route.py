@@ -161,22 +161,7 @@ class Route:
     def grid_graph(self, passable: NDArray[np.bool_], *, weighted: bool = True) -> csr_matrix:
         """The 8-connected graph over ``passable`` cells, steps weighted by clearance (or
         plain lengths [m] with ``weighted`` false)."""
-        rows, cols = self.map.shape
-        cell = self.map.params.cell
-        weight = self._weight if weighted else np.ones(self.map.shape)
-        index = np.arange(rows * cols).reshape(rows, cols)
-        src: list[IntArray] = []
-        dst: list[IntArray] = []
-        cost: list[FloatArray] = []
-        for di, dj, length in _STEPS:
-            a = (slice(0, rows - di), slice(max(-dj, 0), cols - max(dj, 0)))
-            b = (slice(di, rows), slice(max(dj, 0), cols - max(-dj, 0)))
-            ok = passable[a] & passable[b]
-            src.append(index[a][ok])
-            dst.append(index[b][ok])
-            cost.append(0.5 * length * cell * (weight[a][ok] + weight[b][ok]))
-        return coo_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
-                          shape=(rows * cols, rows * cols)).tocsr()
+        return grid_graph(self.map, passable, self._weight if weighted else None)
 
     def path_cells(self, x: float, y: float) -> list[tuple[int, int]]:
         """The cells of the route from ``(x, y)`` to the goal (empty if unreachable)."""
@@ -276,6 +261,28 @@ class Route:
         ii = np.clip(((y0 + t * (y1 - y0)) - self.map.origin[1]) / c, 0, rows - 1).astype(int)
         jj = np.clip(((x0 + t * (x1 - x0)) - self.map.origin[0]) / c, 0, cols - 1).astype(int)
         return bool(self._clear_sight[ii, jj].all())
+
+
+def grid_graph(cmap: ClearanceMap, passable: NDArray[np.bool_],
+               weight: FloatArray | None = None) -> csr_matrix:
+    """The 8-connected graph over the ``passable`` cells of ``cmap``: a step's cost is its
+    length [m] times the mean ``weight`` of its two cells (1 without weights)."""
+    rows, cols = cmap.shape
+    cell = cmap.params.cell
+    w = np.ones(cmap.shape) if weight is None else weight
+    index = np.arange(rows * cols).reshape(rows, cols)
+    src: list[IntArray] = []
+    dst: list[IntArray] = []
+    cost: list[FloatArray] = []
+    for di, dj, length in _STEPS:
+        a = (slice(0, rows - di), slice(max(-dj, 0), cols - max(dj, 0)))
+        b = (slice(di, rows), slice(max(dj, 0), cols - max(-dj, 0)))
+        ok = passable[a] & passable[b]
+        src.append(index[a][ok])
+        dst.append(index[b][ok])
+        cost.append(0.5 * length * cell * (w[a][ok] + w[b][ok]))
+    return coo_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
+                      shape=(rows * cols, rows * cols)).tocsr()
 
 
 def half_width(radius: float, footprint: FloatArray | None) -> float:

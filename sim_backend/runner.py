@@ -25,6 +25,7 @@ A :class:`RunObserver` sees every cycle as a :class:`StepFrame`, so a log writer
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Protocol
@@ -41,6 +42,7 @@ from agent.control.types import (
     Polygon,
     RiskLevel,
 )
+from agent.knot.planner import KnotPlanner
 from agent.route import Route
 from agent.scenario import Scenario
 from agent.tasks import RoutedNavigationTask, Task, TaskStatus
@@ -221,12 +223,22 @@ class Simulation:
         self._stalled = [False] * len(robots)
         """Per robot: stalled for at least ``stall_act_s`` (the stall is being resolved)."""
         self._act_s = [c.stall_act_s for c in configs]
+        self._v_max = [c.v_max for c in configs]
         # stall resolution (routes, right of way) belongs to the deadlock-aware controller:
         # with shaping off the fleet is the plain CLF-CBF-QP baseline
         self.right_of_way: list[RightOfWay | None] = [
             RightOfWay(int(r.id), r.radius, _route_getter(t), self._route_of)
             if isinstance(t, RoutedNavigationTask) and scenario.shaping else None
             for r, t in zip(robots, self.tasks, strict=True)]
+        self.knots: KnotPlanner | None = None
+        if scenario.shaping and robots and all(isinstance(t, RoutedNavigationTask)
+                                               for t in self.tasks):
+            self.knots = KnotPlanner(
+                scenario.clearance_map(), self._radii.tolist(),
+                np.array([r.goal for r in robots], dtype=np.float64))
+        self._planned = [False] * len(robots)
+        self._stalling = [False] * len(robots)
+        """Per robot: stalled (:mod:`agent.control.stall`), however long."""
 
     @property
     def poses(self) -> FloatArray:
@@ -242,7 +254,37 @@ class Simulation:
             out.append(task.evaluate(state.x, peers))
         if any(row is not None for row in self.right_of_way):
             out = self._give_way(poses, out)
+        if self.knots is not None:
+            out = self._untie(poses, out)
         return out
+
+    def _untie(self, poses: FloatArray, statuses: list[TaskStatus]) -> list[TaskStatus]:
+        """Knots (:mod:`agent.knot`): a robot in a knot aims at its plan's next vertex."""
+        assert self.knots is not None
+        P = poses[:, :2]
+        targets = self.knots.update(self.step_index * self.dt, P, self._stalling,
+                                    [s.done for s in statuses],
+                                    [s.progress_m for s in statuses])
+        out = list(statuses)
+        for i, target in enumerate(targets):
+            self._planned[i] = target is not None
+            if target is not None:
+                dx, dy = target[0] - P[i, 0], target[1] - P[i, 1]
+                out[i] = replace(statuses[i], e=np.array([-dx, -dy]),
+                                 u_bar=self._towards(i, dx, dy))
+        return out
+
+    def _towards(self, i: int, dx: float, dy: float) -> FloatArray:
+        """A nominal input (``u_bar`` of eq. 6a) at the robot's top speed towards a plan's
+        vertex ``(dx, dy)`` [m] away, slowing over the last ``KNOT_SLOW_M``."""
+        d = math.hypot(dx, dy)
+        v = self._v_max[i] * min(1.0, d / KNOT_SLOW_M) / max(d, 1e-9)
+        vx, vy = v * dx, v * dy
+        if self.n == 2:
+            return np.array([vx, vy])
+        th = float(self.states[i].x[2])
+        c, s = math.cos(th), math.sin(th)
+        return np.array([c * vx + s * vy, -s * vx + c * vy, 0.0])
 
     def _route_of(self, robot_id: int) -> Route | None:
         """The route robot ``robot_id`` follows now: its refuge while it yields."""
@@ -305,7 +347,7 @@ class Simulation:
             out.append(Observation(x=self.states[i].x.copy(), e=status.e, neighbours=neighbours,
                                    obstacles=seen[i], u_bar=status.u_bar, links=links,
                                    done=status.done, progress_m=status.progress_m,
-                                   routed=routed))
+                                   routed=routed, planned=self._planned[i]))
         return out
 
     def step(self, statuses: Sequence[TaskStatus]) -> tuple[list[ControlOutput],
@@ -353,6 +395,7 @@ class Simulation:
                                        detail=out.status))
             self._qp_ok[i] = out.success
             self._stalled[i] = out.stalled and out.stall_s >= self._act_s[i]
+            self._stalling[i] = out.stalled
             since = self._stalled_since[i]
             if out.stalled and since is None:
                 self._stalled_since[i] = t
@@ -366,6 +409,10 @@ class Simulation:
 
     def time_ns(self) -> int:
         return self.step_index * self._dt_ns
+
+
+KNOT_SLOW_M = 0.25
+"""A robot in a knot slows down over this distance [m] before its plan's next vertex."""
 
 
 def _route_getter(task: RoutedNavigationTask) -> Callable[[], Route]:

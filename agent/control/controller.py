@@ -288,7 +288,10 @@ class Controller:
         solve_time = res.solve_time_s
 
         det = self._detect(obs, rows, res, Pe, gamma_V, g, e)
-        if cfg.shaping:
+        if cfg.shaping and obs.planned:
+            if not self._user_shape:
+                self.reset()  # the plan's vertices are reached with the user's shape
+        elif cfg.shaping:
             held, self._hold = self._hold, max(self._hold - 1, 0)
             if det.risk == RiskLevel.WEAK_DEADLOCK and not (obs.routed and self._static_only):
                 # a held shape that still moves the robot is kept; otherwise escape

@@ -146,7 +146,10 @@ class Observation:
     as done (the stall monitor then counts no stall); ``progress_m`` what the stall
     monitor watches when it is not ``||e||`` (a routed navigation's route length) [m];
     ``routed`` whether ``e`` aims at a route around the static obstacles (the controller
-    then leaves deadlocks against walls alone: the route goes around them).
+    then leaves deadlocks against walls alone: the route goes around them); ``planned``
+    whether ``e`` aims at the next vertex of a joint plan of a knot of robots
+    (:mod:`agent.knot`: the plan resolves the deadlock, so the controller shapes no CLF
+    and keeps the user's shape).
     """
 
     x: FloatArray
@@ -158,6 +161,7 @@ class Observation:
     done: bool = False
     progress_m: float | None = None
     routed: bool = False
+    planned: bool = False
 
 
 @dataclass(frozen=True, slots=True)

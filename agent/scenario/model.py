@@ -195,14 +195,17 @@ class Scenario:
                                tolerance=ws.tolerance,
                                heading_tolerance=ws.heading_tolerance,
                                heading_gain=ws.heading_gain)
-        points = tuple(q.start for q in self.robots) + tuple(q.goal for q in self.robots)
-        circles, polygons, bounds = self.circles, self.polygons, self.world.bounds_rect
         width = half_width(r.radius, r.footprint_array())
 
         def route() -> Route:
-            return Route(_clearance_map(circles, polygons, bounds, points), r.goal, width)
+            return Route(self.clearance_map(), r.goal, width)
 
         return RoutedNavigationTask(goal=r.goal, route=route)
+
+    def clearance_map(self) -> ClearanceMap:
+        """The static map rasterised for routes (:mod:`agent.route`), cached."""
+        points = tuple(q.start for q in self.robots) + tuple(q.goal for q in self.robots)
+        return _clearance_map(self.circles, self.polygons, self.world.bounds_rect, points)
 
     def first_station(self, robot_id: int) -> int:
         """Index of the station ``robot_id`` visits first: drawn from the seed, its own

@@ -1,0 +1,308 @@
+"""Knots: robots that stay stalled together get one joint plan.
+
+Right of way (:mod:`agent.yielding`) settles a pair: one robot backs out, the other
+passes. It does not settle a puzzle: three robots in the arms of a T junction of
+single lanes, each going to another arm, need one to back deeper into its arm so that
+a second can park there for a moment while a third passes; four robots swapping in a
+corridor with one bay need to enter the bay in turn. No local rule finds such
+sequences; a search over the robots' joint moves does.
+
+A *knot* is formed when a robot has been stalled for ``stall_act_s``: it and every robot
+within ``join_m`` (surface to surface) of a member, transitively, up to
+``max_robots`` nearest, whether they are stalled, moving or done. A knot that touches
+another merges with it. The knot is planned on a roadmap of the static map
+(:mod:`agent.knot.roadmap`) with vertices a body apart: each member from the vertex
+nearest it to the free vertex nearest its goal (a done robot's goal is where it stands),
+by LaCAM* (:mod:`agent.knot.lacam`), and executed as an action dependency graph
+(:mod:`agent.knot.schedule`): each robot aims at its next vertex once the robots it
+waits for have moved on. The QP of eq. (6) still filters every command, so the plan
+never overrides safety; it only chooses where each robot heads.
+
+A robot leaves its knot once its remaining path meets no other member's (it then drives
+its own route) or at its plan's end. A knot is dropped, and its robots fall back to
+right of way, when no plan is found within the search budget or when a member makes no
+progress on the plan for ``abort_s`` (something the plan did not know of, a robot
+outside the knot, stands in the way); its robots may form a new knot after
+``retry_s``.
+
+This runs where every member's state is known: in the batch simulator, which holds the
+whole fleet, it is computed once per knot. An agent process knows only what its
+neighbours publish, and the wire carries no plans, so distributed agents resolve stalls
+by right of way alone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.route import ClearanceMap
+
+from .lacam import Config, Lacam, compress
+from .roadmap import Roadmap, build_roadmap
+from .schedule import Schedule, execution_s, schedule
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class KnotParams:
+    """``join_m`` [m] surface gap that puts a robot into a knot; ``lane_wait_s`` [s]
+    without ``progress_margin_m`` [m] of progress after which a robot in a lane knots
+    before its stall is named; ``max_robots`` per
+    knot; ``spacing_margin_m`` [m] added to the widest body for the roadmap's spacing;
+    ``arrive_m`` [m] how near a vertex counts as reached (``pass_m`` for one the robot
+    passes on through); ``abort_s`` [s] without plan
+    progress before a knot is dropped; ``retry_s`` [s] before its robots knot again;
+    ``search_work`` the search budget (LaCAM iterations), shared by up to ``attempts``
+    searches with different seeds (the plan whose execution is shortest wins)."""
+
+    join_m: float = 3.0
+    lane_wait_s: float = 2.0
+    progress_margin_m: float = 0.05
+    max_robots: int = 10
+    spacing_margin_m: float = 0.04
+    arrive_m: float = 0.08
+    pass_m: float = 0.2
+    abort_s: float = 4.0
+    retry_s: float = 1.0
+    search_work: int = 20_000
+    attempts: int = 8
+
+
+@dataclass(slots=True)
+class _Knot:
+    members: list[int]
+    """Indices of the fleet's robots, in plan order."""
+    roadmap: Roadmap
+    plan: Schedule
+    reached: list[int]
+    """Per member the last plan step whose vertex it reached (-1: not yet the first)."""
+    progress: list[float]
+    """Per member ``reached``, plus 1/2 while it heads on (:class:`Schedule`)."""
+    moved_s: list[float]
+    released: list[bool]
+    contact: list[int]
+    """Per member :meth:`Schedule.last_contact`."""
+
+
+class KnotPlanner:
+    """The knots of one fleet (module docstring). ``radii`` bounding radii [m] and
+    ``goals`` [N, 2] of the robots, indexed as the fleet."""
+
+    def __init__(self, cmap: ClearanceMap, radii: Sequence[float],
+                 goals: FloatArray,
+                 params: KnotParams | None = None) -> None:
+        self.map = cmap
+        self.radii = np.asarray(radii, dtype=np.float64)
+        self.goals = np.asarray(goals, dtype=np.float64)
+        self.params = params or KnotParams()
+        self.knots: list[_Knot] = []
+        self._knot_of: dict[int, _Knot] = {}
+        self._retry_at = np.full(len(radii), -math.inf)
+        self._roadmaps: dict[tuple[int, int], Roadmap] = {}
+        self._best = np.full(len(radii), math.inf)
+        self._best_s = np.zeros(len(radii))
+        self.plans = 0
+        self.failures = 0
+
+    def _in_lane(self, p: FloatArray, i: int) -> bool:
+        """Whether the robot stands where two robots of its size cannot pass side by
+        side (clearance below its own diameter plus its radius)."""
+        row, col = self.map.cell_of(float(p[0]), float(p[1]))
+        return bool(self.map.clearance[row, col] < 3.0 * self.radii[i])
+
+    def in_knot(self, i: int) -> bool:
+        return i in self._knot_of
+
+    def update(self, t_s: float, P: FloatArray, stalled: Sequence[bool],
+               done: Sequence[bool], progress_m: Sequence[float | None]
+               ) -> list[tuple[float, float] | None]:
+        """Per robot the vertex to aim at this cycle, or ``None`` (its own task).
+
+        ``stalled`` per robot whether it is stalled (:mod:`agent.control.stall`);
+        ``progress_m`` what its stall monitor watches (``None``: unknown)."""
+        prm = self.params
+        for i in range(len(P)):
+            got = progress_m[i]
+            if done[i] or got is None or got < self._best[i] - prm.progress_margin_m:
+                self._best[i] = math.inf if done[i] or got is None else got
+                self._best_s[i] = t_s
+            if i in self._knot_of or t_s < self._retry_at[i] or done[i]:
+                continue
+            if stalled[i] or (t_s - self._best_s[i] >= prm.lane_wait_s
+                              and self._in_lane(P[i], i)):
+                self._form(t_s, i, P, done)
+        out: list[tuple[float, float] | None] = [None] * len(P)
+        for knot in list(self.knots):
+            self._advance(t_s, knot, P, out)
+        return out
+
+    # ------------------------------------------------------------------ forming
+    def _form(self, t_s: float, seed: int, P: FloatArray, done: Sequence[bool]) -> None:
+        prm = self.params
+        gap = np.hypot(P[:, 0] - P[seed, 0], P[:, 1] - P[seed, 1])
+        members = [seed]
+        frontier = [seed]
+        while frontier and len(members) < prm.max_robots:
+            k = frontier.pop(0)
+            surface = (np.hypot(P[:, 0] - P[k, 0], P[:, 1] - P[k, 1])
+                       - self.radii - self.radii[k])
+            for j in np.argsort(surface).tolist():
+                if surface[j] > prm.join_m or len(members) >= prm.max_robots:
+                    break
+                if j not in members:
+                    members.append(j)
+                    frontier.append(j)
+        # merge the knots it touches: their members are planned again, from here
+        for j in list(members):
+            other = self._knot_of.get(j)
+            if other is not None:
+                self._drop(other, t_s, retry=False)
+                members += [m for m in other.members if m not in members]
+        members.sort(key=lambda j: gap[j])
+        knot = self._plan(t_s, members, P, done)
+        if knot is None:
+            self.failures += 1
+            for j in members:
+                self._retry_at[j] = t_s + prm.retry_s
+            return
+        self.plans += 1
+        self.knots.append(knot)
+        for j in knot.members:
+            self._knot_of[j] = knot
+
+    def _roadmap(self, half_width: float, spacing: float) -> Roadmap:
+        key = (round(half_width * 1000), round(spacing * 1000))
+        rm = self._roadmaps.get(key)
+        if rm is None:
+            rm = self._roadmaps[key] = build_roadmap(self.map, half_width, spacing)
+        return rm
+
+    def _plan(self, t_s: float, members: list[int], P: FloatArray,
+              done: Sequence[bool]) -> _Knot | None:
+        prm = self.params
+        # a vertex must be reachable in any heading: the free space of the widest
+        # bounding disc (a polygon turned its narrow side on fits more, not less)
+        widest = float(self.radii[members].max())
+        rm = self._roadmap(widest, 2.0 * widest + prm.spacing_margin_m)
+        if rm.size < len(members):
+            return None
+        starts: list[int] = []
+        taken: set[int] = set()
+        for j in members:
+            v = rm.nearest((float(P[j, 0]), float(P[j, 1])), taken=taken)
+            if v is None:
+                return None
+            starts.append(v)
+            taken.add(v)
+        goals: list[int] = []
+        taken = set()
+        for j, s in zip(members, starts, strict=True):
+            aim = P[j] if done[j] else self.goals[j]
+            v = self._goal_vertex(rm, (float(aim[0]), float(aim[1])), s, taken)
+            if v is None:
+                return None
+            goals.append(v)
+            taken.add(v)
+        found: list[tuple[float, int, list[Config]]] = []
+        spent = 0
+        for seed in range(prm.attempts):
+            solver = Lacam(rm, starts, goals, seed=seed)
+            path = solver.solve(max_work=prm.search_work - spent)
+            spent += solver.work
+            if path is not None:
+                found.append((execution_s(rm, schedule(rm, path), 1.0), seed, path))
+            if spent >= prm.search_work:
+                break
+        if not found:
+            return None
+        # the most promising plans, with their detours taken out
+        plans = [schedule(rm, compress(rm, path)) for _, _, path in sorted(found)[:2]]
+        plan = min(plans, key=lambda sch: execution_s(rm, sch, 1.0))
+        if not any(plan.last_contact(m) for m in range(len(members))):
+            return None  # nobody waits for anybody: the knot is not one the roadmap sees
+        n = len(members)
+        return _Knot(members=members, roadmap=rm, plan=plan, reached=[-1] * n,
+                     progress=[-1.0] * n,
+                     moved_s=[t_s] * n, released=[False] * n,
+                     contact=[plan.last_contact(m) for m in range(n)])
+
+    @staticmethod
+    def _goal_vertex(rm: Roadmap, aim: tuple[float, float], start: int,
+                     taken: set[int]) -> int | None:
+        """The free vertex nearest ``aim`` that ``start`` can reach."""
+        gap = np.hypot(rm.xy[:, 0] - aim[0], rm.xy[:, 1] - aim[1])
+        reach = rm.distances_to(start)
+        for v in np.argsort(gap).tolist():
+            if v not in taken and math.isfinite(float(reach[v])):
+                return int(v)
+        return None
+
+    # ------------------------------------------------------------------ executing
+    def _advance(self, t_s: float, knot: _Knot, P: FloatArray,
+                 out: list[tuple[float, float] | None]) -> None:
+        prm = self.params
+        plan, rm = knot.plan, knot.roadmap
+        T = plan.steps
+        reached, progress = knot.reached, knot.progress
+        for m, i in enumerate(knot.members):
+            if knot.released[m]:
+                continue
+            p = (float(P[i, 0]), float(P[i, 1]))
+            path = plan.paths[m]
+            while True:
+                k = reached[m]
+                if k < 0:
+                    target, near = rm.point(path[0]), prm.arrive_m
+                elif k >= T:
+                    target = rm.point(path[T])
+                    break
+                elif path[k + 1] == path[k]:
+                    reached[m] = k + 1
+                    progress[m] = k + 1.0
+                    continue
+                elif plan.ready(m, k, progress):
+                    target = rm.point(path[k + 1])
+                    progress[m] = k + 0.5
+                    # a vertex the robot passes on through is reached from further off
+                    through = k + 2 <= T and path[k + 2] != path[k + 1] \
+                        and plan.ready(m, k + 1, progress)
+                    near = prm.pass_m if through else prm.arrive_m
+                else:  # waiting for others is progress on the plan
+                    target = rm.point(path[k])
+                    knot.moved_s[m] = t_s
+                    break
+                if math.dist(p, target) > near:
+                    break
+                reached[m] = k + 1
+                progress[m] = k + 1.0
+                knot.moved_s[m] = t_s
+            if knot.contact[m] == 0 or (reached[m] >= 0 and reached[m] >= min(T, knot.contact[m])):
+                knot.released[m] = True
+                reached[m] = T
+                progress[m] = float(T)
+                self._knot_of.pop(i, None)
+                self._retry_at[i] = t_s + prm.retry_s
+                continue
+            out[i] = target
+        live = [m for m in range(len(knot.members)) if not knot.released[m]]
+        if not live:
+            self.knots.remove(knot)
+        elif any(t_s - knot.moved_s[m] > prm.abort_s for m in live):
+            self._drop(knot, t_s, retry=False)  # planned again at once, from here
+            for i in knot.members:
+                out[i] = None
+
+    def _drop(self, knot: _Knot, t_s: float, *, retry: bool) -> None:
+        if knot in self.knots:
+            self.knots.remove(knot)
+        for i in knot.members:
+            if self._knot_of.get(i) is knot:
+                del self._knot_of[i]
+            if retry:
+                self._retry_at[i] = t_s + self.params.retry_s

@@ -1,0 +1,127 @@
+"""Knots: the roadmap, joint plans (LaCAM), their compression and their execution order.
+
+Known answers on small maps: a corridor gets one chain of vertices along its middle, a
+swap in a corridor with one bay is solved and every step of the plan keeps bodies
+apart, the three-robot T junction of single lanes (no local rule resolves it) is solved
+in the batch simulator.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.control.types import Obstacles, Polygon
+from agent.knot.lacam import Lacam, compatible, compress, valid_step
+from agent.knot.roadmap import Roadmap, build_roadmap, point_segment_distance, segment_distance
+from agent.knot.schedule import execution_s, schedule
+from agent.route import ClearanceMap
+from agent.scenario import load_scenario
+from sim_backend.metrics import COLLISION_TOL_M, compute_metrics
+from sim_backend.runner import run
+
+LAYOUTS = Path(__file__).parent / "layouts"
+R = 0.2
+SPACING = 2 * R + 0.04
+
+
+def _rect(x0: float, y0: float, x1: float, y1: float) -> Polygon:
+    return Polygon(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float))
+
+
+def _corridor_with_bay() -> Roadmap:
+    """A 6 m corridor 0.5 m wide along y = 0, with a 0.6 m bay above its middle."""
+    walls = (_rect(-3.0, -1.0, 3.0, -0.25), _rect(-3.0, 0.25, -0.3, 1.0),
+             _rect(0.3, 0.25, 3.0, 1.0))
+    obstacles = Obstacles(circles=np.zeros((0, 3)), polygons=walls, bounds=(-3.0, -1.0, 3.0, 1.0))
+    cmap = ClearanceMap(obstacles, (-3.0, -1.0, 3.0, 1.0))
+    return build_roadmap(cmap, R, SPACING)
+
+
+def test_segment_distances_are_known() -> None:
+    assert point_segment_distance((0.0, 1.0), (-1.0, 0.0), (1.0, 0.0)) == pytest.approx(1.0)
+    assert point_segment_distance((2.0, 0.0), (-1.0, 0.0), (1.0, 0.0)) == pytest.approx(1.0)
+    assert segment_distance((-1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (1.0, -1.0)) == 0.0
+    assert segment_distance((0.0, 0.0), (1.0, 0.0), (0.0, 0.5), (1.0, 0.5)) == pytest.approx(0.5)
+
+
+def test_a_corridor_gets_a_chain_of_vertices_a_body_apart() -> None:
+    rm = _corridor_with_bay()
+    gaps = np.hypot(rm.xy[:, None, 0] - rm.xy[None, :, 0], rm.xy[:, None, 1] - rm.xy[None, :, 1])
+    np.fill_diagonal(gaps, math.inf)
+    assert gaps.min() >= SPACING - 1e-9
+    lane = [v for v in range(rm.size) if abs(rm.xy[v, 1]) <= 0.08]
+    assert len(lane) >= 10  # along the corridor's middle (within the free band)
+    bay = [v for v in range(rm.size) if rm.xy[v, 1] > 0.3]
+    assert bay, "the bay has a vertex"
+    # the graph is connected
+    d = rm.distances_to(0)
+    assert np.isfinite(d).all()
+
+
+def test_moves_that_would_touch_are_not_compatible() -> None:
+    rm = _corridor_with_bay()
+    lane = sorted((v for v in range(rm.size) if abs(rm.xy[v, 1]) <= 0.08),
+                  key=lambda v: rm.xy[v, 0])
+    a, b, c = lane[0], lane[1], lane[2]
+    assert not compatible(rm, a, b, c, b)  # both into b
+    assert not compatible(rm, a, b, b, a)  # swap
+    assert compatible(rm, a, b, b, c)  # a follows the robot leaving b
+    assert compatible(rm, a, a, c, c)  # both wait
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_swap_through_the_bay_is_planned_and_every_step_keeps_bodies_apart(seed: int) -> None:
+    rm = _corridor_with_bay()
+    left = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (-2.0, 0.0)))
+    right = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (2.0, 0.0)))
+    plan = Lacam(rm, [left, right], [right, left], seed=seed).solve()
+    assert plan is not None
+    assert plan[0] == (left, right) and plan[-1] == (right, left)
+    for Q, Qn in itertools.pairwise(plan):
+        assert valid_step(rm, Q, Qn)
+        for i in range(2):
+            assert Qn[i] == Q[i] or Qn[i] in rm.neighbours[Q[i]]
+    short = compress(rm, plan)
+    assert short[0] == plan[0] and short[-1] == plan[-1]
+    assert len(short) <= len(plan)
+    assert all(valid_step(rm, Q, Qn) for Q, Qn in itertools.pairwise(short))
+    # someone used the bay
+    assert any(rm.xy[Q[i], 1] > 0.3 for Q in short for i in range(2))
+
+
+def test_the_schedule_waits_only_on_earlier_steps_and_finishes() -> None:
+    rm = _corridor_with_bay()
+    left = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (-2.0, 0.0)))
+    right = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (2.0, 0.0)))
+    plan = compress(rm, Lacam(rm, [left, right], [right, left]).solve() or [])
+    sch = schedule(rm, plan)
+    for row in sch.needs:
+        for t, need in enumerate(row):
+            assert all(k <= t + 0.5 for k in need.values())
+    took = execution_s(rm, sch, 1.0)
+    assert math.isfinite(took) and took > 0.0
+
+
+def test_an_impossible_knot_has_no_plan() -> None:
+    """Two robots in a dead-end lane with no bay cannot swap."""
+    walls = (_rect(-3.0, -1.0, 3.0, -0.25), _rect(-3.0, 0.25, 3.0, 1.0))
+    obstacles = Obstacles(circles=np.zeros((0, 3)), polygons=walls, bounds=(-3.0, -1.0, 3.0, 1.0))
+    rm = build_roadmap(ClearanceMap(obstacles, (-3.0, -1.0, 3.0, 1.0)), R, SPACING)
+    left = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (-2.0, 0.0)))
+    right = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (2.0, 0.0)))
+    assert Lacam(rm, [left, right], [right, left]).solve(max_work=20_000) is None
+
+
+def test_three_robots_in_a_t_junction_of_single_lanes_all_arrive() -> None:
+    """Each robot goes to another arm; one has to park in an arm for a moment while the
+    others pass (right of way alone never resolved it)."""
+    sc = load_scenario(LAYOUTS / "t-junction3.toml")
+    m = compute_metrics(run(sc.with_options(shaping=True)))
+    assert m.success, f"{m.robots_at_goal}/{m.robots} at goal"
+    assert m.collisions == 0
+    assert m.min_robot_gap_m is not None and m.min_robot_gap_m > -COLLISION_TOL_M
