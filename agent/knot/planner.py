@@ -65,7 +65,7 @@ class KnotParams:
     lane_wait_s: float = 2.0
     progress_margin_m: float = 0.05
     max_robots: int = 10
-    spacing_margin_m: float = 0.04
+    spacing_margin_m: float = 0.12
     arrive_m: float = 0.08
     pass_m: float = 0.2
     abort_s: float = 4.0
