@@ -235,7 +235,8 @@ class Simulation:
                                                for t in self.tasks):
             self.knots = KnotPlanner(
                 scenario.clearance_map(), self._radii.tolist(),
-                np.array([r.goal for r in robots], dtype=np.float64))
+                np.array([r.goal for r in robots], dtype=np.float64),
+                walls=scenario.clearance_map(walls_only=True))
         self._planned = [False] * len(robots)
         self._stalling = [False] * len(robots)
         """Per robot: stalled (:mod:`agent.control.stall`), however long."""

@@ -7,6 +7,7 @@ stall resolution), and of the parts (routes, the right-of-way rule) on small inp
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +41,13 @@ def test_the_junction_deadlocks_without_shaping() -> None:
     assert m.longest_stall_s > 30.0
 
 
-def test_the_narrow_passage_tie_is_broken_by_rank() -> None:
-    """Fig. 23 b: the point-symmetric pair; robot 1 (weaker rank) backs out, robot 0 never
-    yields, and both pass."""
+def test_the_narrow_passage_tie_is_broken_and_one_robot_backs_out() -> None:
+    """Fig. 23 b: the point-symmetric pair in a lane forms a knot; its plan (deterministic,
+    so the same robot every run) backs one robot out of the passage and both pass."""
     sc = load_scenario("narrow-passage")
     sim = Simulation(sc)
-    yielded: dict[int, set[int]] = {0: set(), 1: set()}
+    best = [math.inf, math.inf]
+    backed = [0.0, 0.0]
     done = False
     for _ in range(sc.world.steps):
         statuses = sim.evaluate_tasks()
@@ -53,12 +55,14 @@ def test_the_narrow_passage_tie_is_broken_by_rank() -> None:
             done = True
             break
         sim.step(statuses)
-        for i, row in enumerate(sim.right_of_way):
-            assert row is not None
-            if row.yielding_to is not None and row.refuge is not None:
-                yielded[i].add(row.yielding_to)
+        for i, s in enumerate(statuses):
+            assert s.progress_m is not None
+            best[i] = min(best[i], s.progress_m)
+            backed[i] = max(backed[i], s.progress_m - best[i])
     assert done, "both robots pass"
-    assert yielded == {0: set(), 1: {0}}
+    assert sim.knots is not None and sim.knots.plans >= 1
+    assert sorted(backed)[1] > 2.0, "one robot backs out of the 2 m passage"
+    assert backed == sorted(backed), "robot 1 backs out farther than robot 0"
 
 
 def test_stall_events_open_and_close() -> None:

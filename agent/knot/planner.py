@@ -7,22 +7,41 @@ a second can park there for a moment while a third passes; four robots swapping 
 corridor with one bay need to enter the bay in turn. No local rule finds such
 sequences; a search over the robots' joint moves does.
 
-A *knot* is formed when a robot has been stalled for ``stall_act_s``: it and every robot
-within ``join_m`` (surface to surface) of a member, transitively, up to
-``max_robots`` nearest, whether they are stalled, moving or done. A knot that touches
-another merges with it. The knot is planned on a roadmap of the static map
-(:mod:`agent.knot.roadmap`) with vertices a body apart: each member from the vertex
-nearest it to the free vertex nearest its goal (a done robot's goal is where it stands),
-by LaCAM* (:mod:`agent.knot.lacam`), and executed as an action dependency graph
+A *knot* is formed when a robot stands in a lane (where walls, polygon obstacles and the
+workspace's bounds, leave a clearance below ``lane_radii`` of its radii: two robots
+cannot pass side by side there, and no CLF shape gets one round the other) and is
+stalled (:mod:`agent.control.stall`: 5 cm of progress in 5 s), or sooner, after
+``lane_wait_s`` without ``progress_margin_m`` of progress: it and every robot within
+``join_m`` (surface to surface) of a member, transitively, up to ``max_robots`` nearest,
+whether they are stalled,
+moving or done. A knot that touches another merges with it, unless the two have more than
+``max_robots`` robots together (then the new one waits ``retry_s``).
+
+Between round obstacles robots can go round each other's, and CLF shaping with right of
+way resolves stalls there: with knots formed wherever a stalled robot stood in a narrow
+gap of any obstacles, `unjam sim circle20` (Table II's layout) took 46.9 s instead of
+35.9 s, its fleet knotted into plans of 10 to 20 robots.
+
+The knot is planned on a roadmap of the static map (:mod:`agent.knot.roadmap`) with
+vertices a body plus ``spacing_margin_m`` apart: each member from the vertex nearest it
+to the free vertex nearest its goal (a done robot's goal is where it stands), by LaCAM
+(:mod:`agent.knot.lacam`, up to ``attempts`` seeded searches, detours taken out, the
+plan whose execution is shortest kept), and executed as an action dependency graph
 (:mod:`agent.knot.schedule`): each robot aims at its next vertex once the robots it
 waits for have moved on. The QP of eq. (6) still filters every command, so the plan
 never overrides safety; it only chooses where each robot heads.
 
+The margin is measured: with 4 cm the QP's robot barriers slow robots that pass their
+neighbours that close (moving members averaged 0.36 m/s on stress layout junction:5
+and took 60 s for a plan whose dependency graph allows 24 s at 1 m/s); with 12 cm,
+the stress suite's junctions went from 65% to 75% of robots arriving in time.
+
 A robot leaves its knot once its remaining path meets no other member's (it then drives
-its own route) or at its plan's end. A knot is dropped, and its robots fall back to
-right of way, when no plan is found within the search budget or when a member makes no
-progress on the plan for ``abort_s`` (something the plan did not know of, a robot
-outside the knot, stands in the way); its robots may form a new knot after
+its own route) or at its plan's end. A knot whose member makes no progress on the plan
+for ``abort_s`` (something the plan did not know of, a robot outside the knot, stands in
+the way) is planned again at once, from where its robots are. When no plan is found
+within the search budget, or in the plan nobody waits for anybody (the roadmap does not
+see the knot), the robots fall back to right of way and may knot again after
 ``retry_s``.
 
 This runs where every member's state is known: in the batch simulator, which holds the
@@ -63,6 +82,7 @@ class KnotParams:
 
     join_m: float = 3.0
     lane_wait_s: float = 2.0
+    lane_radii: float = 2.5
     progress_margin_m: float = 0.05
     max_robots: int = 10
     spacing_margin_m: float = 0.12
@@ -92,12 +112,15 @@ class _Knot:
 
 class KnotPlanner:
     """The knots of one fleet (module docstring). ``radii`` bounding radii [m] and
-    ``goals`` [N, 2] of the robots, indexed as the fleet."""
+    ``goals`` [N, 2] of the robots, indexed as the fleet; ``cmap`` the static map,
+    ``walls`` its walls alone (default: ``cmap``)."""
 
     def __init__(self, cmap: ClearanceMap, radii: Sequence[float],
-                 goals: FloatArray,
+                 goals: FloatArray, walls: ClearanceMap | None = None,
                  params: KnotParams | None = None) -> None:
         self.map = cmap
+        self.walls = walls or cmap
+        """The map of walls alone (polygons and bounds) that lanes are measured on."""
         self.radii = np.asarray(radii, dtype=np.float64)
         self.goals = np.asarray(goals, dtype=np.float64)
         self.params = params or KnotParams()
@@ -112,9 +135,10 @@ class KnotPlanner:
 
     def _in_lane(self, p: FloatArray, i: int) -> bool:
         """Whether the robot stands where two robots of its size cannot pass side by
-        side (clearance below its own diameter plus its radius)."""
-        row, col = self.map.cell_of(float(p[0]), float(p[1]))
-        return bool(self.map.clearance[row, col] < 3.0 * self.radii[i])
+        side (clearance below ``lane_radii`` of its radii: a lane narrower than about
+        five radii, where two discs need four)."""
+        row, col = self.walls.cell_of(float(p[0]), float(p[1]))
+        return bool(self.walls.clearance[row, col] < self.params.lane_radii * self.radii[i])
 
     def in_knot(self, i: int) -> bool:
         return i in self._knot_of
@@ -134,8 +158,8 @@ class KnotPlanner:
                 self._best_s[i] = t_s
             if i in self._knot_of or t_s < self._retry_at[i] or done[i]:
                 continue
-            if stalled[i] or (t_s - self._best_s[i] >= prm.lane_wait_s
-                              and self._in_lane(P[i], i)):
+            if (stalled[i] or t_s - self._best_s[i] >= prm.lane_wait_s) \
+                    and self._in_lane(P[i], i):
                 self._form(t_s, i, P, done)
         out: list[tuple[float, float] | None] = [None] * len(P)
         for knot in list(self.knots):
@@ -158,13 +182,16 @@ class KnotPlanner:
                 if j not in members:
                     members.append(j)
                     frontier.append(j)
-        # merge the knots it touches: their members are planned again, from here
-        for j in list(members):
-            other = self._knot_of.get(j)
-            if other is not None:
-                self._drop(other, t_s, retry=False)
-                members += [m for m in other.members if m not in members]
-        members.sort(key=lambda j: gap[j])
+        # merge the knots it touches: their members are planned again, from here; a
+        # merge that would exceed ``max_robots`` waits (the knots may finish first)
+        touched = {id(kt): kt for j in members if (kt := self._knot_of.get(j)) is not None}
+        merged = set(members).union(*(k.members for k in touched.values()))
+        if len(merged) > prm.max_robots:
+            self._retry_at[seed] = t_s + prm.retry_s
+            return
+        for other in touched.values():
+            self._drop(other, t_s, retry=False)
+        members = sorted(merged, key=lambda j: gap[j])
         knot = self._plan(t_s, members, P, done)
         if knot is None:
             self.failures += 1

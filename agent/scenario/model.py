@@ -202,10 +202,12 @@ class Scenario:
 
         return RoutedNavigationTask(goal=r.goal, route=route)
 
-    def clearance_map(self) -> ClearanceMap:
-        """The static map rasterised for routes (:mod:`agent.route`), cached."""
+    def clearance_map(self, *, walls_only: bool = False) -> ClearanceMap:
+        """The static map rasterised for routes (:mod:`agent.route`), cached; with
+        ``walls_only`` of the polygon obstacles and the bounds alone."""
         points = tuple(q.start for q in self.robots) + tuple(q.goal for q in self.robots)
-        return _clearance_map(self.circles, self.polygons, self.world.bounds_rect, points)
+        return _clearance_map((), self.polygons, self.world.bounds_rect, points) if walls_only \
+            else _clearance_map(self.circles, self.polygons, self.world.bounds_rect, points)
 
     def first_station(self, robot_id: int) -> int:
         """Index of the station ``robot_id`` visits first: drawn from the seed, its own
