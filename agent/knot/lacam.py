@@ -67,6 +67,21 @@ def compatible(rm: Roadmap, a: int, b: int, c: int, d: int) -> bool:
     return segment_distance(P(a), P(b), P(c), P(d)) >= D
 
 
+def compatibility(rm: Roadmap) -> Callable[[int, int, int, int], bool]:
+    """:func:`compatible` on ``rm``, remembered per pair of moves (a search asks about the
+    same few pairs over and over)."""
+    memo: dict[tuple[int, int, int, int], bool] = {}
+
+    def ok(a: int, b: int, c: int, d: int) -> bool:
+        key = (a, b, c, d)
+        hit = memo.get(key)
+        if hit is None:
+            hit = memo[key] = compatible(rm, a, b, c, d)
+        return hit
+
+    return ok
+
+
 def valid_step(rm: Roadmap, Q: Config, Qn: Sequence[int],
                compat: Callable[[int, int, int, int], bool] | None = None) -> bool:
     """Whether moving every robot from ``Q`` to ``Qn`` in one step is allowed."""
@@ -106,7 +121,7 @@ class Lacam:
         self.nodes = 0
         self.work = 0
         """Iterations of the search so far (the budget's unit)."""
-        self._compatible: dict[tuple[int, int, int, int], bool] = {}
+        self._compat = compatibility(rm)
         self._found_at = 0
         self._step_m = EDGE_REACH * rm.spacing
         """The longest edge [m]: ``h`` counts steps no larger than this (admissible)."""
@@ -167,13 +182,6 @@ class Lacam:
             explored[Qn] = child
             stack.append(child)
         return None if best is None else self._path(best)
-
-    def _compat(self, a: int, b: int, c: int, d: int) -> bool:
-        key = (a, b, c, d)
-        hit = self._compatible.get(key)
-        if hit is None:
-            hit = self._compatible[key] = compatible(self.rm, a, b, c, d)
-        return hit
 
     def _cost(self, Q: Config, Qn: Config) -> float:
         g = self.goals
@@ -340,14 +348,7 @@ def compress(rm: Roadmap, plan: Sequence[Config]) -> list[Config]:
     others pass); this keeps the moves that matter."""
     Q = [list(c) for c in plan]
     n, T = len(Q[0]), len(Q) - 1
-    memo: dict[tuple[int, int, int, int], bool] = {}
-
-    def ok(a: int, b: int, c: int, d: int) -> bool:
-        key = (a, b, c, d)
-        hit = memo.get(key)
-        if hit is None:
-            hit = memo[key] = compatible(rm, a, b, c, d)
-        return hit
+    ok = compatibility(rm)
 
     def steps_ok(t0: int, t1: int) -> bool:
         return all(valid_step(rm, tuple(Q[t]), Q[t + 1], ok) for t in range(t0, t1))

@@ -140,9 +140,6 @@ class KnotPlanner:
         row, col = self.walls.cell_of(float(p[0]), float(p[1]))
         return bool(self.walls.clearance[row, col] < self.params.lane_radii * self.radii[i])
 
-    def in_knot(self, i: int) -> bool:
-        return i in self._knot_of
-
     def update(self, t_s: float, P: FloatArray, stalled: Sequence[bool],
                done: Sequence[bool], progress_m: Sequence[float | None]
                ) -> list[tuple[float, float] | None]:
