@@ -155,7 +155,54 @@ def test_an_impossible_knot_has_no_plan() -> None:
     rm = build_roadmap(ClearanceMap(obstacles, (-3.0, -1.0, 3.0, 1.0)), R, SPACING)
     left = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (-2.0, 0.0)))
     right = min(range(rm.size), key=lambda v: math.dist(rm.point(v), (2.0, 0.0)))
-    assert Lacam(rm, [left, right], [right, left]).solve(max_work=20_000) is None
+    search = Lacam(rm, [left, right], [right, left])
+    assert search.solve(max_work=20_000) is None
+    assert search.exhausted  # every joint move was tried: no plan exists
+
+
+def _four_in_the_bay_corridor() -> tuple[Roadmap, list[int], list[int]]:
+    rm = _corridor_with_bay()
+
+    def near(x: float) -> int:
+        return min(range(rm.size), key=lambda v: math.dist(rm.point(v), (x, 0.0)))
+
+    return rm, [near(-2.0), near(-1.5), near(1.5), near(2.0)], \
+        [near(2.0), near(1.5), near(-1.5), near(-2.0)]
+
+
+def test_a_search_resumed_in_turns_ends_as_one_uninterrupted_search() -> None:
+    rm, starts, goals = _four_in_the_bay_corridor()
+    whole = Lacam(rm, starts, goals, seed=1)
+    plan = whole.solve(max_work=50_000)
+    assert plan is not None
+    turns = Lacam(rm, starts, goals, seed=1)
+    got = None
+    for budget in range(37, 50_000 + 37, 37):
+        got = turns.solve(max_work=budget)
+        if got is not None:
+            break
+    assert got == plan
+    assert turns.work == whole.work
+
+
+def test_the_search_never_tries_constraints_that_clash() -> None:
+    """A constraint set in which two robots' moves are incompatible can only give steps
+    that :func:`valid_step` refuses; the search leaves such sets out."""
+    rm, starts, goals = _four_in_the_bay_corridor()
+    search = Lacam(rm, starts, goals, seed=0)
+    step = search._step
+    tried = 0
+
+    def checked(N, C):  # type: ignore[no-untyped-def]
+        nonlocal tried
+        for (i, v), (j, w) in itertools.combinations(C, 2):
+            assert compatible(rm, N.Q[i], v, N.Q[j], w)
+        tried += 1
+        return step(N, C)
+
+    search._step = checked  # type: ignore[method-assign]
+    assert search.solve(max_work=50_000) is not None
+    assert tried > 0
 
 
 def test_three_robots_in_a_t_junction_of_single_lanes_all_arrive() -> None:

@@ -126,6 +126,9 @@ class Lacam:
         """Iterations of the search so far (the budget's unit)."""
         self._compat = compatibility(rm)
         self._found_at = 0
+        self._stack: list[_Node] | None = None
+        self._explored: dict[Config, _Node] = {}
+        self._best: _Node | None = None
         self._step_m = EDGE_REACH * rm.spacing
         """The longest edge [m]: ``h`` counts steps no larger than this (admissible)."""
 
@@ -138,25 +141,33 @@ class Lacam:
         parents and pruning nodes that cannot beat the best solution; the cost of a step
         is the number of robots not resting at their goals. The budgets count iterations
         (one constraint tried at one node each), not time, so that a run replays the
-        same on any machine."""
-        if any(self.dist[i][self.starts[i]] == float("inf") for i in range(self.n)):
-            return None
-        scale = 1.0 + max(float(self.dist[i][self.starts[i]]) for i in range(self.n))
-        prio = [float(self.dist[i][self.starts[i]]) / scale for i in range(self.n)]
-        root = self._node(self.starts, None, prio, 0.0)
-        explored: dict[Config, _Node] = {root.Q: root}
-        stack = [root]
-        best: _Node | None = None
+        same on any machine.
+
+        The search can be resumed: ``max_work`` caps every iteration since the search
+        began, so a call with a larger one goes on from where the last call stopped (a
+        search interleaved with others, or continued later, ends exactly as one
+        uninterrupted search with the larger budget would)."""
+        if self._stack is None:
+            if any(self.dist[i][self.starts[i]] == float("inf") for i in range(self.n)):
+                self._stack = []
+                return None
+            scale = 1.0 + max(float(self.dist[i][self.starts[i]]) for i in range(self.n))
+            prio = [float(self.dist[i][self.starts[i]]) / scale for i in range(self.n)]
+            root = self._node(self.starts, None, prio, 0.0)
+            self._explored = {root.Q: root}
+            self._stack = [root]
+        stack, explored = self._stack, self._explored
         while stack:
-            self.work += 1
             if self.work >= max_work:
                 break
-            if best is not None and self.work > self._found_at + refine_work:
+            if self._best is not None and self.work >= self._found_at + refine_work:
                 break
+            self.work += 1
             N = stack[-1]
-            if best is None and N.Q == self.goals:
-                best = N
+            if self._best is None and N.Q == self.goals:
+                self._best = N
                 self._found_at = self.work
+            best = self._best
             if best is not None and N.g + N.h >= best.g:
                 stack.pop()
                 continue
@@ -166,9 +177,13 @@ class Lacam:
             C = N.tree.popleft()
             if len(C) < self.n:
                 i = N.order[len(C)]
+                Q, ok = N.Q, self._compat
                 options = [N.Q[i], *self.rm.neighbours[N.Q[i]]]
                 self.rng.shuffle(options)
-                N.tree.extend((*C, (i, v)) for v in options)
+                # a constraint that clashes with one already in C can only give
+                # configurations :func:`valid_step` refuses, as can all below it
+                N.tree.extend((*C, (i, v)) for v in options
+                              if all(ok(Q[i], v, Q[j], w) for j, w in C))
             Qn = self._step(N, C)
             if Qn is None:
                 continue
@@ -184,7 +199,13 @@ class Lacam:
             N.neighbours.add(child)
             explored[Qn] = child
             stack.append(child)
-        return None if best is None else self._path(best)
+        return None if self._best is None else self._path(self._best)
+
+    @property
+    def exhausted(self) -> bool:
+        """Whether the search has tried every joint move it can reach: with no plan
+        found, none exists on this roadmap."""
+        return self._stack is not None and not self._stack
 
     def _cost(self, Q: Config, Qn: Config) -> float:
         g = self.goals

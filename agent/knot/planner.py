@@ -14,21 +14,32 @@ stalled (:mod:`agent.control.stall`: 5 cm of progress in 5 s), or sooner, after
 ``lane_wait_s`` without ``progress_margin_m`` of progress: it and every robot within
 ``join_m`` (surface to surface) of a member, transitively, up to ``max_robots`` nearest,
 whether they are stalled,
-moving or done. A knot that touches another merges with it, unless the two have more than
-``max_robots`` robots together (then the new one waits ``retry_s``).
+moving or done. A robot whose knot would take in a member of a running knot waits
+``retry_s`` and tries again: the running plan may be what it waits for, and a plan that
+stops making progress is dropped (below). Replanning a running knot whenever a robot
+released from it stalled again threw away plans that were working: layouts where a
+doorway's queue re-formed its knot every second, 30 times, with nobody arriving.
 
 Between round obstacles robots can go round each other's, and CLF shaping with right of
-way resolves stalls there: with knots formed wherever a stalled robot stood in a narrow
-gap of any obstacles, `unjam sim circle20` (Table II's layout) took 46.9 s instead of
-35.9 s, its fleet knotted into plans of 10 to 20 robots.
+way resolves most stalls there: with knots formed wherever a stalled robot stood in a
+narrow gap of any obstacles, `unjam sim circle20` (Table II's layout) took 46.9 s
+instead of 35.9 s, its fleet knotted into plans of 10 to 20 robots. So a robot in a
+gap between round obstacles knots only when it has made no progress for ``gap_wait_s``,
+twice the window that names a stall: the escalation for what shaping and right of way
+did not resolve.
 
 The knot is planned on a roadmap of the static map (:mod:`agent.knot.roadmap`) with
 vertices a body plus ``spacing_margin_m`` apart: the members start from vertices
 assigned with the least sum of squared distances and go to the free vertex nearest
 their goal (a done robot's goal is where it stands). LaCAM (:mod:`agent.knot.lacam`)
-runs up to ``attempts`` seeded searches, every other one from the goals back to the
-starts, none with more than half the budget; detours are taken out, and the plan whose
-execution is shortest is kept. A problem no search solved is not searched again. The
+runs ``attempts`` seeded searches, every other one from the goals back to the starts,
+in turns of ``search_slice`` iterations until the budget is spent: how long a search
+takes varies by orders of magnitude with its seed, so many short turns find a plan
+sooner than a few long searches. Detours are taken out, and the plan whose execution
+is shortest is kept. A problem not solved keeps its paused searches: when its robots,
+still stuck, knot again on the same problem, the searches go on where they stopped, so
+a solvable knot is solved in the end (LaCAM is complete), up to ``search_limit``
+iterations, after which the problem is not searched again. The
 plan is executed as an action dependency graph (:mod:`agent.knot.schedule`): each robot
 aims at its next vertex once the robots it waits for have moved on. The QP of eq. (6)
 still filters every command, with every ``alpha`` ``planned_alpha_scale`` times larger
@@ -73,21 +84,29 @@ from .schedule import Schedule, execution_s, schedule
 FloatArray = NDArray[np.float64]
 
 
+PAUSED_SEARCHES = 8
+"""At most this many unsolved knot problems keep their searches for a retry."""
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class KnotParams:
     """``join_m`` [m] surface gap that puts a robot into a knot; ``lane_wait_s`` [s]
     without ``progress_margin_m`` [m] of progress after which a robot in a lane knots
-    before its stall is named; ``max_robots`` per
+    before its stall is named; ``gap_wait_s`` [s] without it after which a robot in a
+    gap as narrow as a lane between any obstacles (round ones too) knots; ``max_robots`` per
     knot; ``spacing_margin_m`` [m] added to the widest body for the roadmap's spacing;
     ``arrive_m`` [m] how near a vertex counts as reached (``pass_m`` for one the robot
     passes on through); ``abort_s`` [s] without plan
     progress before a knot is dropped; ``retry_s`` [s] before its robots knot again;
-    ``search_work`` the search budget (LaCAM iterations), shared by up to ``attempts``
-    searches with different seeds (the plan whose execution is shortest wins)."""
+    ``search_work`` the search budget (LaCAM iterations) of one planning, shared in
+    turns of ``search_slice`` by ``attempts`` searches with different seeds (the plan
+    whose execution is shortest wins); a problem not solved keeps its searches, which
+    go on when its knot forms again, up to ``search_limit`` iterations in all."""
 
     join_m: float = 3.0
     lane_wait_s: float = 2.0
     lane_radii: float = 2.5
+    gap_wait_s: float = 10.0
     progress_margin_m: float = 0.05
     max_robots: int = 10
     spacing_margin_m: float = 0.12
@@ -97,6 +116,8 @@ class KnotParams:
     retry_s: float = 1.0
     search_work: int = 20_000
     attempts: int = 8
+    search_slice: int = 500
+    search_limit: int = 160_000
 
 
 @dataclass(slots=True)
@@ -134,18 +155,24 @@ class KnotPlanner:
         self._retry_at = np.full(len(radii), -math.inf)
         self._roadmaps: dict[tuple[int, int], Roadmap] = {}
         self._unsolved: set[tuple[int, tuple[int, ...], tuple[int, ...]]] = set()
-        """Knot problems (roadmap, start and goal vertices) no search solved."""
+        """Knot problems (roadmap, start and goal vertices) searched to their limit."""
+        self._searches: dict[tuple[int, tuple[int, ...], tuple[int, ...]],
+                             list[tuple[Lacam, bool]]] = {}
+        """Searches of knot problems not solved yet, paused: a knot formed again on the
+        same problem goes on with them (and whether each runs backwards)."""
         self._best = np.full(len(radii), math.inf)
         self._best_s = np.zeros(len(radii))
         self.plans = 0
         self.failures = 0
 
-    def _in_lane(self, p: FloatArray, i: int) -> bool:
+    def _in_lane(self, p: FloatArray, i: int, cmap: ClearanceMap | None = None) -> bool:
         """Whether the robot stands where two robots of its size cannot pass side by
         side (clearance below ``lane_radii`` of its radii: a lane narrower than about
-        five radii, where two discs need four)."""
-        row, col = self.walls.cell_of(float(p[0]), float(p[1]))
-        return bool(self.walls.clearance[row, col] < self.params.lane_radii * self.radii[i])
+        five radii, where two discs need four), among the walls (default) or on
+        ``cmap``."""
+        m = cmap or self.walls
+        row, col = m.cell_of(float(p[0]), float(p[1]))
+        return bool(m.clearance[row, col] < self.params.lane_radii * self.radii[i])
 
     def update(self, t_s: float, P: FloatArray, stalled: Sequence[bool],
                done: Sequence[bool], progress_m: Sequence[float | None]
@@ -162,8 +189,9 @@ class KnotPlanner:
                 self._best_s[i] = t_s
             if i in self._knot_of or t_s < self._retry_at[i] or done[i]:
                 continue
-            if (stalled[i] or t_s - self._best_s[i] >= prm.lane_wait_s) \
-                    and self._in_lane(P[i], i):
+            waited = t_s - self._best_s[i]
+            if ((stalled[i] or waited >= prm.lane_wait_s) and self._in_lane(P[i], i)) \
+                    or (waited >= prm.gap_wait_s and self._in_lane(P[i], i, self.map)):
                 self._form(t_s, i, P, done)
         out: list[tuple[float, float] | None] = [None] * len(P)
         for knot in list(self.knots):
@@ -186,16 +214,13 @@ class KnotPlanner:
                 if j not in members:
                     members.append(j)
                     frontier.append(j)
-        # merge the knots it touches: their members are planned again, from here; a
-        # merge that would exceed ``max_robots`` waits (the knots may finish first)
-        touched = {id(kt): kt for j in members if (kt := self._knot_of.get(j)) is not None}
-        merged = set(members).union(*(k.members for k in touched.values()))
-        if len(merged) > prm.max_robots:
+        # a knot it touches is left to run: its plan may be what the robot waits for,
+        # and one that stops making progress is dropped (``abort_s``), after which
+        # its robots may knot with this one
+        if any(j in self._knot_of for j in members):
             self._retry_at[seed] = t_s + prm.retry_s
             return
-        for other in touched.values():
-            self._drop(other, t_s, retry=False)
-        members = sorted(merged, key=lambda j: gap[j])
+        members = sorted(members, key=lambda j: gap[j])
         knot = self._plan(t_s, members, P, done)
         if knot is None:
             self.failures += 1
@@ -235,26 +260,41 @@ class KnotPlanner:
             taken.add(v)
         problem = (id(rm), tuple(starts), tuple(goals))
         if problem in self._unsolved:
-            return None  # the search is deterministic: it would fail again
-        found: list[tuple[float, int, list[Config]]] = []
-        spent = 0
-        for attempt in range(prm.attempts):
+            return None  # searched to its limit or to exhaustion: it would fail again
+        search = self._searches.get(problem)
+        if search is None:
+            while len(self._searches) >= PAUSED_SEARCHES:
+                del self._searches[next(iter(self._searches))]  # the oldest
             # every other search runs backwards, from the goals to the starts: PIBT pushes
             # robots towards their goals, into a lane's dead end when the robot that must
             # let them pass is already at its goal; backwards it pushes them out
-            backwards = attempt % 2 == 1
-            solver = Lacam(rm, goals, starts, seed=attempt // 2) if backwards \
-                else Lacam(rm, starts, goals, seed=attempt // 2)
-            path = solver.solve(max_work=min(prm.search_work - spent, prm.search_work // 2))
-            spent += solver.work
-            if path is not None:
-                if backwards:
-                    path = path[::-1]
-                found.append((execution_s(rm, schedule(rm, path), 1.0), attempt, path))
-            if spent >= prm.search_work:
-                break
+            search = self._searches[problem] = [
+                (Lacam(rm, goals, starts, seed=a // 2), True) if a % 2 == 1
+                else (Lacam(rm, starts, goals, seed=a // 2), False)
+                for a in range(prm.attempts)]
+        found: list[tuple[float, int, list[Config]]] = []
+        spent = 0
+        live = [a for a, (solver, _) in enumerate(search) if not solver.exhausted]
+        while live and spent < prm.search_work:
+            for a in list(live):
+                solver, backwards = search[a]
+                before = solver.work
+                path = solver.solve(max_work=before + min(prm.search_slice,
+                                                          prm.search_work - spent))
+                spent += solver.work - before
+                if path is not None:
+                    if backwards:
+                        path = path[::-1]
+                    found.append((execution_s(rm, schedule(rm, path), 1.0), a, path))
+                if path is not None or solver.exhausted:
+                    live.remove(a)
+                if spent >= prm.search_work:
+                    break
+        if found or not live or sum(sv.work for sv, _ in search) >= prm.search_limit:
+            del self._searches[problem]  # solved, or never will be: free its memory
         if not found:
-            self._unsolved.add(problem)
+            if problem not in self._searches:
+                self._unsolved.add(problem)
             return None
         # the most promising plans, with their detours taken out
         plans = [schedule(rm, compress(rm, path)) for _, _, path in sorted(found)[:2]]
@@ -336,6 +376,7 @@ class KnotPlanner:
                 progress[m] = float(T)
                 self._knot_of.pop(i, None)
                 self._retry_at[i] = t_s + prm.retry_s
+                self._best[i] = math.inf  # its own task's progress is timed afresh
                 continue
             out[i] = target
         live = [m for m in range(len(knot.members)) if not knot.released[m]]
