@@ -236,3 +236,27 @@ def test_a_planned_robot_closes_on_a_neighbour_at_the_scaled_barrier_rate(planne
     x1 = x + cfg.dt * out.u
     h1 = 0.5 * (float(np.sum((x1 - ahead[0]) ** 2)) - 0.4**2)
     assert h1 >= (1.0 - alpha * cfg.dt) * h - 1e-4
+
+
+def test_a_robot_stuck_in_a_gap_between_round_obstacles_knots_only_after_gap_wait() -> None:
+    """Round obstacles leave room to go round: a robot stuck in a narrow gap between
+    two of them knots with its neighbour only once it has made no progress for
+    ``gap_wait_s``, not after ``lane_wait_s`` as in a lane between walls."""
+    from agent.knot.planner import KnotParams, KnotPlanner
+    bounds = (-3.0, -3.0, 3.0, 3.0)
+    circles = np.array([[0.0, 0.5, 0.3], [0.0, -0.5, 0.3]])  # a 0.4 m gap at x = 0
+    cmap = ClearanceMap(Obstacles(circles=circles, polygons=(), bounds=bounds), bounds)
+    walls = ClearanceMap(Obstacles(circles=np.zeros((0, 3)), polygons=(), bounds=bounds),
+                         bounds)
+    P = np.array([[0.0, 0.0], [0.5, 0.0]])
+    goals = np.array([[2.0, 0.0], [-2.0, 0.0]])
+    params = KnotParams()
+    planner = KnotPlanner(cmap, [0.15, 0.15], goals, walls=walls, params=params)
+    t = 0.0
+    while t < params.gap_wait_s - 0.1:
+        planner.update(t, P, [True, True], [False, False], [2.0, 2.5])
+        assert not planner.knots and planner.plans + planner.failures == 0, t
+        t = round(t + 0.1, 1)
+    t = params.gap_wait_s
+    planner.update(t, P, [True, True], [False, False], [2.0, 2.5])
+    assert planner.plans + planner.failures >= 1

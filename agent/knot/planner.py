@@ -37,9 +37,9 @@ in turns of ``search_slice`` iterations until the budget is spent: how long a se
 takes varies by orders of magnitude with its seed, so many short turns find a plan
 sooner than a few long searches. Detours are taken out, and the plan whose execution
 is shortest is kept. A problem not solved keeps its paused searches: when its robots,
-still stuck, knot again on the same problem, the searches go on where they stopped, so
-a solvable knot is solved in the end (LaCAM is complete), up to ``search_limit``
-iterations, after which the problem is not searched again. The
+still stuck, knot again on the same problem, the searches go on where they stopped (LaCAM
+is complete: given iterations enough, a search finds a plan if one exists), up to
+``search_limit`` iterations, after which the problem is not searched again. The
 plan is executed as an action dependency graph (:mod:`agent.knot.schedule`): each robot
 aims at its next vertex once the robots it waits for have moved on. The QP of eq. (6)
 still filters every command, with every ``alpha`` ``planned_alpha_scale`` times larger
