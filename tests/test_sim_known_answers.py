@@ -14,9 +14,11 @@ from agent.scenario import load_scenario
 from sim_backend import compute_metrics, run
 
 CENTRES = np.array([[-1.5, 1.0], [-2.5, 0.5]])
-CIRCLE20_SEED_1_PATH_M = 14.2110
+CIRCLE20_SEED_1_PATH_M = 14.4707
 """Mean path [m] of circle20 seed 1, shaping on, as recorded (``unjam sim circle20 --seed
-1 --json``, 2026-12-18, with the stall resolution; 29.9 s to complete). The 50 seeds
+1 --json``, 2026-12-18, with the stall resolution and knots in gaps between round
+obstacles after 10 s without progress; 29.8 s to complete, where it was 14.2110 m and
+29.9 s before those knots). The 50 seeds
 of Table II give the mean in ``bench/navigation-50.json``. The run is deterministic: a
 path off by more than 5 cm is another trajectory."""
 
