@@ -16,6 +16,9 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 _EPS = 1e-12
+_ANG_TOL = math.sqrt(2e-9)
+"""Angle [rad] below which two 2-D generators count as parallel (as in
+:func:`unique_directions`: ``cos(angle) > 1 - 1e-9``)."""
 
 
 def nnls(A: FloatArray, b: FloatArray, max_iter: int = 60) -> tuple[FloatArray, float]:
@@ -141,19 +144,33 @@ class Cone:
     ``pi``, use :func:`nnls`.
     """
 
-    __slots__ = ("A", "_ang_tol", "_covers", "_start", "_two_d", "_width", "boundary")
+    __slots__ = ("A", "_ang_tol", "_covers", "_start", "_two_d", "_width", "boundary", "rows")
 
-    def __init__(self, A: FloatArray, ang_tol: float = math.sqrt(2e-9)) -> None:
+    def __init__(self, A: FloatArray, ang_tol: float = _ANG_TOL) -> None:
+        planar = A.shape[1] == 2 and A.shape[0] > 0
+        self._setup(A, A.tolist() if planar else None, ang_tol)
+
+    @classmethod
+    def planar(cls, rows: list[list[float]], ang_tol: float = _ANG_TOL) -> Cone:
+        """``Cone`` of 2-D generators given as ``[x, y]`` pairs (the same cone as
+        ``Cone(np.array(rows))``, without building the array first)."""
+        cone = cls.__new__(cls)
+        cone._setup(None, rows, ang_tol)
+        return cone
+
+    def _setup(self, A: FloatArray | None, rows: list[list[float]] | None,
+               ang_tol: float) -> None:  # fmt: skip
         # ang_tol matches unique_directions: cos(angle) > 1 - 1e-9 counts as parallel
         self._two_d = False
         self._ang_tol = ang_tol
         self._start = 0.0
         self._width = 0.0
-        if A.shape[1] == 2 and A.shape[0] > 0:
+        self.rows: list[list[float]] = []
+        """The generators as ``[x, y]`` pairs (2-D closed form only; empty otherwise)."""
+        if rows:
             # scalar arithmetic: a robot has a handful of generators, where numpy's
             # per-call overhead would dominate
             two_pi = 2.0 * math.pi
-            rows = A.tolist()
             pairs = sorted((math.atan2(y, x), i) for i, (x, y) in enumerate(rows)
                            if x * x + y * y > _EPS * _EPS)
             kept: list[tuple[float, int]] = []
@@ -169,7 +186,8 @@ class Cone:
                 big = max(gaps)
                 if abs(big - math.pi) > 1e-7:
                     self._two_d = True
-                    self.A = A[[k_[1] for k_ in kept]]
+                    self.rows = [rows[k_[1]] for k_ in kept]
+                    self.A = np.array(self.rows, dtype=np.float64)
                     if big > math.pi:
                         j = gaps.index(big)
                         self._start = a[(j + 1) % K]
@@ -183,6 +201,8 @@ class Cone:
                             [i for i in range(K) if gaps[i - 1] + gaps[i] >= math.pi - 1e-12],
                             dtype=np.int64)
                     return
+        if A is None:
+            A = np.array(rows, dtype=np.float64).reshape(-1, 2)
         if A.shape[0]:
             A = A[np.einsum("ij,ij->i", A, A) > _EPS * _EPS]
         self.A = A[unique_directions(A)] if A.shape[0] else A
@@ -195,29 +215,55 @@ class Cone:
 
     def contains(self, b: FloatArray, rel_tol: float = 1e-7) -> bool:
         """Whether ``b`` lies in the cone."""
+        if self._two_d:
+            return self.contains_xy(float(b[0]), float(b[1]), rel_tol)
         nb = float(np.linalg.norm(b))
         if nb <= _EPS:
             return True
         if self.A.shape[0] == 0:
             return False
-        if self._two_d:
-            if self._covers:
-                return True
-            d = (math.atan2(float(b[1]), float(b[0])) - self._start) % (2 * math.pi)
-            tol = max(rel_tol, self._ang_tol)  # merged near-parallel generators
-            return d <= self._width + tol or d >= 2 * np.pi - tol
         return in_cone(self.A, b, rel_tol)
+
+    def contains_xy(self, bx: float, by: float, rel_tol: float = 1e-7) -> bool:
+        """:meth:`contains` for ``b = (bx, by)`` of a cone in the plane."""
+        if not self._two_d:
+            return self.contains(np.array([bx, by]), rel_tol)
+        if math.sqrt(bx * bx + by * by) <= _EPS:
+            return True
+        if self._covers:
+            return True
+        d = (math.atan2(by, bx) - self._start) % (2 * math.pi)
+        tol = max(rel_tol, self._ang_tol)  # merged near-parallel generators
+        return d <= self._width + tol or d >= 2 * math.pi - tol
 
     def distance(self, b: FloatArray) -> float:
         """Distance from ``b`` to the cone."""
+        if self._two_d:
+            return self.distance_xy(float(b[0]), float(b[1]))
         if self.contains(b):
             return 0.0
-        if self._two_d:
-            out = math.inf
-            for i in self.boundary:
-                v = self.A[i]
-                t = float(v @ b)
-                out = min(out, float(np.linalg.norm(b)) if t <= 0 else
-                          float(np.linalg.norm(ray_offset(v, b))))
-            return out
         return distance_to_cone(self.A, b)
+
+    def distance_xy(self, bx: float, by: float) -> float:
+        """:meth:`distance` for ``b = (bx, by)`` of a cone in the plane: the distance to
+        the nearest boundary ray (:func:`ray_offset` in scalars)."""
+        if not self._two_d:
+            return self.distance(np.array([bx, by]))
+        if self.contains_xy(bx, by):
+            return 0.0
+        nb = math.sqrt(bx * bx + by * by)
+        out = math.inf
+        for i in self.boundary.tolist():
+            vx, vy = self.rows[i]
+            t = vx * bx + vy * by
+            if t <= 0:
+                out = min(out, nb)
+                continue
+            vv = vx * vx + vy * vy
+            if vv <= _EPS:
+                out = min(out, nb)
+                continue
+            f = t / vv
+            ox, oy = f * vx - bx, f * vy - by
+            out = min(out, math.sqrt(ox * ox + oy * oy))
+        return out

@@ -23,9 +23,9 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from . import barriers, cone, disturbance, geometry
+from . import barriers, cone, disturbance, geometry, shaping
 from .config import ControllerConfig
-from .detection import Detection, detect, lookahead_set, stabilizing_terms
+from .detection import Detection, classify, detect, lookahead_set, stabilizing_terms
 from .qp import ClfMcbfQp, QpResult
 from .shaping import (
     EscapeParams,
@@ -36,9 +36,11 @@ from .shaping import (
     hat,
     max_shape_angle,
     rebound_rates,
+    rotation_2d,
     so_basis,
     user_rotation,
     virtual_cbf_rates,
+    virtual_cbf_rates_planar,
 )
 from .stall import StallMonitor, StallParams
 from .types import (
@@ -61,6 +63,10 @@ def circle_polygon(cx: float, cy: float, r: float, sides: int = 12) -> Polygon:
     R = r / math.cos(math.pi / sides)
     return Polygon(np.column_stack([cx + R * np.cos(ang), cy + R * np.sin(ang)]))
 
+
+_NEG_WALL_NORMALS = tuple(tuple(row) for row in np.negative(barriers.WALL_NORMALS).tolist())
+"""``-grad_h`` of the four walls' rows (:func:`barriers.workspace_bounds`), as the QP
+holds them."""
 
 OVERLAP_SPEED_SHARE = 0.5
 """Share of the speed bound at which robots already overlapping are driven apart."""
@@ -110,6 +116,11 @@ class Controller:
             active_tol=config.active_tol,
         )
         self._alpha = config.alpha_gain.as_array()
+        self._alpha_l = self._alpha.tolist()
+        self._rho_l = config.rho.as_array().tolist()
+        self._planar = n == 2 and k == 2 and config.body.footprint is None
+        """Whether a cycle among discs may take :meth:`_planar_cycle` (a disc robot in the
+        plane, single integrator)."""
         self._recovery_speed = _recovery_speed(config)
         self._rho = config.rho.as_array()
         self._basis = so_basis(k)
@@ -129,6 +140,7 @@ class Controller:
         self._zero_k.flags.writeable = False
         self._theta_r = config.user_theta
         self._s_r2 = (float(self.s_r[0]), float(self.s_r[-1]))
+        self._Q_r_l = self.Q_r.tolist()
         fp = config.body.footprint
         self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
@@ -282,8 +294,12 @@ class Controller:
     def _near_walls(self, x: FloatArray, bounds: tuple[float, float, float, float]) -> bool:
         """Whether a wall of ``bounds`` is within the sensing radius: walls are sensed like
         obstacles."""
+        return self._near_walls_xy(float(x[0]), float(x[1]), bounds)
+
+    def _near_walls_xy(self, px: float, py: float,
+                       bounds: tuple[float, float, float, float]) -> bool:  # fmt: skip
+        """:meth:`_near_walls` for the robot at ``(px, py)``."""
         x0, y0, x1, y1 = bounds
-        px, py = float(x[0]), float(x[1])
         return (min(px - x0, x1 - px, py - y0, y1 - py) - self.config.body.radius
                 <= self.config.sensing_radius)  # fmt: skip
 
@@ -372,9 +388,10 @@ class Controller:
         if x.shape != (self.n,) or e.shape != (k,):
             return self._stop(f"observation has x {x.shape}, e {e.shape}; want ({self.n},), "
                               f"({k},)", t0)
-        if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
+        xl, el = x.tolist(), e.tolist()
+        if not math.isfinite(sum(xl) + sum(el)):
             return self._stop("non-finite state or task error", t0)
-        ee = float(e @ e)
+        ee = el[0] * el[0] + el[1] * el[1] if k == 2 else float(e @ e)
         err = math.sqrt(ee)
         was_acting = self._stall_s() >= cfg.stall_act_s
         self.stall.update(self.time_s, err if obs.progress_m is None else obs.progress_m,
@@ -383,23 +400,32 @@ class Controller:
         if cfg.shaping and stall_s >= cfg.stall_act_s and not was_acting:
             self.reset()  # the shapes of this episode did not help: start from the user's
         g = self._g(x)
-        rows = self.rows(obs)
-        Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
-        rhs = self._alpha[rows.kind] * rows.h
-        if obs.planned:
-            rhs *= cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
-        if self._recovery_speed is not None and (rows.h < 0.0).any():
-            rhs = overlap_rhs(rhs, Lgh, rows.h, self._recovery_speed)
-        res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
+        ob = obs.obstacles
+        det: Detection | None  # None: completely deadlock-free (Sec. IV-B, item 1)
+        if (self._planar and not ob.polygons and not obs.links.shape[0]
+                and not cfg.disturbance):
+            res, Pe, M, det = self._planar_cycle(obs, xl, e, el, ee)
+        else:
+            rows = self.rows(obs)
+            M = rows.count
+            Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
+            rhs = self._alpha[rows.kind] * rows.h
+            if obs.planned:
+                rhs *= cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
+            if self._recovery_speed is not None and (rows.h < 0.0).any():
+                rhs = overlap_rhs(rhs, Lgh, rows.h, self._recovery_speed)
+            res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
+            det = self._detect(obs, rows, res, Pe, gamma_V, g, e, ee)
         solve_time = res.solve_time_s
 
-        det = self._detect(obs, rows, res, Pe, gamma_V, g, e, ee)
+        risk = RiskLevel.COMPLETELY_FREE if det is None else det.risk
         if cfg.shaping and obs.planned:
             if not self._user_shape:
                 self.reset()  # the plan's vertices are reached with the user's shape
         elif cfg.shaping:
             held, self._hold = self._hold, max(self._hold - 1, 0)
-            if det.risk == RiskLevel.WEAK_DEADLOCK and not (obs.routed and self._static_only):
+            if risk == RiskLevel.WEAK_DEADLOCK and not (obs.routed and self._static_only):
+                assert det is not None
                 # a held shape that still moves the robot is kept; otherwise escape
                 new = None if held > 0 and self._moving(res.u) else escape(det, e, self._prm)
                 if new is not None:
@@ -409,18 +435,89 @@ class Controller:
                     _, gamma_V, LgV = self._clf(e, g)
                     res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
                     solve_time += res.solve_time_s
-            elif det.risk != RiskLevel.STRONG_DEADLOCK:
+            elif risk != RiskLevel.STRONG_DEADLOCK:
                 self._shape_step(det, e, dt)
         elif cfg.disturbance:
-            res = self._disturb(obs, det, g, Lgh, rhs, res)
+            res = self._disturb(obs, det or self._free(Pe), g, Lgh, rhs, res)
             solve_time += res.solve_time_s if self.phi_a else 0.0
         active = res.active.nonzero()[0]
         return ControlOutput(
-            u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
-            D=det.D, Q=self.Q, s=self.s, active=active,
-            n_constraints=rows.count, solve_time_s=solve_time,
+            u=res.u, success=res.success, status=res.status, delta=res.delta, risk=risk,
+            D=math.inf if det is None else det.D, Q=self.Q, s=self.s, active=active,
+            n_constraints=M, solve_time_s=solve_time,
             cycle_time_s=time.perf_counter() - t0, stalled=self.stall.stalled, stall_s=stall_s,
         )
+
+    def _planar_cycle(self, obs: Observation, xl: list[float], e: FloatArray,
+                      el: list[float], ee: float,
+                      ) -> tuple[QpResult, FloatArray, int, Detection | None]:  # fmt: skip
+        """Rows, QP and detection of a disc robot in the plane among discs (and the
+        bounds), in floats: the same rows in the same order, the same arithmetic as
+        :meth:`rows`, eq. (6) and :meth:`_detect`, without the arrays in between (the
+        common case, every cycle). Returns the QP's answer, ``P e``, the number of CBF
+        rows and the detection (``None``: completely free)."""
+        cfg = self.config
+        G_cbf, h, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
+        M = len(h)
+        aR, aO, _, aB = self._alpha_l
+        KC = K + C
+        rhs = [aR * v for v in h[:K]] + [aO * v for v in h[K:KC]] + [aB * v for v in h[KC:]]
+        if obs.planned:
+            scale = cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
+            rhs = [v * scale for v in rhs]
+        if self._recovery_speed is not None and any(v < 0.0 for v in h):
+            share = OVERLAP_SPEED_SHARE * self._recovery_speed  # overlap_rhs in floats
+            rhs = [max(r, -(share * math.sqrt(gr[0] * gr[0] + gr[1] * gr[1]))) if hv < 0.0
+                   else r for r, gr, hv in zip(rhs, G_cbf, h, strict=True)]
+        Pe = self._P() @ e
+        Pel = Pe.tolist()
+        gamma_V = cfg.gamma(0.5 * (el[0] * Pel[0] + el[1] * Pel[1]))
+        res = self._qp.solve_planar(Pel, gamma_V, G_cbf, rhs, obs.u_bar)
+        # detection (Sec. IV-B), as _detect
+        if not M or gamma_V <= 0.0 or ee <= cfg.detect_min_error ** 2:
+            return res, Pe, M, None
+        rhoR, rhoO, _, rhoB = self._rho_l
+        idx = [i for i in res.active.nonzero()[0].tolist()
+               if h[i] <= (rhoR if i < K else rhoO if i < KC else rhoB)]  # H_rho (eq. 24)
+        if not idx:
+            return res, Pe, M, None
+        self._static_only = idx[0] >= K  # robot rows come first
+        grad_H = [[-G_cbf[i][0], -G_cbf[i][1]] for i in idx]
+        if obs.u_bar is None:  # f = 0 and no nominal input: q1 = 0 (eq. 32)
+            q1 = self._zero_k
+        else:
+            f_gubar = (self._eye2 @ np.asarray(obs.u_bar, dtype=float))[:2]
+            q1, _ = stabilizing_terms(Pe, f_gubar, None, cfg.p, gamma_V)
+        return res, Pe, M, classify(cone.Cone.planar(grad_H), q1, Pe - q1, e)
+
+    def _planar_rows(self, px: float, py: float, nb: Neighbours, ob: Obstacles,
+                     ) -> tuple[list[list[float]], list[float], int, int]:  # fmt: skip
+        """The rows of :meth:`_disc_rows` for a robot at ``(px, py)`` in floats:
+        ``-grad_h`` [M][2] (the QP's rows ``-L_g h``, eq. 6c), ``h`` [M], and the number of
+        robot and circle rows (then come the four walls', if near)."""
+        radius = self.config.body.radius
+        G: list[list[float]] = []
+        h: list[float] = []
+        K = nb.count
+        if K:
+            for (cx, cy), r in zip(nb.positions.tolist(), nb.radii.tolist(), strict=True):
+                dx, dy = px - cx, py - cy
+                r2 = dx * dx + dy * dy
+                d = r + radius
+                h.append((r2 - d * d) * 0.5)
+                G.append([-dx, -dy] if r2 else [-1.0, -dy])  # on a centre: +x (_radial)
+        circles = ob.circles.tolist()
+        for cx, cy, r in circles:
+            dx, dy = px - cx, py - cy
+            r2 = dx * dx + dy * dy
+            d = r + radius
+            h.append((r2 - d * d) * 0.5)
+            G.append([-dx, -dy] if r2 else [-1.0, -dy])
+        if ob.bounds is not None and self._near_walls_xy(px, py, ob.bounds):
+            x0, y0, x1, y1 = ob.bounds
+            h += [px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius]
+            G += [list(row) for row in _NEG_WALL_NORMALS]
+        return G, h, K, len(circles)
 
     def _disturb(self, obs: Observation, det: Detection, g: FloatArray, Lgh: FloatArray,
                  rhs: FloatArray, res: QpResult) -> QpResult:
@@ -471,14 +568,19 @@ class Controller:
         return Detection(RiskLevel.COMPLETELY_FREE, math.inf, self._zero_k, Pe,
                          self._empty_cone.A, self._empty_cone.boundary, self._empty_cone)
 
-    def _shape_step(self, det: Detection, e: FloatArray, dt: float) -> None:
-        """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted."""
+    def _shape_step(self, det: Detection | None, e: FloatArray, dt: float) -> None:
+        """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted
+        (``det`` ``None``: completely free)."""
         cfg = self.config
-        free = det.risk == RiskLevel.COMPLETELY_FREE
+        free = det is None or det.risk == RiskLevel.COMPLETELY_FREE
         if free and self._at_user_shape():
             return
         if free and self.k == 2:
             self._rebound_2d(dt)
+            return
+        assert det is not None
+        if self.k == 2 and shaping._FAST_2D:
+            self._guarded_rebound_2d(det, e, dt)
             return
         omega, sdot = rebound_rates(self.Q, self.s, self.Q_r, self.s_r, cfg.k_rebound,
                                     self._basis)
@@ -497,6 +599,37 @@ class Controller:
         self._user_shape = False
         if free:
             self._snap_if_rebounded()
+
+    def _guarded_rebound_2d(self, det: Detection, e: FloatArray, dt: float) -> None:
+        """:meth:`_shape_step` of a 2-D shape that is not completely free, in floats: the
+        rebound rates of :func:`shaping.rebound_rates`, guarded by the virtual CBF of
+        eq. (43) when restricted, capped at ``max_shape_rate``, the same arithmetic in the
+        same order (the rotation by ``Q R(omega dt)`` as :func:`shaping.cayley_step`)."""
+        cfg = self.config
+        kr = cfg.k_rebound
+        (a00, a01), (a10, a11) = self.Q.tolist()
+        (b00, _), (b10, _) = self._Q_r_l
+        s0, s1 = self.s.tolist()
+        r0, r1 = self._s_r2
+        # the angle of Q^T Q_r (shaping._rotation_log_vec)
+        om = kr * math.atan2(a01 * b00 + a11 * b10, a00 * b00 + a10 * b10)
+        d1, d2 = -kr * (s0 - r0), -kr * (s1 - r1)
+        if det.risk == RiskLevel.RESTRICTED_FREE:
+            e0, e1 = e.tolist()
+            if math.sqrt(e0 * e0 + e1 * e1) > 1e-9:
+                om, d1, d2, _ = virtual_cbf_rates_planar(det, self.Q, self.s, e, om, d1, d2,
+                                                         D0=cfg.D0, beta=cfg.beta)
+        nz = math.sqrt(om * om + d1 * d1 + d2 * d2)
+        if nz > cfg.max_shape_rate:
+            f = cfg.max_shape_rate / nz
+            om, d1, d2 = om * f, d1 * f, d2 * f
+        if om == 0.0 and d1 == 0.0 and d2 == 0.0:
+            return
+        # hat(omega)[1, 0] is 0 + omega (so -0.0 turns +0.0, as in the array code)
+        self._set_shape(self.Q @ rotation_2d((0.0 + om) * dt),
+                        np.array([min(max(s0 + dt * d1, cfg.s_min), cfg.s_max),
+                                  min(max(s1 + dt * d2, cfg.s_min), cfg.s_max)]))
+        self._user_shape = False
 
     def _rebound_2d(self, dt: float) -> None:
         """The rebound of a 2-D shape ``(theta, s1, s2)`` in scalar arithmetic.
@@ -526,6 +659,14 @@ class Controller:
 
     def _snap_if_rebounded(self) -> None:
         """Rebound complete (within 1e-3 in every shape entry): exactly the user's shape."""
+        if self.k == 2:  # in floats
+            (a00, a01), (a10, a11) = self.Q.tolist()
+            (b00, b01), (b10, b11) = self._Q_r_l
+            s0, s1 = self.s.tolist()
+            if (max(abs(a00 - b00), abs(a01 - b01), abs(a10 - b10), abs(a11 - b11)) < 1e-3
+                    and max(abs(s0 - self._s_r2[0]), abs(s1 - self._s_r2[1])) < 1e-3):
+                self.reset()
+            return
         if (float(np.abs(self.Q - self.Q_r).max()) < 1e-3
                 and float(np.abs(self.s - self.s_r).max()) < 1e-3):
             self.reset()

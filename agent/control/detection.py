@@ -77,17 +77,29 @@ def detect(
     when restricted deadlock-free ``D = ||delta_d||`` of eq. (40) (boundaries with
     ``grad_h_d^T q2 >= 0``; if none qualifies, the distance to the cone).
     """
-    q2 = grad_V - q1
-    hull = cone.Cone(grad_H)
+    return classify(cone.Cone(grad_H), q1, grad_V - q1, e)
+
+
+def classify(hull: cone.Cone, q1: FloatArray, q2: FloatArray, e: FloatArray) -> Detection:
+    """:func:`detect` for the lookahead cone ``hull`` already built and ``q2 = grad_V -
+    q1``."""
     A, boundary = hull.A, hull.boundary
     if A.shape[0] == 0:
         return Detection(RiskLevel.COMPLETELY_FREE, math.inf, q1, q2, A, boundary, hull)
-    inside = hull.contains(q2)
-    signed = _signed_distance_2d if A.shape[1] == 2 else _signed_distance
-    D = signed(A, boundary, q2, e, inside)
-    if not inside:
-        D = hull.distance(q2) if D is None else D
-        return Detection(RiskLevel.RESTRICTED_FREE, D, q1, q2, A, boundary, hull)
+    if hull.rows:  # a cone in the plane, in closed form
+        qx, qy = q2.tolist()
+        inside = hull.contains_xy(qx, qy)
+        D = _signed_distance_xy(hull, qx, qy, e, inside)
+        if not inside:
+            D_out = hull.distance_xy(qx, qy) if D is None else D
+            return Detection(RiskLevel.RESTRICTED_FREE, D_out, q1, q2, A, boundary, hull)
+    else:
+        inside = hull.contains(q2)
+        signed = _signed_distance_2d if A.shape[1] == 2 else _signed_distance
+        D = signed(A, boundary, q2, e, inside)
+        if not inside:
+            D_out = hull.distance(q2) if D is None else D
+            return Detection(RiskLevel.RESTRICTED_FREE, D_out, q1, q2, A, boundary, hull)
     risk = RiskLevel.STRONG_DEADLOCK if hull.covers_space else RiskLevel.WEAK_DEADLOCK
     return Detection(risk, 0.0 if D is None else D, q1, q2, A, boundary, hull)
 
@@ -109,8 +121,20 @@ def _signed_distance(A: FloatArray, boundary: NDArray[np.int64], q2: FloatArray,
 def _signed_distance_2d(A: FloatArray, boundary: NDArray[np.int64], q2: FloatArray,
                         e: FloatArray, inside: bool) -> float | None:  # fmt: skip
     """:func:`_signed_distance` for ``k = 2``, in scalar arithmetic (a handful of rows)."""
-    qx, qy = float(q2[0]), float(q2[1])
-    rows = [A[i].tolist() for i in boundary]
+    return _signed_distance_rows([A[i].tolist() for i in boundary], float(q2[0]),
+                                 float(q2[1]), e, inside)
+
+
+def _signed_distance_xy(hull: cone.Cone, qx: float, qy: float, e: FloatArray,
+                        inside: bool) -> float | None:  # fmt: skip
+    """:func:`_signed_distance_2d` for a cone in the plane with ``q2 = (qx, qy)``."""
+    rows = hull.rows
+    return _signed_distance_rows([rows[i] for i in hull.boundary.tolist()], qx, qy, e, inside)
+
+
+def _signed_distance_rows(rows: list[list[float]], qx: float, qy: float, e: FloatArray,
+                          inside: bool) -> float | None:  # fmt: skip
+    """:func:`_signed_distance_2d` over the boundary generators ``rows``."""
     if not inside:
         out = [_ray_distance_2d(vx, vy, qx, qy) for vx, vy in rows if vx * qx + vy * qy >= 0.0]
         return min(out) if out else None

@@ -113,6 +113,10 @@ class ClfMcbfQp:
         """This cycle's nominal input (``None``: zero); the linear cost is ``c = -u_bar``."""
         self._solver_c_zero = True
         """Whether the solver holds a zero linear cost."""
+        self._cbf_G: list[list[float]] = []
+        self._cbf_h: list[float] = []
+        """This cycle's CBF rows of ``G`` (``-L_g h_i``, without the slack's column) and
+        ``h``, as floats (what :meth:`_clf_only` and :meth:`_run` read)."""
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -151,44 +155,68 @@ class ClfMcbfQp:
         M = Lgh.shape[0]
         t0 = time.perf_counter()
         try:
-            self._ensure(M)
-            assert self._solver is not None
-            G, h, f = self._G, self._h, self._fixed
-            G[0, : self.m] = LgV  # G[0, m] = -1 (the slack's column) since _ensure
-            h[0] = -LfV_plus_gamma
-            np.negative(Lgh, out=G[f : f + M, : self.m])
-            h[f : f + M] = rhs
-            if self._rows_used > M:  # clear rows the previous cycle used
-                G[f + M : f + self._rows_used, :] = 0.0
-                h[f + M : f + self._rows_used] = 1.0
-            self._rows_used = M
-            # one sum each: a NaN or inf anywhere in the new data makes it non-finite (the
-            # rest of G and h, the speed polygon's rows and the unused ones, is finite)
-            check = float(Lgh.sum()) + float(rhs.sum()) + float(LgV.sum()) + LfV_plus_gamma
-            if u_bar is not None:
-                check += float(np.sum(u_bar))
-            if not math.isfinite(check):
-                return self._failed("non-finite constraint data", M, t0)
-            self._u_bar = None if u_bar is None else np.asarray(u_bar, dtype=float)
-            if self._u_bar is not None and self._u_bar.shape != (self.m,):
-                return self._failed(f"u_bar has shape {self._u_bar.shape}, want ({self.m},)",
-                                    M, t0)  # fmt: skip
+            rows = np.negative(Lgh).tolist()
+            return self._solve(LgV.tolist(), LfV_plus_gamma, rows, rhs.tolist(), M, t0, u_bar)
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
-        return self._clf_only(M, t0) or self._run(M, t0)
+
+    def solve_planar(
+        self,
+        LgV: list[float],
+        LfV_plus_gamma: float,
+        G_cbf: list[list[float]],
+        rhs: list[float],
+        u_bar: FloatArray | None = None,
+    ) -> QpResult:
+        """:meth:`solve` with the data as floats: ``G_cbf`` [M] the rows ``-L_g h_i`` [m]
+        and ``rhs`` [M] (the control loop builds them so, where arrays would cost more)."""
+        M = len(rhs)
+        t0 = time.perf_counter()
+        try:
+            return self._solve(LgV, LfV_plus_gamma, G_cbf, rhs, M, t0, u_bar)
+        except Exception as exc:  # PIQP raises on invalid data; the control loop must not
+            return self._failed(f"solver error: {exc}", M, t0)
+
+    def _solve(self, LgV: list[float], LfV_plus_gamma: float, G_cbf: list[list[float]],
+               rhs: list[float], M: int, t0: float, u_bar: FloatArray | None) -> QpResult:
+        self._ensure(M)
+        G, h, f = self._G, self._h, self._fixed
+        G[0, : self.m] = LgV  # G[0, m] = -1 (the slack's column) since _ensure
+        h[0] = -LfV_plus_gamma
+        if M:
+            G[f : f + M, : self.m] = G_cbf
+            h[f : f + M] = rhs
+        if self._rows_used > M:  # clear rows the previous cycle used
+            G[f + M : f + self._rows_used, :] = 0.0
+            h[f + M : f + self._rows_used] = 1.0
+        self._rows_used = M
+        self._cbf_G, self._cbf_h = G_cbf, rhs
+        # one sum: a NaN or inf anywhere in the new data makes it non-finite (the rest of
+        # G and h, the speed polygon's rows and the unused ones, is finite)
+        check = sum(map(sum, G_cbf)) + sum(rhs) + sum(LgV) + LfV_plus_gamma
+        if u_bar is not None:
+            check += float(np.sum(u_bar))
+        if not math.isfinite(check):
+            return self._failed("non-finite constraint data", M, t0)
+        self._u_bar = None if u_bar is None else np.asarray(u_bar, dtype=float)
+        if self._u_bar is not None and self._u_bar.shape != (self.m,):
+            return self._failed(f"u_bar has shape {self._u_bar.shape}, want ({self.m},)",
+                                M, t0)  # fmt: skip
+        return self._clf_only(LgV, M, t0) or self._run(M, t0)
 
     def resolve_clf(self, LgV: FloatArray, LfV_plus_gamma: float) -> QpResult:
         """Solve again with a new CLF row (6b) and this cycle's CBF rows and ``u_bar``
         unchanged: the second solve of a cycle whose CLF shape jumped (Algorithm 1)."""
         M = self._rows_used
         t0 = time.perf_counter()
-        if self._solver is None or not math.isfinite(float(LgV.sum()) + LfV_plus_gamma):
+        a = LgV.tolist()
+        if self._solver is None or not math.isfinite(sum(a) + LfV_plus_gamma):
             return self._failed("non-finite constraint data", M, t0)
-        self._G[0, : self.m] = LgV
+        self._G[0, : self.m] = a
         self._h[0] = -LfV_plus_gamma
-        return self._clf_only(M, t0) or self._run(M, t0)
+        return self._clf_only(a, M, t0) or self._run(M, t0)
 
-    def _clf_only(self, M: int, t0: float) -> QpResult | None:
+    def _clf_only(self, a: list[float], M: int, t0: float) -> QpResult | None:
         """The optimum of eq. (6) when no row but the CLF's (6b) binds, else ``None``.
 
         Without the other rows, (6a)-(6b) with ``a = L_g V``, ``b = L_f V + gamma(V)``
@@ -202,11 +230,10 @@ class ClfMcbfQp:
         """
         if not self.closed_form:
             return None
-        G, h, m, f = self._G, self._h, self.m, self._fixed
+        m = self.m
         # in floats: a few rows of two or three entries cost less than array calls
-        a = G[0, :m].tolist()
         u_bar = [0.0] * m if self._u_bar is None else self._u_bar.tolist()
-        q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - float(h[0])
+        q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - float(self._h[0])
         lam = 0.0
         u = u_bar
         if q > 0.0:
@@ -219,11 +246,10 @@ class ClfMcbfQp:
         for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
             if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
                 return None
-        if M:
-            for row, hr in zip(G[f : f + M, :m].tolist(), h[f : f + M].tolist(), strict=True):
-                slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
-                if slack <= tol * max(1.0, abs(hr)):
-                    return None
+        for row, hr in zip(self._cbf_G, self._cbf_h, strict=True):
+            slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
+            if slack <= tol * max(1.0, abs(hr)):
+                return None
         return QpResult(u=np.array(u), delta=lam / self.p, success=True, status="solved",
                         lambda_clf=lam, lambda_cbf=np.zeros(M), active=np.zeros(M, dtype=bool),
                         solve_time_s=time.perf_counter() - t0)  # fmt: skip
@@ -231,18 +257,17 @@ class ClfMcbfQp:
     def _run(self, M: int, t0: float) -> QpResult:
         """Solve what the rows hold with PIQP, with this cycle's linear cost."""
         assert self._solver is not None
-        G, h, f = self._G, self._h, self._fixed
         try:
             if self._u_bar is not None:
                 c = np.zeros(self.m + 1)
                 c[: self.m] = -self._u_bar
-                self._solver.update(c=c, G=G, h_u=h)
+                self._solver.update(c=c, G=self._G, h_u=self._h)
                 self._solver_c_zero = False
             elif not self._solver_c_zero:
-                self._solver.update(c=np.zeros(self.m + 1), G=G, h_u=h)
+                self._solver.update(c=np.zeros(self.m + 1), G=self._G, h_u=self._h)
                 self._solver_c_zero = True
             else:
-                self._solver.update(G=G, h_u=h)
+                self._solver.update(G=self._G, h_u=self._h)
             status = self._solver.solve()
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
@@ -250,18 +275,26 @@ class ClfMcbfQp:
         if status != piqp.PIQP_SOLVED:
             return self._failed(str(status).split(".")[-1].lower(), M, t0, elapsed)
         res = self._solver.result
-        z = np.asarray(res.x)
-        y = np.asarray(res.z_u)
+        z = res.x
+        y = res.z_u.tolist()
         if M:
-            hr = h[f : f + M]
-            lam = y[f : f + M].copy()
-            slack = hr - G[f : f + M] @ z
+            f = self._fixed
+            lam_l = y[f : f + M]
+            zl = z.tolist()
+            zs = zl[self.m] * 0.0  # a CBF row's slack column holds 0 (the QP's G @ z)
             tol = self.active_tol
-            active = (slack <= tol * np.maximum(1.0, np.abs(hr))) | (lam > tol)
+            active_l = []
+            for row, hr, lr in zip(self._cbf_G, self._cbf_h, lam_l, strict=True):
+                Gz = 0.0
+                for gi, zi in zip(row, zl, strict=False):
+                    Gz += gi * zi
+                slack = hr - (Gz + zs)
+                active_l.append(slack <= tol * max(1.0, abs(hr)) or lr > tol)
+            lam, active = np.array(lam_l), np.array(active_l)
         else:
             lam, active = _NO_ROWS, _NO_ACTIVE
-        return QpResult(u=z[: self.m].copy(), delta=float(z[self.m]), success=True,
-                        status="solved", lambda_clf=float(y[0]), lambda_cbf=lam, active=active,
+        return QpResult(u=z[: self.m], delta=float(z[self.m]), success=True,
+                        status="solved", lambda_clf=y[0], lambda_cbf=lam, active=active,
                         solve_time_s=elapsed)  # fmt: skip
 
     def _failed(self, why: str, M: int, t0: float, elapsed: float | None = None) -> QpResult:

@@ -603,6 +603,20 @@ def _virtual_cbf_rates_2d(
     sdot_r: FloatArray, D0: float, beta: float,
 ) -> tuple[FloatArray, FloatArray, bool]:
     """:func:`virtual_cbf_rates` for ``k = 2`` (basis :func:`so_basis` ``(2)``) in scalars."""
+    (zw,) = omega_r.tolist()
+    z1, z2 = sdot_r.tolist()
+    w, d1, d2, active = virtual_cbf_rates_planar(det, Q, s, e, zw, z1, z2, D0=D0, beta=beta)
+    if not active:
+        return omega_r, sdot_r, False
+    return np.array([w]), np.array([d1, d2]), True
+
+
+def virtual_cbf_rates_planar(
+    det: Detection, Q: FloatArray, s: FloatArray, e: FloatArray, zw: float, z1: float,
+    z2: float, *, D0: float, beta: float,
+) -> tuple[float, float, float, bool]:
+    """:func:`virtual_cbf_rates` of a 2-D shape with the reference rates as floats
+    ``(omega_r, s_dot_r) = (zw, (z1, z2))``: ``(omega, s_dot_1, s_dot_2, active)``."""
     rows = det.grad_H.tolist()
     q0, q1 = det.q2.tolist()
     best: _Vec2 | None = None
@@ -622,16 +636,14 @@ def _virtual_cbf_rates_2d(
         if nd < bestD:
             best, bestD = (d0, d1), nd
     if best is None or bestD <= _EPS:
-        return omega_r, sdot_r, False
+        return zw, z1, z2, False
     n0, n1 = best[0] / bestD, best[1] / bestD
     Jw0, Jw1, Js00, Js01, Js10, Js11 = _grad_V_rates_2d(Q, s, e)
     a0, a1, a2 = n0 * Jw0 + n1 * Jw1, n0 * Js00 + n1 * Js10, n0 * Js01 + n1 * Js11
-    (zw,) = omega_r.tolist()
-    z1, z2 = sdot_r.tolist()
     b = -beta * (bestD - D0)
     aa = a0 * a0 + a1 * a1 + a2 * a2
     slack = a0 * zw + a1 * z1 + a2 * z2 - b
     if slack >= 0.0 or aa <= _EPS:
-        return omega_r, sdot_r, False
+        return zw, z1, z2, False
     f = -slack / aa
-    return np.array([zw + f * a0]), np.array([z1 + f * a1, z2 + f * a2]), True
+    return zw + f * a0, z1 + f * a1, z2 + f * a2, True
