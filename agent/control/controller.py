@@ -90,6 +90,11 @@ def overlap_rhs(rhs: FloatArray, Lgh: FloatArray, h: FloatArray, speed: float) -
     return np.where(h < 0.0, np.maximum(rhs, -reach), rhs)
 
 
+def _no_negative_zero(values: list[float]) -> bool:
+    """Whether none of ``values`` is ``-0.0`` (``I @ v`` may turn it into ``+0.0``)."""
+    return all(v != 0.0 or math.copysign(1.0, v) > 0.0 for v in values)
+
+
 def _recovery_speed(config: ControllerConfig) -> float | None:
     """The translational speed every direction allows [m/s] (``None``: unbounded)."""
     bounds = [] if config.v_max is None else [config.v_max]
@@ -141,6 +146,9 @@ class Controller:
         self._theta_r = config.user_theta
         self._s_r2 = (float(self.s_r[0]), float(self.s_r[-1]))
         self._Q_r_l = self.Q_r.tolist()
+        self._user_P_is_I = k == 2 and P_of(self.Q_r, self.s_r).tolist() == [[1.0, 0.0],
+                                                                             [0.0, 1.0]]
+        """Whether the user's shape has ``P = I`` (then ``P e = e`` needs no product)."""
         fp = config.body.footprint
         self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
@@ -404,7 +412,8 @@ class Controller:
         det: Detection | None  # None: completely deadlock-free (Sec. IV-B, item 1)
         if (self._planar and not ob.polygons and not obs.links.shape[0]
                 and not cfg.disturbance):
-            res, Pe, M, det = self._planar_cycle(obs, xl, e, el, ee)
+            res, Pe, M, det, active = self._planar_cycle(obs, xl, e, el, ee)
+            first = res
         else:
             rows = self.rows(obs)
             M = rows.count
@@ -416,6 +425,7 @@ class Controller:
                 rhs = overlap_rhs(rhs, Lgh, rows.h, self._recovery_speed)
             res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
             det = self._detect(obs, rows, res, Pe, gamma_V, g, e, ee)
+            first = None
         solve_time = res.solve_time_s
 
         risk = RiskLevel.COMPLETELY_FREE if det is None else det.risk
@@ -440,7 +450,8 @@ class Controller:
         elif cfg.disturbance:
             res = self._disturb(obs, det or self._free(Pe), g, Lgh, rhs, res)
             solve_time += res.solve_time_s if self.phi_a else 0.0
-        active = res.active.nonzero()[0]
+        if res is not first:
+            active = res.active.nonzero()[0]
         return ControlOutput(
             u=res.u, success=res.success, status=res.status, delta=res.delta, risk=risk,
             D=math.inf if det is None else det.D, Q=self.Q, s=self.s, active=active,
@@ -450,12 +461,13 @@ class Controller:
 
     def _planar_cycle(self, obs: Observation, xl: list[float], e: FloatArray,
                       el: list[float], ee: float,
-                      ) -> tuple[QpResult, FloatArray, int, Detection | None]:  # fmt: skip
+                      ) -> tuple[QpResult, FloatArray, int, Detection | None,
+                                 NDArray[np.int64]]:  # fmt: skip
         """Rows, QP and detection of a disc robot in the plane among discs (and the
         bounds), in floats: the same rows in the same order, the same arithmetic as
         :meth:`rows`, eq. (6) and :meth:`_detect`, without the arrays in between (the
         common case, every cycle). Returns the QP's answer, ``P e``, the number of CBF
-        rows and the detection (``None``: completely free)."""
+        rows, the detection (``None``: completely free) and the QP's active rows."""
         cfg = self.config
         G_cbf, h, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
         M = len(h)
@@ -469,18 +481,22 @@ class Controller:
             share = OVERLAP_SPEED_SHARE * self._recovery_speed  # overlap_rhs in floats
             rhs = [max(r, -(share * math.sqrt(gr[0] * gr[0] + gr[1] * gr[1]))) if hv < 0.0
                    else r for r, gr, hv in zip(rhs, G_cbf, h, strict=True)]
-        Pe = self._P() @ e
-        Pel = Pe.tolist()
+        if self._user_shape and self._user_P_is_I and _no_negative_zero(el):
+            Pe, Pel = e, el  # P = I: P e is e, entry for entry
+        else:
+            Pe = self._P() @ e
+            Pel = Pe.tolist()
         gamma_V = cfg.gamma(0.5 * (el[0] * Pel[0] + el[1] * Pel[1]))
         res = self._qp.solve_planar(Pel, gamma_V, G_cbf, rhs, obs.u_bar)
+        active = res.active.nonzero()[0]
         # detection (Sec. IV-B), as _detect
         if not M or gamma_V <= 0.0 or ee <= cfg.detect_min_error ** 2:
-            return res, Pe, M, None
+            return res, Pe, M, None, active
         rhoR, rhoO, _, rhoB = self._rho_l
-        idx = [i for i in res.active.nonzero()[0].tolist()
+        idx = [i for i in active.tolist()
                if h[i] <= (rhoR if i < K else rhoO if i < KC else rhoB)]  # H_rho (eq. 24)
         if not idx:
-            return res, Pe, M, None
+            return res, Pe, M, None, active
         self._static_only = idx[0] >= K  # robot rows come first
         grad_H = [[-G_cbf[i][0], -G_cbf[i][1]] for i in idx]
         if obs.u_bar is None:  # f = 0 and no nominal input: q1 = 0 (eq. 32)
@@ -488,7 +504,7 @@ class Controller:
         else:
             f_gubar = (self._eye2 @ np.asarray(obs.u_bar, dtype=float))[:2]
             q1, _ = stabilizing_terms(Pe, f_gubar, None, cfg.p, gamma_V)
-        return res, Pe, M, classify(cone.Cone.planar(grad_H), q1, Pe - q1, e)
+        return res, Pe, M, classify(cone.Cone.planar(grad_H), q1, Pe - q1, e), active
 
     def _planar_rows(self, px: float, py: float, nb: Neighbours, ob: Obstacles,
                      ) -> tuple[list[list[float]], list[float], int, int]:  # fmt: skip

@@ -115,6 +115,8 @@ class ClfMcbfQp:
         """Whether the solver holds a zero linear cost."""
         self._cbf_G: list[list[float]] = []
         self._cbf_h: list[float] = []
+        self._h0 = 0.0
+        """``h[0]``, the CLF row's bound ``-(L_f V + gamma(V))``, as a float."""
         """This cycle's CBF rows of ``G`` (``-L_g h_i``, without the slack's column) and
         ``h``, as floats (what :meth:`_clf_only` and :meth:`_run` read)."""
         self._ensure(capacity)
@@ -182,7 +184,7 @@ class ClfMcbfQp:
         self._ensure(M)
         G, h, f = self._G, self._h, self._fixed
         G[0, : self.m] = LgV  # G[0, m] = -1 (the slack's column) since _ensure
-        h[0] = -LfV_plus_gamma
+        h[0] = self._h0 = -LfV_plus_gamma
         if M:
             G[f : f + M, : self.m] = G_cbf
             h[f : f + M] = rhs
@@ -213,7 +215,7 @@ class ClfMcbfQp:
         if self._solver is None or not math.isfinite(sum(a) + LfV_plus_gamma):
             return self._failed("non-finite constraint data", M, t0)
         self._G[0, : self.m] = a
-        self._h[0] = -LfV_plus_gamma
+        self._h[0] = self._h0 = -LfV_plus_gamma
         return self._clf_only(a, M, t0) or self._run(M, t0)
 
     def _clf_only(self, a: list[float], M: int, t0: float) -> QpResult | None:
@@ -233,23 +235,40 @@ class ClfMcbfQp:
         m = self.m
         # in floats: a few rows of two or three entries cost less than array calls
         u_bar = [0.0] * m if self._u_bar is None else self._u_bar.tolist()
-        q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - float(self._h[0])
-        lam = 0.0
-        u = u_bar
-        if q > 0.0:
-            lam = q / (sum(ai * ai for ai in a) + 1.0 / self.p)
-            u = [ui - lam * ai for ai, ui in zip(a, u_bar, strict=True)]
         tol = self.active_tol
-        # the speed polygon: a disc inside it, its rows' slack short of the tolerance
-        if self._speed_r2 is not None and u[0] * u[0] + u[1] * u[1] >= self._speed_r2:
-            return None
-        for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
-            if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+        lam = 0.0
+        if m == 2:  # the sums below, written out (a zero's sign cannot change a test)
+            a0, a1 = a
+            q = a0 * u_bar[0] + a1 * u_bar[1] - self._h0
+            u = u_bar
+            if q > 0.0:
+                lam = q / (a0 * a0 + a1 * a1 + 1.0 / self.p)
+                u = [u_bar[0] - lam * a0, u_bar[1] - lam * a1]
+            u0, u1 = u
+            if self._speed_r2 is not None and u0 * u0 + u1 * u1 >= self._speed_r2:
                 return None
-        for row, hr in zip(self._cbf_G, self._cbf_h, strict=True):
-            slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
-            if slack <= tol * max(1.0, abs(hr)):
+            for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
+                if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+                    return None
+            for (g0, g1), hr in zip(self._cbf_G, self._cbf_h, strict=True):
+                if hr - (g0 * u0 + g1 * u1) <= tol * max(1.0, abs(hr)):
+                    return None
+        else:
+            q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - self._h0
+            u = u_bar
+            if q > 0.0:
+                lam = q / (sum(ai * ai for ai in a) + 1.0 / self.p)
+                u = [ui - lam * ai for ai, ui in zip(a, u_bar, strict=True)]
+            # the speed polygon: a disc inside it, its rows' slack short of the tolerance
+            if self._speed_r2 is not None and u[0] * u[0] + u[1] * u[1] >= self._speed_r2:
                 return None
+            for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
+                if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+                    return None
+            for row, hr in zip(self._cbf_G, self._cbf_h, strict=True):
+                slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
+                if slack <= tol * max(1.0, abs(hr)):
+                    return None
         return QpResult(u=np.array(u), delta=lam / self.p, success=True, status="solved",
                         lambda_clf=lam, lambda_cbf=np.zeros(M), active=np.zeros(M, dtype=bool),
                         solve_time_s=time.perf_counter() - t0)  # fmt: skip
@@ -281,15 +300,20 @@ class ClfMcbfQp:
             f = self._fixed
             lam_l = y[f : f + M]
             zl = z.tolist()
-            zs = zl[self.m] * 0.0  # a CBF row's slack column holds 0 (the QP's G @ z)
             tol = self.active_tol
-            active_l = []
-            for row, hr, lr in zip(self._cbf_G, self._cbf_h, lam_l, strict=True):
-                Gz = 0.0
-                for gi, zi in zip(row, zl, strict=False):
-                    Gz += gi * zi
-                slack = hr - (Gz + zs)
-                active_l.append(slack <= tol * max(1.0, abs(hr)) or lr > tol)
+            # slack = h - G z per row; a CBF row's slack column holds 0, which adds a zero
+            if self.m == 2:
+                z0, z1 = zl[0], zl[1]
+                active_l = [hr - (g0 * z0 + g1 * z1) <= tol * max(1.0, abs(hr)) or lr > tol
+                            for (g0, g1), hr, lr in zip(self._cbf_G, self._cbf_h, lam_l,
+                                                        strict=True)]  # fmt: skip
+            else:
+                active_l = []
+                for row, hr, lr in zip(self._cbf_G, self._cbf_h, lam_l, strict=True):
+                    Gz = 0.0
+                    for gi, zi in zip(row, zl, strict=False):
+                        Gz += gi * zi
+                    active_l.append(hr - Gz <= tol * max(1.0, abs(hr)) or lr > tol)
             lam, active = np.array(lam_l), np.array(active_l)
         else:
             lam, active = _NO_ROWS, _NO_ACTIVE
