@@ -64,9 +64,9 @@ def circle_polygon(cx: float, cy: float, r: float, sides: int = 12) -> Polygon:
     return Polygon(np.column_stack([cx + R * np.cos(ang), cy + R * np.sin(ang)]))
 
 
-_NEG_WALL_NORMALS = tuple(tuple(row) for row in np.negative(barriers.WALL_NORMALS).tolist())
-"""``-grad_h`` of the four walls' rows (:func:`barriers.workspace_bounds`), as the QP
-holds them."""
+_NEG_WALL_NORMALS = np.negative(barriers.WALL_NORMALS).T.tolist()
+"""The two columns of ``-grad_h`` of the four walls' rows (:func:`barriers.workspace_bounds`),
+as the QP holds them."""
 
 OVERLAP_SPEED_SHARE = 0.5
 """Share of the speed bound at which robots already overlapping are driven apart."""
@@ -469,7 +469,7 @@ class Controller:
         common case, every cycle). Returns the QP's answer, ``P e``, the number of CBF
         rows, the detection (``None``: completely free) and the QP's active rows."""
         cfg = self.config
-        G_cbf, h, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
+        Gx, Gy, h, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
         M = len(h)
         aR, aO, _, aB = self._alpha_l
         KC = K + C
@@ -479,15 +479,15 @@ class Controller:
             rhs = [v * scale for v in rhs]
         if self._recovery_speed is not None and any(v < 0.0 for v in h):
             share = OVERLAP_SPEED_SHARE * self._recovery_speed  # overlap_rhs in floats
-            rhs = [max(r, -(share * math.sqrt(gr[0] * gr[0] + gr[1] * gr[1]))) if hv < 0.0
-                   else r for r, gr, hv in zip(rhs, G_cbf, h, strict=True)]
+            rhs = [max(r, -(share * math.sqrt(gx * gx + gy * gy))) if hv < 0.0 else r
+                   for r, gx, gy, hv in zip(rhs, Gx, Gy, h, strict=True)]
         if self._user_shape and self._user_P_is_I and _no_negative_zero(el):
             Pe, Pel = e, el  # P = I: P e is e, entry for entry
         else:
             Pe = self._P() @ e
             Pel = Pe.tolist()
         gamma_V = cfg.gamma(0.5 * (el[0] * Pel[0] + el[1] * Pel[1]))
-        res = self._qp.solve_planar(Pel, gamma_V, G_cbf, rhs, obs.u_bar)
+        res = self._qp.solve_planar(Pel, gamma_V, [Gx, Gy], rhs, obs.u_bar)
         active = res.active.nonzero()[0]
         # detection (Sec. IV-B), as _detect
         if not M or gamma_V <= 0.0 or ee <= cfg.detect_min_error ** 2:
@@ -498,7 +498,7 @@ class Controller:
         if not idx:
             return res, Pe, M, None, active
         self._static_only = idx[0] >= K  # robot rows come first
-        grad_H = [[-G_cbf[i][0], -G_cbf[i][1]] for i in idx]
+        grad_H = [[-Gx[i], -Gy[i]] for i in idx]
         if obs.u_bar is None:  # f = 0 and no nominal input: q1 = 0 (eq. 32)
             q1 = self._zero_k
         else:
@@ -507,12 +507,13 @@ class Controller:
         return res, Pe, M, classify(cone.Cone.planar(grad_H), q1, Pe - q1, e), active
 
     def _planar_rows(self, px: float, py: float, nb: Neighbours, ob: Obstacles,
-                     ) -> tuple[list[list[float]], list[float], int, int]:  # fmt: skip
-        """The rows of :meth:`_disc_rows` for a robot at ``(px, py)`` in floats:
-        ``-grad_h`` [M][2] (the QP's rows ``-L_g h``, eq. 6c), ``h`` [M], and the number of
-        robot and circle rows (then come the four walls', if near)."""
+                     ) -> tuple[list[float], list[float], list[float], int, int]:  # fmt: skip
+        """The rows of :meth:`_disc_rows` for a robot at ``(px, py)`` in floats: the two
+        columns of ``-grad_h`` [M] (the QP's rows ``-L_g h``, eq. 6c), ``h`` [M], and the
+        number of robot and circle rows (then come the four walls', if near)."""
         radius = self.config.body.radius
-        G: list[list[float]] = []
+        Gx: list[float] = []
+        Gy: list[float] = []
         h: list[float] = []
         K = nb.count
         if K:
@@ -521,19 +522,22 @@ class Controller:
                 r2 = dx * dx + dy * dy
                 d = r + radius
                 h.append((r2 - d * d) * 0.5)
-                G.append([-dx, -dy] if r2 else [-1.0, -dy])  # on a centre: +x (_radial)
+                Gx.append(-dx if r2 else -1.0)  # on a centre: direction +x (_radial)
+                Gy.append(-dy)
         circles = ob.circles.tolist()
         for cx, cy, r in circles:
             dx, dy = px - cx, py - cy
             r2 = dx * dx + dy * dy
             d = r + radius
             h.append((r2 - d * d) * 0.5)
-            G.append([-dx, -dy] if r2 else [-1.0, -dy])
+            Gx.append(-dx if r2 else -1.0)
+            Gy.append(-dy)
         if ob.bounds is not None and self._near_walls_xy(px, py, ob.bounds):
             x0, y0, x1, y1 = ob.bounds
             h += [px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius]
-            G += [list(row) for row in _NEG_WALL_NORMALS]
-        return G, h, K, len(circles)
+            Gx += _NEG_WALL_NORMALS[0]
+            Gy += _NEG_WALL_NORMALS[1]
+        return Gx, Gy, h, K, len(circles)
 
     def _disturb(self, obs: Observation, det: Detection, g: FloatArray, Lgh: FloatArray,
                  rhs: FloatArray, res: QpResult) -> QpResult:

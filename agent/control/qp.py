@@ -113,12 +113,13 @@ class ClfMcbfQp:
         """This cycle's nominal input (``None``: zero); the linear cost is ``c = -u_bar``."""
         self._solver_c_zero = True
         """Whether the solver holds a zero linear cost."""
-        self._cbf_G: list[list[float]] = []
+        self._cbf_G: list[list[float]] = [[] for _ in range(m)]
         self._cbf_h: list[float] = []
+        """This cycle's CBF rows of ``G`` (``-L_g h_i``, without the slack's column) by
+        column [m][M], and of ``h`` [M], as floats (what :meth:`_clf_only` and
+        :meth:`_run` read)."""
         self._h0 = 0.0
         """``h[0]``, the CLF row's bound ``-(L_f V + gamma(V))``, as a float."""
-        """This cycle's CBF rows of ``G`` (``-L_g h_i``, without the slack's column) and
-        ``h``, as floats (what :meth:`_clf_only` and :meth:`_run` read)."""
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -157,8 +158,8 @@ class ClfMcbfQp:
         M = Lgh.shape[0]
         t0 = time.perf_counter()
         try:
-            rows = np.negative(Lgh).tolist()
-            return self._solve(LgV.tolist(), LfV_plus_gamma, rows, rhs.tolist(), M, t0, u_bar)
+            cols = np.negative(Lgh).T.tolist() if M else [[] for _ in range(self.m)]
+            return self._solve(LgV.tolist(), LfV_plus_gamma, cols, rhs.tolist(), M, t0, u_bar)
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
 
@@ -170,8 +171,9 @@ class ClfMcbfQp:
         rhs: list[float],
         u_bar: FloatArray | None = None,
     ) -> QpResult:
-        """:meth:`solve` with the data as floats: ``G_cbf`` [M] the rows ``-L_g h_i`` [m]
-        and ``rhs`` [M] (the control loop builds them so, where arrays would cost more)."""
+        """:meth:`solve` with the data as floats: ``G_cbf`` [m][M] the columns of the rows
+        ``-L_g h_i`` and ``rhs`` [M] (the control loop builds them so, where arrays would
+        cost more)."""
         M = len(rhs)
         t0 = time.perf_counter()
         try:
@@ -181,12 +183,18 @@ class ClfMcbfQp:
 
     def _solve(self, LgV: list[float], LfV_plus_gamma: float, G_cbf: list[list[float]],
                rhs: list[float], M: int, t0: float, u_bar: FloatArray | None) -> QpResult:
-        self._ensure(M)
+        """Store the QP's data (``G_cbf`` the columns of ``-L_g h``) and solve it."""
+        if M > self._capacity:
+            self._ensure(M)
         G, h, f = self._G, self._h, self._fixed
-        G[0, : self.m] = LgV  # G[0, m] = -1 (the slack's column) since _ensure
+        for j, aj in enumerate(LgV):  # G[0, m] = -1 (the slack's column) since _ensure
+            G[0, j] = aj
         h[0] = self._h0 = -LfV_plus_gamma
+        if len(G_cbf) != self.m:  # (a column of another length fails as it is stored)
+            raise ValueError(f"the CBF rows have {len(G_cbf)} columns, the input {self.m}")
         if M:
-            G[f : f + M, : self.m] = G_cbf
+            for j, col in enumerate(G_cbf):
+                G[f : f + M, j] = col
             h[f : f + M] = rhs
         if self._rows_used > M:  # clear rows the previous cycle used
             G[f + M : f + self._rows_used, :] = 0.0
@@ -250,7 +258,8 @@ class ClfMcbfQp:
             for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
                 if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
                     return None
-            for (g0, g1), hr in zip(self._cbf_G, self._cbf_h, strict=True):
+            gx, gy = self._cbf_G
+            for g0, g1, hr in zip(gx, gy, self._cbf_h, strict=True):
                 if hr - (g0 * u0 + g1 * u1) <= tol * max(1.0, abs(hr)):
                     return None
         else:
@@ -265,7 +274,7 @@ class ClfMcbfQp:
             for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
                 if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
                     return None
-            for row, hr in zip(self._cbf_G, self._cbf_h, strict=True):
+            for row, hr in zip(zip(*self._cbf_G, strict=True), self._cbf_h, strict=True):
                 slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
                 if slack <= tol * max(1.0, abs(hr)):
                     return None
@@ -304,12 +313,14 @@ class ClfMcbfQp:
             # slack = h - G z per row; a CBF row's slack column holds 0, which adds a zero
             if self.m == 2:
                 z0, z1 = zl[0], zl[1]
+                gx, gy = self._cbf_G
                 active_l = [hr - (g0 * z0 + g1 * z1) <= tol * max(1.0, abs(hr)) or lr > tol
-                            for (g0, g1), hr, lr in zip(self._cbf_G, self._cbf_h, lam_l,
-                                                        strict=True)]  # fmt: skip
+                            for g0, g1, hr, lr in zip(gx, gy, self._cbf_h, lam_l,
+                                                      strict=True)]  # fmt: skip
             else:
                 active_l = []
-                for row, hr, lr in zip(self._cbf_G, self._cbf_h, lam_l, strict=True):
+                for row, hr, lr in zip(zip(*self._cbf_G, strict=True), self._cbf_h, lam_l,
+                                       strict=True):  # fmt: skip
                     Gz = 0.0
                     for gi, zi in zip(row, zl, strict=False):
                         Gz += gi * zi

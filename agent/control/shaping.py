@@ -498,8 +498,8 @@ def _escape_2d(det: Detection, e: FloatArray, prm: EscapeParams) -> _Shape2 | No
         p01 = a0 * s0 * b0 + a1 * s1 * b1
         p10 = b0 * s0 * a0 + b1 * s1 * a1
         p11 = b0 * s0 * b0 + b1 * s1 * b1
-        q2_new = np.array([p00 * e0 + p01 * e1 - q10, p10 * e0 + p11 * e1 - q11])
-        if not det.hull.contains(q2_new, rel_tol=1e-6):
+        if not det.hull.contains_xy(p00 * e0 + p01 * e1 - q10, p10 * e0 + p11 * e1 - q11,
+                                    rel_tol=1e-6):
             return fit
     return None
 
