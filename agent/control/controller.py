@@ -469,15 +469,13 @@ class Controller:
         common case, every cycle). Returns the QP's answer, ``P e``, the number of CBF
         rows, the detection (``None``: completely free) and the QP's active rows."""
         cfg = self.config
-        Gx, Gy, h, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
+        Gx, Gy, h, rhs, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
         M = len(h)
-        aR, aO, _, aB = self._alpha_l
         KC = K + C
-        rhs = [aR * v for v in h[:K]] + [aO * v for v in h[K:KC]] + [aB * v for v in h[KC:]]
         if obs.planned:
             scale = cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
             rhs = [v * scale for v in rhs]
-        if self._recovery_speed is not None and any(v < 0.0 for v in h):
+        if self._recovery_speed is not None and M and min(h) < 0.0:
             share = OVERLAP_SPEED_SHARE * self._recovery_speed  # overlap_rhs in floats
             rhs = [max(r, -(share * math.sqrt(gx * gx + gy * gy))) if hv < 0.0 else r
                    for r, gx, gy, hv in zip(rhs, Gx, Gy, h, strict=True)]
@@ -486,7 +484,8 @@ class Controller:
         else:
             Pe = self._P() @ e
             Pel = Pe.tolist()
-        gamma_V = cfg.gamma(0.5 * (el[0] * Pel[0] + el[1] * Pel[1]))
+        V = 0.5 * (el[0] * Pel[0] + el[1] * Pel[1])
+        gamma_V = cfg.gamma_gain * max(V, 0.0) ** cfg.gamma_power  # ControllerConfig.gamma
         res = self._qp.solve_planar(Pel, gamma_V, [Gx, Gy], rhs, obs.u_bar)
         active = res.active.nonzero()[0]
         # detection (Sec. IV-B), as _detect
@@ -507,21 +506,27 @@ class Controller:
         return res, Pe, M, classify(cone.Cone.planar(grad_H), q1, Pe - q1, e), active
 
     def _planar_rows(self, px: float, py: float, nb: Neighbours, ob: Obstacles,
-                     ) -> tuple[list[float], list[float], list[float], int, int]:  # fmt: skip
+                     ) -> tuple[list[float], list[float], list[float], list[float], int,
+                                int]:  # fmt: skip
         """The rows of :meth:`_disc_rows` for a robot at ``(px, py)`` in floats: the two
-        columns of ``-grad_h`` [M] (the QP's rows ``-L_g h``, eq. 6c), ``h`` [M], and the
-        number of robot and circle rows (then come the four walls', if near)."""
+        columns of ``-grad_h`` [M] (the QP's rows ``-L_g h``, eq. 6c), ``h`` [M],
+        ``alpha(h)`` [M], and the number of robot and circle rows (then come the four
+        walls', if near)."""
         radius = self.config.body.radius
         Gx: list[float] = []
         Gy: list[float] = []
         h: list[float] = []
+        rhs: list[float] = []
+        aR, aO, _, aB = self._alpha_l
         K = nb.count
         if K:
             for (cx, cy), r in zip(nb.positions.tolist(), nb.radii.tolist(), strict=True):
                 dx, dy = px - cx, py - cy
                 r2 = dx * dx + dy * dy
                 d = r + radius
-                h.append((r2 - d * d) * 0.5)
+                hv = (r2 - d * d) * 0.5
+                h.append(hv)
+                rhs.append(aR * hv)
                 Gx.append(-dx if r2 else -1.0)  # on a centre: direction +x (_radial)
                 Gy.append(-dy)
         circles = ob.circles.tolist()
@@ -529,15 +534,19 @@ class Controller:
             dx, dy = px - cx, py - cy
             r2 = dx * dx + dy * dy
             d = r + radius
-            h.append((r2 - d * d) * 0.5)
+            hv = (r2 - d * d) * 0.5
+            h.append(hv)
+            rhs.append(aO * hv)
             Gx.append(-dx if r2 else -1.0)
             Gy.append(-dy)
         if ob.bounds is not None and self._near_walls_xy(px, py, ob.bounds):
             x0, y0, x1, y1 = ob.bounds
-            h += [px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius]
+            walls = [px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius]
+            h += walls
+            rhs += [aB * hv for hv in walls]
             Gx += _NEG_WALL_NORMALS[0]
             Gy += _NEG_WALL_NORMALS[1]
-        return Gx, Gy, h, K, len(circles)
+        return Gx, Gy, h, rhs, K, len(circles)
 
     def _disturb(self, obs: Observation, det: Detection, g: FloatArray, Lgh: FloatArray,
                  rhs: FloatArray, res: QpResult) -> QpResult:

@@ -304,11 +304,12 @@ class ClfMcbfQp:
             return self._failed(str(status).split(".")[-1].lower(), M, t0, elapsed)
         res = self._solver.result
         z = res.x
-        y = res.z_u.tolist()
+        y = res.z_u  # a new array: its rows' part is this result's own
+        zl = z.tolist()
         if M:
             f = self._fixed
-            lam_l = y[f : f + M]
-            zl = z.tolist()
+            lam = y[f : f + M]
+            lam_l = lam.tolist()
             tol = self.active_tol
             # slack = h - G z per row; a CBF row's slack column holds 0, which adds a zero
             if self.m == 2:
@@ -325,11 +326,11 @@ class ClfMcbfQp:
                     for gi, zi in zip(row, zl, strict=False):
                         Gz += gi * zi
                     active_l.append(hr - Gz <= tol * max(1.0, abs(hr)) or lr > tol)
-            lam, active = np.array(lam_l), np.array(active_l)
+            active = np.array(active_l)
         else:
             lam, active = _NO_ROWS, _NO_ACTIVE
-        return QpResult(u=z[: self.m], delta=float(z[self.m]), success=True,
-                        status="solved", lambda_clf=y[0], lambda_cbf=lam, active=active,
+        return QpResult(u=z[: self.m], delta=zl[self.m], success=True,
+                        status="solved", lambda_clf=float(y[0]), lambda_cbf=lam, active=active,
                         solve_time_s=elapsed)  # fmt: skip
 
     def _failed(self, why: str, M: int, t0: float, elapsed: float | None = None) -> QpResult:
