@@ -64,6 +64,10 @@ def circle_polygon(cx: float, cy: float, r: float, sides: int = 12) -> Polygon:
     return Polygon(np.column_stack([cx + R * np.cos(ang), cy + R * np.sin(ang)]))
 
 
+_PLANAR = True
+"""Take :meth:`Controller._planar_cycle` where it applies (``False``: the array code, for
+testing; the two give the same outputs bit for bit)."""
+
 _NEG_WALL_NORMALS = np.negative(barriers.WALL_NORMALS).T.tolist()
 """The two columns of ``-grad_h`` of the four walls' rows (:func:`barriers.workspace_bounds`),
 as the QP holds them."""
@@ -410,7 +414,7 @@ class Controller:
         g = self._g(x)
         ob = obs.obstacles
         det: Detection | None  # None: completely deadlock-free (Sec. IV-B, item 1)
-        if (self._planar and not ob.polygons and not obs.links.shape[0]
+        if (self._planar and _PLANAR and not ob.polygons and not obs.links.shape[0]
                 and not cfg.disturbance):
             res, Pe, M, det, active = self._planar_cycle(obs, xl, e, el, ee)
             first = res
@@ -608,7 +612,7 @@ class Controller:
             self._rebound_2d(dt)
             return
         assert det is not None
-        if self.k == 2 and shaping._FAST_2D:
+        if self.k == 2 and shaping._FAST_2D and _PLANAR:
             self._guarded_rebound_2d(det, e, dt)
             return
         omega, sdot = rebound_rates(self.Q, self.s, self.Q_r, self.s_r, cfg.k_rebound,
