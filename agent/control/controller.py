@@ -94,11 +94,6 @@ def overlap_rhs(rhs: FloatArray, Lgh: FloatArray, h: FloatArray, speed: float) -
     return np.where(h < 0.0, np.maximum(rhs, -reach), rhs)
 
 
-def _no_negative_zero(values: list[float]) -> bool:
-    """Whether none of ``values`` is ``-0.0`` (``I @ v`` may turn it into ``+0.0``)."""
-    return all(v != 0.0 or math.copysign(1.0, v) > 0.0 for v in values)
-
-
 def _recovery_speed(config: ControllerConfig) -> float | None:
     """The translational speed every direction allows [m/s] (``None``: unbounded)."""
     bounds = [] if config.v_max is None else [config.v_max]
@@ -411,7 +406,7 @@ class Controller:
         stall_s = self._stall_s()
         if cfg.shaping and stall_s >= cfg.stall_act_s and not was_acting:
             self.reset()  # the shapes of this episode did not help: start from the user's
-        g = self._g(x)
+        g = self._eye2 if self.n == 2 else self._g(x)
         ob = obs.obstacles
         det: Detection | None  # None: completely deadlock-free (Sec. IV-B, item 1)
         if (self._planar and _PLANAR and not ob.polygons and not obs.links.shape[0]
@@ -483,12 +478,14 @@ class Controller:
             share = OVERLAP_SPEED_SHARE * self._recovery_speed  # overlap_rhs in floats
             rhs = [max(r, -(share * math.sqrt(gx * gx + gy * gy))) if hv < 0.0 else r
                    for r, gx, gy, hv in zip(rhs, Gx, Gy, h, strict=True)]
-        if self._user_shape and self._user_P_is_I and _no_negative_zero(el):
+        e0, e1 = el
+        if (self._user_shape and self._user_P_is_I and (e0 or math.copysign(1.0, e0) > 0.0)
+                and (e1 or math.copysign(1.0, e1) > 0.0)):  # no -0.0, which I @ e may turn +0.0
             Pe, Pel = e, el  # P = I: P e is e, entry for entry
         else:
             Pe = self._P() @ e
             Pel = Pe.tolist()
-        V = 0.5 * (el[0] * Pel[0] + el[1] * Pel[1])
+        V = 0.5 * (e0 * Pel[0] + e1 * Pel[1])
         gamma_V = cfg.gamma_gain * max(V, 0.0) ** cfg.gamma_power  # ControllerConfig.gamma
         res = self._qp.solve_planar(Pel, gamma_V, [Gx, Gy], rhs, obs.u_bar)
         active = res.active.nonzero()[0]
@@ -522,9 +519,10 @@ class Controller:
         h: list[float] = []
         rhs: list[float] = []
         aR, aO, _, aB = self._alpha_l
-        K = nb.count
+        positions = nb.positions.tolist()
+        K = len(positions)
         if K:
-            for (cx, cy), r in zip(nb.positions.tolist(), nb.radii.tolist(), strict=True):
+            for (cx, cy), r in zip(positions, nb.radii.tolist(), strict=True):
                 dx, dy = px - cx, py - cy
                 r2 = dx * dx + dy * dy
                 d = r + radius
@@ -543,8 +541,11 @@ class Controller:
             rhs.append(aO * hv)
             Gx.append(-dx if r2 else -1.0)
             Gy.append(-dy)
-        if ob.bounds is not None and self._near_walls_xy(px, py, ob.bounds):
+        if ob.bounds is not None:
             x0, y0, x1, y1 = ob.bounds
+            if not (min(px - x0, x1 - px, py - y0, y1 - py) - radius
+                    <= self.config.sensing_radius):  # fmt: skip
+                return Gx, Gy, h, rhs, K, len(circles)  # no wall near (_near_walls)
             walls = [px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius]
             h += walls
             rhs += [aB * hv for hv in walls]

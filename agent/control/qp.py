@@ -260,7 +260,9 @@ class ClfMcbfQp:
                     return None
             gx, gy = self._cbf_G
             for g0, g1, hr in zip(gx, gy, self._cbf_h, strict=True):
-                if hr - (g0 * u0 + g1 * u1) <= tol * max(1.0, abs(hr)):
+                # tol * max(1, |hr|)
+                if hr - (g0 * u0 + g1 * u1) <= tol * (hr if hr > 1.0 else -hr if hr < -1.0
+                                                      else 1.0):  # fmt: skip
                     return None
         else:
             q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - self._h0
@@ -315,7 +317,8 @@ class ClfMcbfQp:
             if self.m == 2:
                 z0, z1 = zl[0], zl[1]
                 gx, gy = self._cbf_G
-                active_l = [hr - (g0 * z0 + g1 * z1) <= tol * max(1.0, abs(hr)) or lr > tol
+                active_l = [lr > tol or hr - (g0 * z0 + g1 * z1)
+                            <= tol * (hr if hr > 1.0 else -hr if hr < -1.0 else 1.0)
                             for g0, g1, hr, lr in zip(gx, gy, self._cbf_h, lam_l,
                                                       strict=True)]  # fmt: skip
             else:
