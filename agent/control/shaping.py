@@ -430,7 +430,7 @@ def _sign(x: float) -> int:
 
 def _escape_candidates_2d(det: Detection, e: FloatArray, prm: EscapeParams) -> list[_Vec2]:
     """:func:`escape_candidates` for ``k = 2`` in scalars (with :func:`_within_reach`)."""
-    rows = det.grad_H.tolist()
+    rows = det.hull.rows or det.grad_H.tolist()  # the same generators, as floats
     q10, q11 = det.q1.tolist()
     q20, q21 = det.q2.tolist()
     e0, e1 = e.tolist()
@@ -617,7 +617,7 @@ def virtual_cbf_rates_planar(
 ) -> tuple[float, float, float, bool]:
     """:func:`virtual_cbf_rates` of a 2-D shape with the reference rates as floats
     ``(omega_r, s_dot_r) = (zw, (z1, z2))``: ``(omega, s_dot_1, s_dot_2, active)``."""
-    rows = det.grad_H.tolist()
+    rows = det.hull.rows or det.grad_H.tolist()  # the same generators, as floats
     q0, q1 = det.q2.tolist()
     best: _Vec2 | None = None
     bestD = math.inf
