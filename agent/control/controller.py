@@ -207,7 +207,7 @@ class Controller:
         if body.footprint is None:
             C = ob.circles.shape[0]
             if not ob.polygons and not obs.links.shape[0]:
-                return self._disc_rows(x, nb, ob, C)
+                return self._disc_rows(x, nb, ob)
             if nb.count and C:  # one fused pass over robots and circles
                 K = nb.count
                 kinds = self._kinds_cache.get((K, C))
@@ -253,50 +253,25 @@ class Controller:
             parts.append(barriers.workspace_bounds(x, ob.bounds, body.radius))
         return BarrierRows.stack(parts, n)
 
-    def _disc_rows(self, x: FloatArray, nb: Neighbours, ob: Obstacles, C: int) -> BarrierRows:
-        """:meth:`rows` of a disc robot among discs (robots, circles) and the bounds alone,
-        written into one stack: the rows, their order and their values are those of
-        :func:`barriers.discs` followed by :func:`barriers.workspace_bounds`, without the
-        parts and their concatenation (the common case, every cycle)."""
-        radius = self.config.body.radius
-        K, n = nb.count, self.n
-        D = K + C
-        walls = ob.bounds is not None and self._near_walls(x, ob.bounds)
-        M = D + 4 if walls else D
+    def _disc_rows(self, x: FloatArray, nb: Neighbours, ob: Obstacles) -> BarrierRows:
+        """:meth:`rows` of a disc robot among discs (robots, circles) and the bounds alone:
+        the rows of :meth:`_planar_rows` as arrays, in the order and with the values of
+        :func:`barriers.discs` followed by :func:`barriers.workspace_bounds`."""
+        Gx, Gy, h, _, K, C = self._planar_rows(float(x[0]), float(x[1]), nb, ob)
+        M = len(h)
         if M == 0:
             return self._no_rows
+        walls = M > K + C
         kinds = self._kinds_cache.get((K, C, walls))
         if kinds is None:
             kinds = np.repeat(self._row_kinds, (K, C, 4 if walls else 0))
             kinds.flags.writeable = False
             self._kinds_cache[K, C, walls] = kinds
-        h = np.empty(M)
-        grad = np.empty((M, 2)) if n == 2 else np.zeros((M, n))
-        if D:
-            if K and C:
-                centres = np.concatenate([nb.positions, ob.circles[:, :2]])
-                d = np.empty(D)
-                d[:K] = nb.radii
-                d[K:] = ob.circles[:, 2]
-                d += radius
-            elif K:
-                centres, d = nb.positions, nb.radii + radius
-            else:
-                centres, d = ob.circles[:, :2], ob.circles[:, 2] + radius
-            diff = x[:2] - centres
-            r2 = np.einsum("ij,ij->i", diff, diff)
-            grad[:D, :2] = diff
-            if not r2.all():  # on top of a centre: direction +x (barriers._radial)
-                grad[:D][r2 == 0.0, 0] = 1.0
-            np.subtract(r2, d * d, out=h[:D])
-            h[:D] *= 0.5
-        if walls:
-            assert ob.bounds is not None
-            x0, y0, x1, y1 = ob.bounds
-            px, py = x[0], x[1]
-            h[D:] = (px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius)
-            grad[D:, :2] = barriers.WALL_NORMALS
-        return BarrierRows(h=h, grad_h=grad, kind=kinds)
+        grad = np.zeros((M, self.n))
+        grad[:, 0] = Gx
+        grad[:, 1] = Gy
+        np.negative(grad[:, :2], out=grad[:, :2])  # the QP's rows hold -grad_h
+        return BarrierRows(h=np.array(h), grad_h=grad, kind=kinds)
 
     def _near_walls(self, x: FloatArray, bounds: tuple[float, float, float, float]) -> bool:
         """Whether a wall of ``bounds`` is within the sensing radius: walls are sensed like
