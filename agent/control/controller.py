@@ -13,6 +13,12 @@ Supported models: ``n = 2`` single integrator ``p_dot = u``; ``n = 3`` holonomic
 both ``f = 0`` and ``G = g g^T = I``. The CLF lives on the position coordinates (its
 error ``e`` has ``k = 2`` entries); detection and shaping act on the projections of all
 forces onto those coordinates, which is necessary for the full-state condition (8).
+
+A disc robot in the plane among discs and the workspace bounds (``n = k = 2``, the
+common case) takes :meth:`Controller._planar_cycle`, which builds the rows, the QP's data
+and the detection in Python floats, where a handful of rows would cost more as arrays;
+its arithmetic is the array code's, term for term, so its outputs are the same bit for
+bit (``_PLANAR = False`` runs the array code, for the tests that compare the two).
 """
 
 from __future__ import annotations

@@ -17,6 +17,11 @@ solution satisfies every other row (6c, the speed polygon, the input box) with a
 it is the optimum of eq. (6) too (the KKT conditions hold with zero multipliers on those
 rows), and PIQP is not needed: about half the cycles of the fleet benchmark's robots, a
 quarter of circle20's (measured). Otherwise PIQP solves the whole problem.
+
+The CBF rows are also kept as Python floats (by column): the closed form, the
+finiteness check and the active set of PIQP's answer are worked out on them, a handful
+of rows where array calls would cost more. :meth:`ClfMcbfQp.solve_planar` takes the
+rows as floats already (the controller's planar cycle builds them so).
 """
 
 from __future__ import annotations
