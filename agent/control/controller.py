@@ -13,6 +13,12 @@ Supported models: ``n = 2`` single integrator ``p_dot = u``; ``n = 3`` holonomic
 both ``f = 0`` and ``G = g g^T = I``. The CLF lives on the position coordinates (its
 error ``e`` has ``k = 2`` entries); detection and shaping act on the projections of all
 forces onto those coordinates, which is necessary for the full-state condition (8).
+
+A disc robot in the plane among discs and the workspace bounds (``n = k = 2``, the
+common case) takes :meth:`Controller._planar_cycle`, which builds the rows, the QP's data
+and the detection in Python floats, where a handful of rows would cost more as arrays;
+its arithmetic is the array code's, term for term, so its outputs are the same bit for
+bit (``_PLANAR = False`` runs the array code, for the tests that compare the two).
 """
 
 from __future__ import annotations
@@ -23,9 +29,9 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from . import barriers, cone, disturbance, geometry
+from . import barriers, cone, disturbance, geometry, shaping
 from .config import ControllerConfig
-from .detection import Detection, detect, lookahead_set, stabilizing_terms
+from .detection import Detection, classify, detect, lookahead_set, stabilizing_terms
 from .qp import ClfMcbfQp, QpResult
 from .shaping import (
     EscapeParams,
@@ -36,9 +42,11 @@ from .shaping import (
     hat,
     max_shape_angle,
     rebound_rates,
+    rotation_2d,
     so_basis,
     user_rotation,
     virtual_cbf_rates,
+    virtual_cbf_rates_planar,
 )
 from .stall import StallMonitor, StallParams
 from .types import (
@@ -61,6 +69,14 @@ def circle_polygon(cx: float, cy: float, r: float, sides: int = 12) -> Polygon:
     R = r / math.cos(math.pi / sides)
     return Polygon(np.column_stack([cx + R * np.cos(ang), cy + R * np.sin(ang)]))
 
+
+_PLANAR = True
+"""Take :meth:`Controller._planar_cycle` where it applies (``False``: the array code, for
+testing; the two give the same outputs bit for bit)."""
+
+_NEG_WALL_NORMALS = np.negative(barriers.WALL_NORMALS).T.tolist()
+"""The two columns of ``-grad_h`` of the four walls' rows (:func:`barriers.workspace_bounds`),
+as the QP holds them."""
 
 OVERLAP_SPEED_SHARE = 0.5
 """Share of the speed bound at which robots already overlapping are driven apart."""
@@ -110,6 +126,11 @@ class Controller:
             active_tol=config.active_tol,
         )
         self._alpha = config.alpha_gain.as_array()
+        self._alpha_l = self._alpha.tolist()
+        self._rho_l = config.rho.as_array().tolist()
+        self._planar = n == 2 and k == 2 and config.body.footprint is None
+        """Whether a cycle among discs may take :meth:`_planar_cycle` (a disc robot in the
+        plane, single integrator)."""
         self._recovery_speed = _recovery_speed(config)
         self._rho = config.rho.as_array()
         self._basis = so_basis(k)
@@ -129,6 +150,10 @@ class Controller:
         self._zero_k.flags.writeable = False
         self._theta_r = config.user_theta
         self._s_r2 = (float(self.s_r[0]), float(self.s_r[-1]))
+        self._Q_r_l = self.Q_r.tolist()
+        self._user_P_is_I = k == 2 and P_of(self.Q_r, self.s_r).tolist() == [[1.0, 0.0],
+                                                                             [0.0, 1.0]]
+        """Whether the user's shape has ``P = I`` (then ``P e = e`` needs no product)."""
         fp = config.body.footprint
         self._footprint_R = geometry.bounding_radius(fp) if fp is not None else 0.0
         self._disc_kinds = np.array([BarrierKind.ROBOT, BarrierKind.OBSTACLE], dtype=np.int8)
@@ -188,7 +213,7 @@ class Controller:
         if body.footprint is None:
             C = ob.circles.shape[0]
             if not ob.polygons and not obs.links.shape[0]:
-                return self._disc_rows(x, nb, ob, C)
+                return self._disc_rows(x, nb, ob)
             if nb.count and C:  # one fused pass over robots and circles
                 K = nb.count
                 kinds = self._kinds_cache.get((K, C))
@@ -234,56 +259,35 @@ class Controller:
             parts.append(barriers.workspace_bounds(x, ob.bounds, body.radius))
         return BarrierRows.stack(parts, n)
 
-    def _disc_rows(self, x: FloatArray, nb: Neighbours, ob: Obstacles, C: int) -> BarrierRows:
-        """:meth:`rows` of a disc robot among discs (robots, circles) and the bounds alone,
-        written into one stack: the rows, their order and their values are those of
-        :func:`barriers.discs` followed by :func:`barriers.workspace_bounds`, without the
-        parts and their concatenation (the common case, every cycle)."""
-        radius = self.config.body.radius
-        K, n = nb.count, self.n
-        D = K + C
-        walls = ob.bounds is not None and self._near_walls(x, ob.bounds)
-        M = D + 4 if walls else D
+    def _disc_rows(self, x: FloatArray, nb: Neighbours, ob: Obstacles) -> BarrierRows:
+        """:meth:`rows` of a disc robot among discs (robots, circles) and the bounds alone:
+        the rows of :meth:`_planar_rows` as arrays, in the order and with the values of
+        :func:`barriers.discs` followed by :func:`barriers.workspace_bounds`."""
+        Gx, Gy, h, _, K, C = self._planar_rows(float(x[0]), float(x[1]), nb, ob)
+        M = len(h)
         if M == 0:
             return self._no_rows
+        walls = M > K + C
         kinds = self._kinds_cache.get((K, C, walls))
         if kinds is None:
             kinds = np.repeat(self._row_kinds, (K, C, 4 if walls else 0))
             kinds.flags.writeable = False
             self._kinds_cache[K, C, walls] = kinds
-        h = np.empty(M)
-        grad = np.empty((M, 2)) if n == 2 else np.zeros((M, n))
-        if D:
-            if K and C:
-                centres = np.concatenate([nb.positions, ob.circles[:, :2]])
-                d = np.empty(D)
-                d[:K] = nb.radii
-                d[K:] = ob.circles[:, 2]
-                d += radius
-            elif K:
-                centres, d = nb.positions, nb.radii + radius
-            else:
-                centres, d = ob.circles[:, :2], ob.circles[:, 2] + radius
-            diff = x[:2] - centres
-            r2 = np.einsum("ij,ij->i", diff, diff)
-            grad[:D, :2] = diff
-            if not r2.all():  # on top of a centre: direction +x (barriers._radial)
-                grad[:D][r2 == 0.0, 0] = 1.0
-            np.subtract(r2, d * d, out=h[:D])
-            h[:D] *= 0.5
-        if walls:
-            assert ob.bounds is not None
-            x0, y0, x1, y1 = ob.bounds
-            px, py = x[0], x[1]
-            h[D:] = (px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius)
-            grad[D:, :2] = barriers.WALL_NORMALS
-        return BarrierRows(h=h, grad_h=grad, kind=kinds)
+        grad = np.zeros((M, self.n))
+        grad[:, 0] = Gx
+        grad[:, 1] = Gy
+        np.negative(grad[:, :2], out=grad[:, :2])  # the QP's rows hold -grad_h
+        return BarrierRows(h=np.array(h), grad_h=grad, kind=kinds)
 
     def _near_walls(self, x: FloatArray, bounds: tuple[float, float, float, float]) -> bool:
         """Whether a wall of ``bounds`` is within the sensing radius: walls are sensed like
         obstacles."""
+        return self._near_walls_xy(float(x[0]), float(x[1]), bounds)
+
+    def _near_walls_xy(self, px: float, py: float,
+                       bounds: tuple[float, float, float, float]) -> bool:  # fmt: skip
+        """:meth:`_near_walls` for the robot at ``(px, py)``."""
         x0, y0, x1, y1 = bounds
-        px, py = float(x[0]), float(x[1])
         return (min(px - x0, x1 - px, py - y0, y1 - py) - self.config.body.radius
                 <= self.config.sensing_radius)  # fmt: skip
 
@@ -372,9 +376,10 @@ class Controller:
         if x.shape != (self.n,) or e.shape != (k,):
             return self._stop(f"observation has x {x.shape}, e {e.shape}; want ({self.n},), "
                               f"({k},)", t0)
-        if not math.isfinite(sum(x.tolist()) + sum(e.tolist())):
+        xl, el = x.tolist(), e.tolist()
+        if not math.isfinite(sum(xl) + sum(el)):
             return self._stop("non-finite state or task error", t0)
-        ee = float(e @ e)
+        ee = el[0] * el[0] + el[1] * el[1] if k == 2 else float(e @ e)
         err = math.sqrt(ee)
         was_acting = self._stall_s() >= cfg.stall_act_s
         self.stall.update(self.time_s, err if obs.progress_m is None else obs.progress_m,
@@ -382,24 +387,35 @@ class Controller:
         stall_s = self._stall_s()
         if cfg.shaping and stall_s >= cfg.stall_act_s and not was_acting:
             self.reset()  # the shapes of this episode did not help: start from the user's
-        g = self._g(x)
-        rows = self.rows(obs)
-        Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
-        rhs = self._alpha[rows.kind] * rows.h
-        if obs.planned:
-            rhs *= cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
-        if self._recovery_speed is not None and (rows.h < 0.0).any():
-            rhs = overlap_rhs(rhs, Lgh, rows.h, self._recovery_speed)
-        res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
+        g = self._eye2 if self.n == 2 else self._g(x)
+        ob = obs.obstacles
+        det: Detection | None  # None: completely deadlock-free (Sec. IV-B, item 1)
+        if (self._planar and _PLANAR and not ob.polygons and not obs.links.shape[0]
+                and not cfg.disturbance):
+            res, Pe, M, det, active = self._planar_cycle(obs, xl, e, el, ee)
+            first = res
+        else:
+            rows = self.rows(obs)
+            M = rows.count
+            Lgh = rows.grad_h if self.n == 2 else rows.grad_h @ g  # integrator: g = I
+            rhs = self._alpha[rows.kind] * rows.h
+            if obs.planned:
+                rhs *= cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
+            if self._recovery_speed is not None and (rows.h < 0.0).any():
+                rhs = overlap_rhs(rhs, Lgh, rows.h, self._recovery_speed)
+            res, Pe, gamma_V = self._solve(obs, g, rows, Lgh, rhs)
+            det = self._detect(obs, rows, res, Pe, gamma_V, g, e, ee)
+            first = None
         solve_time = res.solve_time_s
 
-        det = self._detect(obs, rows, res, Pe, gamma_V, g, e, ee)
+        risk = RiskLevel.COMPLETELY_FREE if det is None else det.risk
         if cfg.shaping and obs.planned:
             if not self._user_shape:
                 self.reset()  # the plan's vertices are reached with the user's shape
         elif cfg.shaping:
             held, self._hold = self._hold, max(self._hold - 1, 0)
-            if det.risk == RiskLevel.WEAK_DEADLOCK and not (obs.routed and self._static_only):
+            if risk == RiskLevel.WEAK_DEADLOCK and not (obs.routed and self._static_only):
+                assert det is not None
                 # a held shape that still moves the robot is kept; otherwise escape
                 new = None if held > 0 and self._moving(res.u) else escape(det, e, self._prm)
                 if new is not None:
@@ -409,18 +425,114 @@ class Controller:
                     _, gamma_V, LgV = self._clf(e, g)
                     res = self._qp.resolve_clf(LgV, gamma_V)  # same CBF rows, new shape
                     solve_time += res.solve_time_s
-            elif det.risk != RiskLevel.STRONG_DEADLOCK:
+            elif risk != RiskLevel.STRONG_DEADLOCK:
                 self._shape_step(det, e, dt)
         elif cfg.disturbance:
-            res = self._disturb(obs, det, g, Lgh, rhs, res)
+            res = self._disturb(obs, det or self._free(Pe), g, Lgh, rhs, res)
             solve_time += res.solve_time_s if self.phi_a else 0.0
-        active = res.active.nonzero()[0]
+        if res is not first:
+            active = res.active.nonzero()[0]
         return ControlOutput(
-            u=res.u, success=res.success, status=res.status, delta=res.delta, risk=det.risk,
-            D=det.D, Q=self.Q, s=self.s, active=active,
-            n_constraints=rows.count, solve_time_s=solve_time,
+            u=res.u, success=res.success, status=res.status, delta=res.delta, risk=risk,
+            D=math.inf if det is None else det.D, Q=self.Q, s=self.s, active=active,
+            n_constraints=M, solve_time_s=solve_time,
             cycle_time_s=time.perf_counter() - t0, stalled=self.stall.stalled, stall_s=stall_s,
         )
+
+    def _planar_cycle(self, obs: Observation, xl: list[float], e: FloatArray,
+                      el: list[float], ee: float,
+                      ) -> tuple[QpResult, FloatArray, int, Detection | None,
+                                 NDArray[np.int64]]:  # fmt: skip
+        """Rows, QP and detection of a disc robot in the plane among discs (and the
+        bounds), in floats: the same rows in the same order, the same arithmetic as
+        :meth:`rows`, eq. (6) and :meth:`_detect`, without the arrays in between (the
+        common case, every cycle). Returns the QP's answer, ``P e``, the number of CBF
+        rows, the detection (``None``: completely free) and the QP's active rows."""
+        cfg = self.config
+        Gx, Gy, h, rhs, K, C = self._planar_rows(xl[0], xl[1], obs.neighbours, obs.obstacles)
+        M = len(h)
+        KC = K + C
+        if obs.planned:
+            scale = cfg.planned_alpha_scale  # the plan orders the lane (ControllerConfig)
+            rhs = [v * scale for v in rhs]
+        if self._recovery_speed is not None and M and min(h) < 0.0:
+            share = OVERLAP_SPEED_SHARE * self._recovery_speed  # overlap_rhs in floats
+            rhs = [max(r, -(share * math.sqrt(gx * gx + gy * gy))) if hv < 0.0 else r
+                   for r, gx, gy, hv in zip(rhs, Gx, Gy, h, strict=True)]
+        e0, e1 = el
+        if (self._user_shape and self._user_P_is_I and (e0 or math.copysign(1.0, e0) > 0.0)
+                and (e1 or math.copysign(1.0, e1) > 0.0)):  # no -0.0, which I @ e may turn +0.0
+            Pe, Pel = e, el  # P = I: P e is e, entry for entry
+        else:
+            Pe = self._P() @ e
+            Pel = Pe.tolist()
+        V = 0.5 * (e0 * Pel[0] + e1 * Pel[1])
+        gamma_V = cfg.gamma_gain * max(V, 0.0) ** cfg.gamma_power  # ControllerConfig.gamma
+        res = self._qp.solve_planar(Pel, gamma_V, [Gx, Gy], rhs, obs.u_bar)
+        active = res.active.nonzero()[0]
+        # detection (Sec. IV-B), as _detect
+        if not M or gamma_V <= 0.0 or ee <= cfg.detect_min_error ** 2:
+            return res, Pe, M, None, active
+        rhoR, rhoO, _, rhoB = self._rho_l
+        idx = [i for i in active.tolist()
+               if h[i] <= (rhoR if i < K else rhoO if i < KC else rhoB)]  # H_rho (eq. 24)
+        if not idx:
+            return res, Pe, M, None, active
+        self._static_only = idx[0] >= K  # robot rows come first
+        grad_H = [[-Gx[i], -Gy[i]] for i in idx]
+        if obs.u_bar is None:  # f = 0 and no nominal input: q1 = 0 (eq. 32)
+            q1 = self._zero_k
+        else:
+            f_gubar = (self._eye2 @ np.asarray(obs.u_bar, dtype=float))[:2]
+            q1, _ = stabilizing_terms(Pe, f_gubar, None, cfg.p, gamma_V)
+        return res, Pe, M, classify(cone.Cone.planar(grad_H), q1, Pe - q1, e), active
+
+    def _planar_rows(self, px: float, py: float, nb: Neighbours, ob: Obstacles,
+                     ) -> tuple[list[float], list[float], list[float], list[float], int,
+                                int]:  # fmt: skip
+        """The rows of :meth:`_disc_rows` for a robot at ``(px, py)`` in floats: the two
+        columns of ``-grad_h`` [M] (the QP's rows ``-L_g h``, eq. 6c), ``h`` [M],
+        ``alpha(h)`` [M], and the number of robot and circle rows (then come the four
+        walls', if near)."""
+        radius = self.config.body.radius
+        Gx: list[float] = []
+        Gy: list[float] = []
+        h: list[float] = []
+        rhs: list[float] = []
+        aR, aO, _, aB = self._alpha_l
+        positions = nb.positions.tolist()
+        K = len(positions)
+        if K:
+            for (cx, cy), r in zip(positions, nb.radii.tolist(), strict=True):
+                dx, dy = px - cx, py - cy
+                r2 = dx * dx + dy * dy
+                d = r + radius
+                hv = (r2 - d * d) * 0.5
+                h.append(hv)
+                rhs.append(aR * hv)
+                Gx.append(-dx if r2 else -1.0)  # on a centre: direction +x (_radial)
+                Gy.append(-dy)
+        circles = ob.circles.tolist()
+        for cx, cy, r in circles:
+            dx, dy = px - cx, py - cy
+            r2 = dx * dx + dy * dy
+            d = r + radius
+            hv = (r2 - d * d) * 0.5
+            h.append(hv)
+            rhs.append(aO * hv)
+            Gx.append(-dx if r2 else -1.0)
+            Gy.append(-dy)
+        if ob.bounds is not None:
+            x0, y0, x1, y1 = ob.bounds
+            if not (min(px - x0, x1 - px, py - y0, y1 - py) - radius
+                    <= self.config.sensing_radius):  # fmt: skip
+                return Gx, Gy, h, rhs, K, len(circles)  # no wall near (_near_walls)
+            walls = [px - x0 - radius, py - y0 - radius, x1 - px - radius, y1 - py - radius]
+            h += walls
+            rhs += [aB * hv for hv in walls]
+            Gx += _NEG_WALL_NORMALS[0]
+            Gy += _NEG_WALL_NORMALS[1]
+        return Gx, Gy, h, rhs, K, len(circles)
 
     def _disturb(self, obs: Observation, det: Detection, g: FloatArray, Lgh: FloatArray,
                  rhs: FloatArray, res: QpResult) -> QpResult:
@@ -471,14 +583,19 @@ class Controller:
         return Detection(RiskLevel.COMPLETELY_FREE, math.inf, self._zero_k, Pe,
                          self._empty_cone.A, self._empty_cone.boundary, self._empty_cone)
 
-    def _shape_step(self, det: Detection, e: FloatArray, dt: float) -> None:
-        """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted."""
+    def _shape_step(self, det: Detection | None, e: FloatArray, dt: float) -> None:
+        """Algorithm 1, lines 19-27: rebound, guarded by the virtual CBF when restricted
+        (``det`` ``None``: completely free)."""
         cfg = self.config
-        free = det.risk == RiskLevel.COMPLETELY_FREE
+        free = det is None or det.risk == RiskLevel.COMPLETELY_FREE
         if free and self._at_user_shape():
             return
         if free and self.k == 2:
             self._rebound_2d(dt)
+            return
+        assert det is not None
+        if self.k == 2 and shaping._FAST_2D and _PLANAR:
+            self._guarded_rebound_2d(det, e, dt)
             return
         omega, sdot = rebound_rates(self.Q, self.s, self.Q_r, self.s_r, cfg.k_rebound,
                                     self._basis)
@@ -497,6 +614,37 @@ class Controller:
         self._user_shape = False
         if free:
             self._snap_if_rebounded()
+
+    def _guarded_rebound_2d(self, det: Detection, e: FloatArray, dt: float) -> None:
+        """:meth:`_shape_step` of a 2-D shape that is not completely free, in floats: the
+        rebound rates of :func:`shaping.rebound_rates`, guarded by the virtual CBF of
+        eq. (43) when restricted, capped at ``max_shape_rate``, the same arithmetic in the
+        same order (the rotation by ``Q R(omega dt)`` as :func:`shaping.cayley_step`)."""
+        cfg = self.config
+        kr = cfg.k_rebound
+        (a00, a01), (a10, a11) = self.Q.tolist()
+        (b00, _), (b10, _) = self._Q_r_l
+        s0, s1 = self.s.tolist()
+        r0, r1 = self._s_r2
+        # the angle of Q^T Q_r (shaping._rotation_log_vec)
+        om = kr * math.atan2(a01 * b00 + a11 * b10, a00 * b00 + a10 * b10)
+        d1, d2 = -kr * (s0 - r0), -kr * (s1 - r1)
+        if det.risk == RiskLevel.RESTRICTED_FREE:
+            e0, e1 = e.tolist()
+            if math.sqrt(e0 * e0 + e1 * e1) > 1e-9:
+                om, d1, d2, _ = virtual_cbf_rates_planar(det, self.Q, self.s, e, om, d1, d2,
+                                                         D0=cfg.D0, beta=cfg.beta)
+        nz = math.sqrt(om * om + d1 * d1 + d2 * d2)
+        if nz > cfg.max_shape_rate:
+            f = cfg.max_shape_rate / nz
+            om, d1, d2 = om * f, d1 * f, d2 * f
+        if om == 0.0 and d1 == 0.0 and d2 == 0.0:
+            return
+        # hat(omega)[1, 0] is 0 + omega (so -0.0 turns +0.0, as in the array code)
+        self._set_shape(self.Q @ rotation_2d((0.0 + om) * dt),
+                        np.array([min(max(s0 + dt * d1, cfg.s_min), cfg.s_max),
+                                  min(max(s1 + dt * d2, cfg.s_min), cfg.s_max)]))
+        self._user_shape = False
 
     def _rebound_2d(self, dt: float) -> None:
         """The rebound of a 2-D shape ``(theta, s1, s2)`` in scalar arithmetic.
@@ -526,6 +674,14 @@ class Controller:
 
     def _snap_if_rebounded(self) -> None:
         """Rebound complete (within 1e-3 in every shape entry): exactly the user's shape."""
+        if self.k == 2:  # in floats
+            (a00, a01), (a10, a11) = self.Q.tolist()
+            (b00, b01), (b10, b11) = self._Q_r_l
+            s0, s1 = self.s.tolist()
+            if (max(abs(a00 - b00), abs(a01 - b01), abs(a10 - b10), abs(a11 - b11)) < 1e-3
+                    and max(abs(s0 - self._s_r2[0]), abs(s1 - self._s_r2[1])) < 1e-3):
+                self.reset()
+            return
         if (float(np.abs(self.Q - self.Q_r).max()) < 1e-3
                 and float(np.abs(self.s - self.s_r).max()) < 1e-3):
             self.reset()

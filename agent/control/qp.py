@@ -17,6 +17,11 @@ solution satisfies every other row (6c, the speed polygon, the input box) with a
 it is the optimum of eq. (6) too (the KKT conditions hold with zero multipliers on those
 rows), and PIQP is not needed: about half the cycles of the fleet benchmark's robots, a
 quarter of circle20's (measured). Otherwise PIQP solves the whole problem.
+
+The CBF rows are also kept as Python floats (by column): the closed form, the
+finiteness check and the active set of PIQP's answer are worked out on them, a handful
+of rows where array calls would cost more. :meth:`ClfMcbfQp.solve_planar` takes the
+rows as floats already (the controller's planar cycle builds them so).
 """
 
 from __future__ import annotations
@@ -113,6 +118,13 @@ class ClfMcbfQp:
         """This cycle's nominal input (``None``: zero); the linear cost is ``c = -u_bar``."""
         self._solver_c_zero = True
         """Whether the solver holds a zero linear cost."""
+        self._cbf_G: list[list[float]] = [[] for _ in range(m)]
+        self._cbf_h: list[float] = []
+        """This cycle's CBF rows of ``G`` (``-L_g h_i``, without the slack's column) by
+        column [m][M], and of ``h`` [M], as floats (what :meth:`_clf_only` and
+        :meth:`_run` read)."""
+        self._h0 = 0.0
+        """``h[0]``, the CLF row's bound ``-(L_f V + gamma(V))``, as a float."""
         self._ensure(capacity)
 
     def _ensure(self, rows: int) -> None:
@@ -151,44 +163,75 @@ class ClfMcbfQp:
         M = Lgh.shape[0]
         t0 = time.perf_counter()
         try:
-            self._ensure(M)
-            assert self._solver is not None
-            G, h, f = self._G, self._h, self._fixed
-            G[0, : self.m] = LgV  # G[0, m] = -1 (the slack's column) since _ensure
-            h[0] = -LfV_plus_gamma
-            np.negative(Lgh, out=G[f : f + M, : self.m])
-            h[f : f + M] = rhs
-            if self._rows_used > M:  # clear rows the previous cycle used
-                G[f + M : f + self._rows_used, :] = 0.0
-                h[f + M : f + self._rows_used] = 1.0
-            self._rows_used = M
-            # one sum each: a NaN or inf anywhere in the new data makes it non-finite (the
-            # rest of G and h, the speed polygon's rows and the unused ones, is finite)
-            check = float(Lgh.sum()) + float(rhs.sum()) + float(LgV.sum()) + LfV_plus_gamma
-            if u_bar is not None:
-                check += float(np.sum(u_bar))
-            if not math.isfinite(check):
-                return self._failed("non-finite constraint data", M, t0)
-            self._u_bar = None if u_bar is None else np.asarray(u_bar, dtype=float)
-            if self._u_bar is not None and self._u_bar.shape != (self.m,):
-                return self._failed(f"u_bar has shape {self._u_bar.shape}, want ({self.m},)",
-                                    M, t0)  # fmt: skip
+            cols = np.negative(Lgh).T.tolist() if M else [[] for _ in range(self.m)]
+            return self._solve(LgV.tolist(), LfV_plus_gamma, cols, rhs.tolist(), M, t0, u_bar)
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
-        return self._clf_only(M, t0) or self._run(M, t0)
+
+    def solve_planar(
+        self,
+        LgV: list[float],
+        LfV_plus_gamma: float,
+        G_cbf: list[list[float]],
+        rhs: list[float],
+        u_bar: FloatArray | None = None,
+    ) -> QpResult:
+        """:meth:`solve` with the data as floats: ``G_cbf`` [m][M] the columns of the rows
+        ``-L_g h_i`` and ``rhs`` [M] (the control loop builds them so, where arrays would
+        cost more)."""
+        M = len(rhs)
+        t0 = time.perf_counter()
+        try:
+            return self._solve(LgV, LfV_plus_gamma, G_cbf, rhs, M, t0, u_bar)
+        except Exception as exc:  # PIQP raises on invalid data; the control loop must not
+            return self._failed(f"solver error: {exc}", M, t0)
+
+    def _solve(self, LgV: list[float], LfV_plus_gamma: float, G_cbf: list[list[float]],
+               rhs: list[float], M: int, t0: float, u_bar: FloatArray | None) -> QpResult:
+        """Store the QP's data (``G_cbf`` the columns of ``-L_g h``) and solve it."""
+        if M > self._capacity:
+            self._ensure(M)
+        G, h, f = self._G, self._h, self._fixed
+        for j, aj in enumerate(LgV):  # G[0, m] = -1 (the slack's column) since _ensure
+            G[0, j] = aj
+        h[0] = self._h0 = -LfV_plus_gamma
+        if len(G_cbf) != self.m:  # (a column of another length fails as it is stored)
+            raise ValueError(f"the CBF rows have {len(G_cbf)} columns, the input {self.m}")
+        if M:
+            for j, col in enumerate(G_cbf):
+                G[f : f + M, j] = col
+            h[f : f + M] = rhs
+        if self._rows_used > M:  # clear rows the previous cycle used
+            G[f + M : f + self._rows_used, :] = 0.0
+            h[f + M : f + self._rows_used] = 1.0
+        self._rows_used = M
+        self._cbf_G, self._cbf_h = G_cbf, rhs
+        # one sum: a NaN or inf anywhere in the new data makes it non-finite (the rest of
+        # G and h, the speed polygon's rows and the unused ones, is finite)
+        check = sum(map(sum, G_cbf)) + sum(rhs) + sum(LgV) + LfV_plus_gamma
+        if u_bar is not None:
+            check += float(np.sum(u_bar))
+        if not math.isfinite(check):
+            return self._failed("non-finite constraint data", M, t0)
+        self._u_bar = None if u_bar is None else np.asarray(u_bar, dtype=float)
+        if self._u_bar is not None and self._u_bar.shape != (self.m,):
+            return self._failed(f"u_bar has shape {self._u_bar.shape}, want ({self.m},)",
+                                M, t0)  # fmt: skip
+        return self._clf_only(LgV, M, t0) or self._run(M, t0)
 
     def resolve_clf(self, LgV: FloatArray, LfV_plus_gamma: float) -> QpResult:
         """Solve again with a new CLF row (6b) and this cycle's CBF rows and ``u_bar``
         unchanged: the second solve of a cycle whose CLF shape jumped (Algorithm 1)."""
         M = self._rows_used
         t0 = time.perf_counter()
-        if self._solver is None or not math.isfinite(float(LgV.sum()) + LfV_plus_gamma):
+        a = LgV.tolist()
+        if self._solver is None or not math.isfinite(sum(a) + LfV_plus_gamma):
             return self._failed("non-finite constraint data", M, t0)
-        self._G[0, : self.m] = LgV
-        self._h[0] = -LfV_plus_gamma
-        return self._clf_only(M, t0) or self._run(M, t0)
+        self._G[0, : self.m] = a
+        self._h[0] = self._h0 = -LfV_plus_gamma
+        return self._clf_only(a, M, t0) or self._run(M, t0)
 
-    def _clf_only(self, M: int, t0: float) -> QpResult | None:
+    def _clf_only(self, a: list[float], M: int, t0: float) -> QpResult | None:
         """The optimum of eq. (6) when no row but the CLF's (6b) binds, else ``None``.
 
         Without the other rows, (6a)-(6b) with ``a = L_g V``, ``b = L_f V + gamma(V)``
@@ -202,25 +245,43 @@ class ClfMcbfQp:
         """
         if not self.closed_form:
             return None
-        G, h, m, f = self._G, self._h, self.m, self._fixed
+        m = self.m
         # in floats: a few rows of two or three entries cost less than array calls
-        a = G[0, :m].tolist()
         u_bar = [0.0] * m if self._u_bar is None else self._u_bar.tolist()
-        q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - float(h[0])
-        lam = 0.0
-        u = u_bar
-        if q > 0.0:
-            lam = q / (sum(ai * ai for ai in a) + 1.0 / self.p)
-            u = [ui - lam * ai for ai, ui in zip(a, u_bar, strict=True)]
         tol = self.active_tol
-        # the speed polygon: a disc inside it, its rows' slack short of the tolerance
-        if self._speed_r2 is not None and u[0] * u[0] + u[1] * u[1] >= self._speed_r2:
-            return None
-        for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
-            if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+        lam = 0.0
+        if m == 2:  # the sums below, written out (a zero's sign cannot change a test)
+            a0, a1 = a
+            q = a0 * u_bar[0] + a1 * u_bar[1] - self._h0
+            u = u_bar
+            if q > 0.0:
+                lam = q / (a0 * a0 + a1 * a1 + 1.0 / self.p)
+                u = [u_bar[0] - lam * a0, u_bar[1] - lam * a1]
+            u0, u1 = u
+            if self._speed_r2 is not None and u0 * u0 + u1 * u1 >= self._speed_r2:
                 return None
-        if M:
-            for row, hr in zip(G[f : f + M, :m].tolist(), h[f : f + M].tolist(), strict=True):
+            for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
+                if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+                    return None
+            gx, gy = self._cbf_G
+            for g0, g1, hr in zip(gx, gy, self._cbf_h, strict=True):
+                # tol * max(1, |hr|)
+                if hr - (g0 * u0 + g1 * u1) <= tol * (hr if hr > 1.0 else -hr if hr < -1.0
+                                                      else 1.0):  # fmt: skip
+                    return None
+        else:
+            q = sum(ai * ui for ai, ui in zip(a, u_bar, strict=True)) - self._h0
+            u = u_bar
+            if q > 0.0:
+                lam = q / (sum(ai * ai for ai in a) + 1.0 / self.p)
+                u = [ui - lam * ai for ai, ui in zip(a, u_bar, strict=True)]
+            # the speed polygon: a disc inside it, its rows' slack short of the tolerance
+            if self._speed_r2 is not None and u[0] * u[0] + u[1] * u[1] >= self._speed_r2:
+                return None
+            for uj, (lo, hi) in zip(u, self._box, strict=False):  # no box: nothing to check
+                if hi - uj <= tol * max(1.0, hi) or uj - lo <= tol * max(1.0, -lo):
+                    return None
+            for row, hr in zip(zip(*self._cbf_G, strict=True), self._cbf_h, strict=True):
                 slack = hr - sum(gi * ui for gi, ui in zip(row, u, strict=True))
                 if slack <= tol * max(1.0, abs(hr)):
                     return None
@@ -231,18 +292,17 @@ class ClfMcbfQp:
     def _run(self, M: int, t0: float) -> QpResult:
         """Solve what the rows hold with PIQP, with this cycle's linear cost."""
         assert self._solver is not None
-        G, h, f = self._G, self._h, self._fixed
         try:
             if self._u_bar is not None:
                 c = np.zeros(self.m + 1)
                 c[: self.m] = -self._u_bar
-                self._solver.update(c=c, G=G, h_u=h)
+                self._solver.update(c=c, G=self._G, h_u=self._h)
                 self._solver_c_zero = False
             elif not self._solver_c_zero:
-                self._solver.update(c=np.zeros(self.m + 1), G=G, h_u=h)
+                self._solver.update(c=np.zeros(self.m + 1), G=self._G, h_u=self._h)
                 self._solver_c_zero = True
             else:
-                self._solver.update(G=G, h_u=h)
+                self._solver.update(G=self._G, h_u=self._h)
             status = self._solver.solve()
         except Exception as exc:  # PIQP raises on invalid data; the control loop must not
             return self._failed(f"solver error: {exc}", M, t0)
@@ -250,17 +310,34 @@ class ClfMcbfQp:
         if status != piqp.PIQP_SOLVED:
             return self._failed(str(status).split(".")[-1].lower(), M, t0, elapsed)
         res = self._solver.result
-        z = np.asarray(res.x)
-        y = np.asarray(res.z_u)
+        z = res.x
+        y = res.z_u  # a new array: its rows' part is this result's own
+        zl = z.tolist()
         if M:
-            hr = h[f : f + M]
-            lam = y[f : f + M].copy()
-            slack = hr - G[f : f + M] @ z
+            f = self._fixed
+            lam = y[f : f + M]
+            lam_l = lam.tolist()
             tol = self.active_tol
-            active = (slack <= tol * np.maximum(1.0, np.abs(hr))) | (lam > tol)
+            # slack = h - G z per row; a CBF row's slack column holds 0, which adds a zero
+            if self.m == 2:
+                z0, z1 = zl[0], zl[1]
+                gx, gy = self._cbf_G
+                active_l = [lr > tol or hr - (g0 * z0 + g1 * z1)
+                            <= tol * (hr if hr > 1.0 else -hr if hr < -1.0 else 1.0)
+                            for g0, g1, hr, lr in zip(gx, gy, self._cbf_h, lam_l,
+                                                      strict=True)]  # fmt: skip
+            else:
+                active_l = []
+                for row, hr, lr in zip(zip(*self._cbf_G, strict=True), self._cbf_h, lam_l,
+                                       strict=True):  # fmt: skip
+                    Gz = 0.0
+                    for gi, zi in zip(row, zl, strict=False):
+                        Gz += gi * zi
+                    active_l.append(hr - Gz <= tol * max(1.0, abs(hr)) or lr > tol)
+            active = np.array(active_l)
         else:
             lam, active = _NO_ROWS, _NO_ACTIVE
-        return QpResult(u=z[: self.m].copy(), delta=float(z[self.m]), success=True,
+        return QpResult(u=z[: self.m], delta=zl[self.m], success=True,
                         status="solved", lambda_clf=float(y[0]), lambda_cbf=lam, active=active,
                         solve_time_s=elapsed)  # fmt: skip
 
