@@ -37,8 +37,9 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from agent.errors import ConfigError
 from agent.wire import keys
 
-ROLES = ("router", "backend", "recorder", "operator")
-"""The processes other than robots that hold a certificate, by file name."""
+ROLES = ("router", "backend", "recorder", "operator", "viewer")
+"""The processes other than robots that hold a certificate, by file name (``viewer``:
+``unjam view``, the live view)."""
 DEFAULT_DAYS = 365
 """Validity of the certificates ``certs init`` and ``certs add`` make [days]."""
 ROUTER_HOSTS = ("localhost", "127.0.0.1", "::1")

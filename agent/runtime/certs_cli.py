@@ -46,7 +46,7 @@ def register(commands: Any, bench: Any) -> None:
     add.add_argument("directory", metavar="DIR", type=Path)
     who = add.add_mutually_exclusive_group(required=True)
     who.add_argument("--robot", type=_robots, metavar="ID", help="a robot's certificate")
-    who.add_argument("--role", choices=("router", "backend", "recorder", "operator"),
+    who.add_argument("--role", choices=("router", "backend", "recorder", "operator", "viewer"),
                      help="a role's certificate")  # fmt: skip
     _issue_args(add)
     add.set_defaults(func=_add)

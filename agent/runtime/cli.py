@@ -106,6 +106,10 @@ def add_fleet_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--secure", metavar="DIR", default=None, type=Path,
                         help="join over mutual TLS with this process's certificate in DIR "
                         "(unjam certs init); every endpoint is then tls/HOST:PORT")  # fmt: skip
+    parser.add_argument("--credentials", metavar="FILE", default=None, type=Path,
+                        help="authenticate with the user and password in FILE (one line "
+                        "USER:PASSWORD) to a router that requires them; unjam run writes "
+                        "one for each process it starts")  # fmt: skip
     add_zenoh_args(parser)
 
 
@@ -277,12 +281,13 @@ def _scene_arg(args: argparse.Namespace) -> LogScene | None:
 
 def _view(args: argparse.Namespace) -> int:
     from .live import ViewOptions, parse_address, run_view
+    from .security import settings_for
 
     setup_logging(args)
     fleet_runtime()
     host, ws_port = parse_address(args.ws)
     options = ViewOptions(host=host, port=ws_port, hz=args.hz, fleet=args.fleet)
-    return run_view(options, settings_from_args(args), scene=_scene_arg(args),
+    return run_view(options, settings_for(args, "viewer"), scene=_scene_arg(args),
                     stats_path=args.stats_out)
 
 

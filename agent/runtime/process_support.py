@@ -42,6 +42,9 @@ processes on one host or on hosts kept in sync by NTP/PTP)."""
 
 CONNECT_TIMEOUT_S = 15.0
 """How long a process keeps trying to reach its router before giving up [s]."""
+REFUSED_TIMEOUT_S = 2.0
+"""How long a process keeps trying a router that is up but refuses its session (it
+authenticates, :func:`~agent.runtime.credentials.refusal_hint`) [s]."""
 
 
 def open_transport(settings: ZenohSettings, stop: threading.Event | None = None, *,
@@ -49,18 +52,26 @@ def open_transport(settings: ZenohSettings, stop: threading.Event | None = None,
     """A :class:`ZenohTransport` on ``settings``; ``None`` if ``stop`` was set while waiting.
 
     Raises :class:`ConfigError` (naming the connection flags) when no session could be
-    opened within ``timeout_s``.
+    opened within ``timeout_s``, or (naming ``--credentials``) within
+    :data:`REFUSED_TIMEOUT_S` when the router is up and refuses the session.
     """
     import zenoh
 
+    from .credentials import FLAG, refusal_hint
     from .zenoh_transport import ZenohTransport
 
-    deadline = time.monotonic() + timeout_s
+    start = time.monotonic()
+    deadline = start + timeout_s
     while stop is None or not stop.is_set():
         try:
             return ZenohTransport(zenoh.open(settings.to_config()))
         except zenoh.ZError as exc:
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now - start > REFUSED_TIMEOUT_S:
+                hint = refusal_hint(settings.connect, settings.cfg)
+                if hint is not None:
+                    raise ConfigError(field=FLAG, problem=hint) from None
+            if now > deadline:
                 problem = f"no Zenoh session after {timeout_s:g} s: {zenoh_problem(exc)}"
                 raise ConfigError(field="--connect/--listen/--mode", problem=problem) from None
             if stop is not None:

@@ -19,12 +19,18 @@ backend.F       mocap poses, events (collisions, watchdog)   commands, states, `
 recorder.F      nothing                                      everything of the fleet
 operator.F      the run info, fleet-wide events (a run's     everything of the fleet
                 start and end), ``hold/*`` (stop, resume)
+viewer.F        fleet-wide events (that it is ready)         everything of the fleet
 router.F        everything (another router of the fleet)     everything
 =============== ============================================ ===============================
 
 A robot subscribes to every robot's mocap pose, not only its own: a robot whose agent
 died is an obstacle where motion capture sees it, and its neighbours follow its pose
 (:class:`~agent.runtime.neighbours.Liveliness`). Reading a pose speaks for nobody.
+
+``unjam run``'s embedded router applies the same grants without certificates, by the
+user name of Zenoh's user-password authentication (:mod:`agent.runtime.credentials`,
+:func:`authenticated_router_settings`): a subject is then a user, named as the common
+name would be.
 
 Zenoh applies a rule to a message whose key expression the rule's includes; a
 subscription to a wider expression than a rule names (``unjam/F/**`` by a robot) is
@@ -55,6 +61,7 @@ from .certs import (
     robot_of,
     robot_who,
 )
+from .credentials import RunCredentials, credentials_cfg, dictionary_cfg, read_credentials
 from .zenoh_config import ZenohSettings, loopback_endpoint, settings_from_args
 
 TLS = "transport/link/tls"
@@ -138,9 +145,11 @@ def _grants(fleet: str, who: str) -> list[tuple[str, list[str], list[str]]]:
         return [("ingress", _PUBLISH, [keys.all_mocap_expr(f), keys.all_events_expr(f)]),
                 ("ingress", _SUBSCRIBE, heard), ("egress", ["put"], heard),
                 query, replies, tokens, watch, interest]  # fmt: skip
-    if who == "recorder":
-        return [("ingress", _SUBSCRIBE, everything), ("egress", ["put"], everything),
-                query, replies]  # fmt: skip
+    if who in ("recorder", "viewer"):
+        listen = [("ingress", _SUBSCRIBE, everything), ("egress", ["put"], everything),
+                  query, replies]  # fmt: skip
+        ready = ("ingress", _PUBLISH, [keys.event_key(f, None)])
+        return listen if who == "recorder" else [*listen, ready]
     if who == "operator":
         said = [keys.run_key(f), keys.event_key(f, None), keys.all_holds_expr(f)]
         return [("ingress", _PUBLISH, said), ("ingress", _SUBSCRIBE, everything),
@@ -164,10 +173,15 @@ def _robot_id(who: str) -> int:
     return robot
 
 
-def access_control(fleet: str, robots: Sequence[int]) -> dict[str, Any]:
+def access_control(fleet: str, robots: Sequence[int], *,
+                   by: str = "cert_common_names") -> dict[str, Any]:  # fmt: skip
     """Zenoh's ``access_control`` section for ``fleet`` with ``robots``: default deny,
-    each role and robot allowed what the module's table says."""
+    each role and robot allowed what the module's table says, a subject told by its
+    certificate's common name (``by`` ``"cert_common_names"``) or by its user name
+    (``"usernames"``), which is spelled the same."""
     keys.check_fleet(fleet)
+    if by not in ("cert_common_names", "usernames"):
+        raise ConfigError(field="access_control", problem=f"no subjects by {by!r}")
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -177,7 +191,7 @@ def access_control(fleet: str, robots: Sequence[int]) -> dict[str, Any]:
             rule_id = f"{who}-{n}"
             rules.append(_rule(rule_id, flow, messages, exprs))
             ids.append(rule_id)
-        subjects.append({"id": who, "cert_common_names": [common_name(who, fleet)]})
+        subjects.append({"id": who, by: [common_name(who, fleet)]})
         policies.append({"id": who, "rules": ids, "subjects": [who]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}  # fmt: skip
@@ -205,6 +219,31 @@ def open_secure_router(port: int, directory: str | Path) -> zenoh.Session:
     return zenoh.open(secure_router_settings(plain, directory).to_config())
 
 
+def authenticated_router_settings(settings: ZenohSettings, credentials: RunCredentials,
+                                  robots: Sequence[int]) -> ZenohSettings:  # fmt: skip
+    """A router's ``settings`` that admit only the users of ``credentials`` and apply
+    :func:`access_control` to them by user name (``unjam run``'s embedded router)."""
+    acl = json.dumps(access_control(credentials.fleet, robots, by="usernames"))
+    return dataclasses.replace(settings, cfg=(*dictionary_cfg(credentials.dictionary),
+                                              ("access_control", acl), *settings.cfg))
+
+
+def open_authenticated_router(port: int, credentials: RunCredentials,
+                              robots: Sequence[int]) -> zenoh.Session:  # fmt: skip
+    """A router inside this process on ``tcp/127.0.0.1:<port>`` that admits only the
+    users of ``credentials``; close the session to stop it."""
+    plain = ZenohSettings(mode="router", listen=(loopback_endpoint(port),))
+    return zenoh.open(authenticated_router_settings(plain, credentials, robots).to_config())
+
+
+def with_credentials(settings: ZenohSettings, path: str | Path | None) -> ZenohSettings:
+    """``settings`` authenticated with the credentials in ``path`` (``None``: as they are)."""
+    if path is None:
+        return settings
+    return dataclasses.replace(settings, cfg=(*credentials_cfg(read_credentials(path)),
+                                              *settings.cfg))
+
+
 def router_config(settings: ZenohSettings, directory: str | Path,
                   robots: Sequence[int] | None = None) -> dict[str, Any]:  # fmt: skip
     """The configuration of a standalone ``zenohd`` that does what ``unjam router
@@ -228,9 +267,10 @@ def router_config(settings: ZenohSettings, directory: str | Path,
 
 
 def settings_for(args: argparse.Namespace, who: str) -> ZenohSettings:
-    """The Zenoh settings of a process's flags (:func:`add_secure_arg` too) as ``who``:
-    plain, or in secure mode over mutual TLS with its checked certificate."""
-    settings = settings_from_args(args)
+    """The Zenoh settings of a process's flags (:func:`add_secure_arg` and ``--credentials``
+    too) as ``who``: plain, with the user and password of ``--credentials``, or in secure
+    mode over mutual TLS with its checked certificate."""
+    settings = with_credentials(settings_from_args(args), getattr(args, "credentials", None))
     directory = getattr(args, "secure", None)
     if directory is None:
         return settings
@@ -241,10 +281,13 @@ __all__ = [
     "TLS",
     "access_control",
     "add_secure_arg",
+    "authenticated_router_settings",
+    "open_authenticated_router",
     "open_secure_router",
     "router_config",
     "secure_router_settings",
     "secure_settings",
     "settings_for",
     "tls_cfg",
+    "with_credentials",
 ]

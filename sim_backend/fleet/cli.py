@@ -138,12 +138,14 @@ def register(commands: Any, bench: Any) -> None:
 
     hostile = bench.add_parser(
         "hostile", help="a fleet run clean and with a hostile client on its router",
-        description="Run SCENARIO (circle20) over the default embedded router twice, clean "
-        "and with a hostile client that sends 1 MB reliable puts at 1 Hz and junk on every "
-        "key kind, and print each run's states per second, on-time share, watchdog stops, "
-        "collisions, robots at goal and completion time. Targets for the hostile run: "
-        "states per second within 5%% of clean, on time >= 99%%, no watchdog stop, no "
-        "collision, all robots at goal, completion within 10%% of clean.",
+        description="Run SCENARIO (circle20) over the default embedded router clean, then "
+        "with a hostile client that sends 1 MB reliable puts at 1 Hz and junk on every key "
+        "kind: as a stranger (hostile; the router, which authenticates, refuses it) and "
+        "with one robot's credentials (compromised). Print each run's states per second, "
+        "on-time share, watchdog stops, collisions, robots at goal, completion time and "
+        "what the client reported. Targets for each hostile run: states per second within "
+        "5%% of clean, on time >= 99%%, no watchdog stop, no collision, all robots at goal, "
+        "completion within 10%% of clean.",
     )
     hostile.add_argument("scenario", nargs="?", default="circle20")
     hostile.add_argument("--big-bytes", type=int, default=1_000_000,
@@ -151,8 +153,11 @@ def register(commands: Any, bench: Any) -> None:
     hostile.add_argument("--big-hz", type=positive, default=1.0, help="large puts per second")
     hostile.add_argument("--junk-per-s", type=positive, default=5_000.0,
                          help="junk messages per second, over every key kind")
+    hostile.add_argument("--modes", nargs="+", choices=("hostile", "compromised"),
+                         default=["hostile", "compromised"],
+                         help="the hostile runs after the clean one (default: both)")
     hostile.add_argument("--json", action="store_true",
-                         help='print {"clean": R, "hostile": R}')
+                         help='print {"clean": R, "hostile": R, "compromised": R}')
     hostile.set_defaults(func=_bench_hostile)
 
 
@@ -228,7 +233,7 @@ def _bench_hostile(args: argparse.Namespace) -> int:
     setup_logging(argparse.Namespace(log_level="ERROR"))
     load = HostileLoad(big_bytes=args.big_bytes, big_hz=args.big_hz,
                        junk_per_s=args.junk_per_s)  # fmt: skip
-    figures = bench_hostile(args.scenario, load=load)
+    figures = bench_hostile(args.scenario, load=load, modes=tuple(dict.fromkeys(args.modes)))
     print(json.dumps(to_json(figures), indent=2) if args.json else format_figures(figures))
     return 0
 

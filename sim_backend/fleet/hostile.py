@@ -12,7 +12,11 @@ stopped, sends:
 
 ``python -m sim_backend.fleet.hostile --connect tcp/127.0.0.1:PORT`` runs it as its own
 process (what the benchmark does: a hostile client does not share the router's
-process); SIGTERM or SIGINT stops it, and it prints what it sent as JSON.
+process); SIGTERM or SIGINT stops it, and it prints what it sent as JSON. Without
+``--credentials`` it is a stranger, whom a router that authenticates (``unjam run``'s
+embedded router) refuses: it then tries again every :data:`RETRY_S` until stopped,
+counting the refusals. With ``--credentials FILE`` of one robot it is that robot gone
+bad: the router lets through only what it sends on that robot's keys.
 """
 
 from __future__ import annotations
@@ -26,14 +30,19 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import zenoh
 
+from agent.runtime.credentials import credentials_cfg, read_credentials
+from agent.runtime.zenoh_config import zenoh_problem
 from agent.wire import keys
 from agent.wire.messages import HEADER, MAGIC, MessageType, VelocityCommand
 
 JUNK_BATCH_S = 0.01
 """[s] The junk is sent in bursts this far apart (``junk_per_s * JUNK_BATCH_S`` each)."""
+RETRY_S = 0.1
+"""[s] How soon a refused client tries to connect again."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -52,11 +61,15 @@ class HostileLoad:
 @dataclass(slots=True)
 class Sent:
     """What was sent: ``big`` large puts (and how long the longest ``put`` call took
-    [s]), ``junk`` junk messages."""
+    [s]), ``junk`` junk messages; whether the client ever ``connected``, how often the
+    router ``refused`` it, and its last refusal (``error``)."""
 
     big: int = 0
     big_put_max_s: float = 0.0
     junk: int = 0
+    connected: bool = False
+    refused: int = 0
+    error: str = ""
 
 
 def junk_keys(load: HostileLoad) -> list[str]:
@@ -87,9 +100,10 @@ def junk_payloads(rng: random.Random, count: int) -> list[bytes]:
     return out
 
 
-def run_hostile(session: zenoh.Session, load: HostileLoad, stop: threading.Event) -> Sent:
-    """Send ``load`` on ``session`` until ``stop`` is set."""
-    sent = Sent()
+def run_hostile(session: zenoh.Session, load: HostileLoad, stop: threading.Event,
+                sent: Sent | None = None) -> Sent:  # fmt: skip
+    """Send ``load`` on ``session`` until ``stop`` is set (counted in ``sent``)."""
+    sent = Sent(connected=True) if sent is None else sent
     rng = random.Random(load.seed)
     targets = junk_keys(load)
     payloads = junk_payloads(rng, 512)
@@ -131,10 +145,42 @@ def run_hostile(session: zenoh.Session, load: HostileLoad, stop: threading.Event
     return sent
 
 
+def client_config(connect: str, credentials: Path | None) -> zenoh.Config:
+    """A plain client of the router at ``connect`` (Zenoh's defaults), with the user and
+    password of ``credentials`` if given."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([connect]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if credentials is not None:
+        for key, value in credentials_cfg(read_credentials(credentials)):
+            config.insert_json5(key, value)
+    return config
+
+
+def open_until_admitted(config: zenoh.Config, sent: Sent,
+                        stop: threading.Event) -> zenoh.Session | None:  # fmt: skip
+    """A session on ``config``, tried every :data:`RETRY_S` while refused; ``None`` if
+    ``stop`` came first (``sent`` counts the refusals)."""
+    while not stop.is_set():
+        try:
+            session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            sent.refused += 1
+            sent.error = zenoh_problem(exc)
+            stop.wait(RETRY_S)
+            continue
+        sent.connected = True
+        return session
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_backend.fleet.hostile",
                                      description=__doc__.split("\n\n")[0])  # fmt: skip
     parser.add_argument("--connect", required=True, help="the router, tcp/HOST:PORT")
+    parser.add_argument("--credentials", type=Path, default=None, metavar="FILE",
+                        help="join as the user of FILE (USER:PASSWORD), e.g. a robot's")
     parser.add_argument("--fleet", default=keys.DEFAULT_FLEET)
     parser.add_argument("--robots", type=int, default=20, help="robot ids 0..N-1")
     default = HostileLoad()
@@ -146,15 +192,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     load = HostileLoad(fleet=args.fleet, robot_ids=tuple(range(args.robots)),
                        big_bytes=args.big_bytes, big_hz=args.big_hz,
                        junk_per_s=args.junk_per_s)  # fmt: skip
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([args.connect]))
-    config.insert_json5("scouting/multicast/enabled", "false")
+    config = client_config(args.connect, args.credentials)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(config) as session:
-        sent = run_hostile(session, load, stop)
+    sent = Sent()
+    session = open_until_admitted(config, sent, stop)
+    if session is not None:
+        with session:
+            run_hostile(session, load, stop, sent)
     text = json.dumps(asdict(sent))
     if args.out:
         with open(args.out, "w", encoding="utf-8") as f:

@@ -38,6 +38,8 @@ from typing import IO, TYPE_CHECKING, Any
 from agent.control.config import METHODS
 from agent.errors import ConfigError
 from agent.runtime import live, recorder
+from agent.runtime.certs import ROLES, robot_who
+from agent.runtime.credentials import RunCredentials
 from agent.runtime.process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
 from agent.runtime.shutdown import ShutdownSignal
 from agent.runtime.zenoh_config import (
@@ -115,11 +117,17 @@ class RunOptions:
     """A command run alongside the fleet (``unjam bench hostile``'s hostile client): started
     with ``--connect <router endpoint>`` appended once every agent is alive, stopped with
     SIGTERM first when the run ends; its stderr goes to ``companion.log``."""
+    companion_as: str | None = None
+    """Whose credentials the companion holds on the embedded router (``robot-3``: a buggy
+    or compromised robot of the fleet); ``None``: none, a stranger, whom the router
+    refuses."""
     secure: Path | None = None
     """Secure mode: every process joins over mutual TLS with its certificate in this
     directory, the embedded router applies the fleet's access control
     (:mod:`agent.runtime.security`). :data:`FRESH_CERTS` makes them in the run's log
-    directory."""
+    directory. Otherwise the embedded router admits only the run's own processes, each
+    with credentials made for the run (:mod:`agent.runtime.credentials`), and applies
+    the same access control by user name."""
     python: str = sys.executable
     extra_agent_args: tuple[str, ...] = ()
     live: str | None = None
@@ -292,11 +300,14 @@ def run_fleet(options: RunOptions, stop: threading.Event | None = None) -> RunRe
     signals = ShutdownSignal(event=stop)
     if threading.current_thread() is threading.main_thread():
         signals.install()
+    credentials = _credentials(options, scenario)
     try:
         return _run(options, scenario, path, duration, mcap, _Spawn(log_dir, runtime),
-                    signals.event)  # fmt: skip
+                    signals.event, credentials)  # fmt: skip
     finally:
         signals.restore()
+        if credentials is not None:
+            credentials.remove()
 
 
 @dataclass(frozen=True, slots=True)
@@ -323,16 +334,32 @@ def _certificates(options: RunOptions, scenario: Scenario, log_dir: Path) -> Pat
     return directory
 
 
-def _embedded_router(port: int, certs: Path | None) -> Any:
-    if certs is None:
-        return open_router(port)
-    from agent.runtime.security import open_secure_router
+def _credentials(options: RunOptions, scenario: Scenario) -> RunCredentials | None:
+    """Credentials for every process of a run on its embedded router (none in secure
+    mode, whose certificates say who is who, nor on a router of ``--connect``)."""
+    if options.connect or options.secure is not None:
+        return None
+    robots = [robot_who(r.id) for r in scenario.robots]
+    made = RunCredentials(options.fleet, [*(w for w in ROLES if w != "router"), *robots])
+    log.info("credentials of the run's processes: %s (removed when the run ends)",
+             made.directory)  # fmt: skip
+    return made
 
-    return open_secure_router(port, certs)
+
+def _embedded_router(port: int, certs: Path | None, credentials: RunCredentials | None,
+                     robots: Sequence[int]) -> Any:  # fmt: skip
+    from agent.runtime.security import open_authenticated_router, open_secure_router
+
+    if certs is not None:
+        return open_secure_router(port, certs)
+    if credentials is not None:
+        return open_authenticated_router(port, credentials, robots)
+    return open_router(port)
 
 
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
-         spawn: _Spawn, stop: threading.Event) -> RunResult:  # fmt: skip
+         spawn: _Spawn, stop: threading.Event,
+         credentials: RunCredentials | None) -> RunResult:  # fmt: skip
     log_dir = spawn.log_dir
     port = free_tcp_port() if options.router_port is None else options.router_port
     certs = _certificates(options, scenario, log_dir)
@@ -346,19 +373,19 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     world = [options.python, "-m", "sim_backend.fleet.cli"]
     secure = [] if certs is None else ["--secure", str(certs)]
 
-    def fleet_args(cfg: tuple[tuple[str, str], ...] = ()) -> list[str]:
-        return ["--fleet", options.fleet, *secure,
+    def fleet_args(who: str, cfg: tuple[tuple[str, str], ...] = ()) -> list[str]:
+        auth = [] if credentials is None else ["--credentials", str(credentials.file(who))]
+        return ["--fleet", options.fleet, *secure, *auth,
                 *ZenohSettings.client_of(*endpoints, cfg=cfg).to_args()]
 
-    common = fleet_args()
-    agent_common = fleet_args(FLEET_LINK_CFG)  # the agents' links take small batches
     robots = ["--robots", str(len(scenario.robots))]
     children: list[_Child] = []
     agents: dict[int, _Child] = {}
     reason = "interrupted"
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
-    router = None if options.connect else _embedded_router(port, certs)
+    router = (None if options.connect else
+              _embedded_router(port, certs, credentials, [r.id for r in scenario.robots]))
     try:
         from agent.runtime.zenoh_config import open_session
         from agent.runtime.zenoh_transport import ZenohTransport
@@ -382,7 +409,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             if options.record:
                 children.append(spawn.child("recorder", [*base, "record", "--out", str(mcap),
                                                          "--scenario", str(path), *robots,
-                                                         *common]))  # fmt: skip
+                                                         *fleet_args("recorder")]))  # fmt: skip
                 run_key = keys.run_key(options.fleet)
                 if not _until(lambda: recorder.READY_DETAIL in monitor.ready  # plain mode
                               or transport.matched(run_key),  # the recorder may not speak
@@ -391,12 +418,13 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
             if options.live is not None:
                 children.append(_Child("live-view", [
                     *base, "view", "--ws", options.live, "--scenario", str(path), *robots,
-                    "--stats-out", str(log_dir / VIEW_STATS), *common], log_dir))  # fmt: skip
+                    "--stats-out", str(log_dir / VIEW_STATS), *fleet_args("viewer")],
+                    log_dir))  # fmt: skip
                 if not _until(lambda: live.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
                               stop, also=children):  # fmt: skip
                     raise _Abort(f"the live view did not start (see {log_dir}/live-view.log)")
             backend = [*world, "sim-backend", "--scenario", str(path), "--mocap-hz",
-                       f"{options.mocap_hz:g}", *robots, *common]  # fmt: skip
+                       f"{options.mocap_hz:g}", *robots, *fleet_args("backend")]  # fmt: skip
             children.append(spawn.child("sim-backend", backend))
             if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
                           READY_TIMEOUT_S, stop, also=children):  # fmt: skip
@@ -408,7 +436,8 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                         "--loss", f"{options.loss:g}", "--delay-ms", f"{options.delay_s * 1e3:g}",
                         "--jitter-ms", f"{options.jitter_s * 1e3:g}",
                         "--seed", str(r.id), *options.extra_agent_args,
-                        *agent_common]  # fmt: skip
+                        # the agents' links take small batches
+                        *fleet_args(robot_who(r.id), FLEET_LINK_CFG)]  # fmt: skip
                 if options.agent_logs:
                     argv += ["--log", str(log_dir / f"agent-{r.id}.mcap")]
                 argv += ["--stats-out", str(_stats_path(log_dir, r.id))]
@@ -422,8 +451,10 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                              f"see {log_dir})")
             startup_s = time.monotonic() - t_start
             if options.companion:
-                children.append(spawn.child("companion", [*options.companion, "--connect",
-                                                          endpoints[0]]))  # fmt: skip
+                holds = ([] if credentials is None or options.companion_as is None else
+                         ["--credentials", str(credentials.file(options.companion_as))])
+                children.append(spawn.child("companion", [*options.companion, *holds,
+                                                          "--connect", endpoints[0]]))
             info = RunInfo(stamp_ns=time.time_ns(), run_id=mcap.stem, scenario=scenario.name,
                            n_robots=len(scenario.robots), shaping=scenario.shaping,
                            seed=scenario.seed, params_json=json.dumps({
