@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -387,24 +388,28 @@ def test_a_run_refuses_a_fleet_name_already_running_on_its_router(tmp_path: Path
     assert _processes_started_by(os.getpid()) == []
 
 
-def test_a_fleet_flooded_with_oversized_and_junk_messages_keeps_its_rate(
+def _hostile(out: Path) -> tuple[str, ...]:
+    """The hostile client of ``unjam bench hostile`` on swap3: 1 MB reliable BLOCK puts
+    on state keys twice a second, 1,000 junk messages a second on every key kind."""
+    return (sys.executable, "-m", "sim_backend.fleet.hostile", "--robots", "3",
+            "--big-hz", "2", "--junk-per-s", "1000", "--out", str(out))  # fmt: skip
+
+
+def test_a_robot_flooding_oversized_and_junk_messages_leaves_the_fleet_its_rate(
     tmp_path: Path,
 ) -> None:
-    """A hostile client on the embedded router (1 MB reliable BLOCK puts on state keys
-    twice a second, 1,000 junk messages a second on every key kind) from the moment the
-    agents are up: every robot's states keep coming, never silent for 2 s (before: one
-    such put stopped every state for over 60 s), and the run completes without a
-    collision. (Watchdog stops, which a loaded machine causes without any flood, are
-    measured by ``unjam bench hostile``.)"""
+    """The hostile client with robot 0's credentials (a robot gone bad) on the embedded
+    router from the moment the agents are up: every robot's states keep coming, never
+    silent for 2 s (before the bounds: one such put stopped every state for over 60 s),
+    and the run completes without a collision. (Watchdog stops, which a loaded machine
+    causes without any flood, are measured by ``unjam bench hostile``.)"""
     out = tmp_path / "hostile.json"
-    hostile = (sys.executable, "-m", "sim_backend.fleet.hostile", "--robots", "3",
-               "--big-hz", "2", "--junk-per-s", "1000", "--out", str(out))  # fmt: skip
     result = run_fleet(RunOptions(scenario="swap3", out_dir=tmp_path, progress=False,
-                                  companion=hostile))  # fmt: skip
+                                  companion=_hostile(out), companion_as="robot-0"))  # fmt: skip
     assert result.reason == "completed" and result.ok, result
     assert result.metrics is not None and result.metrics.collisions == 0
     sent = json.loads(out.read_text())
-    assert sent["big"] >= 1 and sent["junk"] >= 100  # the flood ran
+    assert sent["connected"] and sent["big"] >= 1 and sent["junk"] >= 100  # the flood ran
     contents = read_log(result.mcap)
     info = contents.run_info()
     assert info is not None
@@ -416,3 +421,21 @@ def test_a_fleet_flooded_with_oversized_and_junk_messages_keeps_its_rate(
         assert stamps.size > 0
         # the longest silence of each robot's states during the run [s]
         assert np.diff(stamps).max() / 1e9 < 2.0
+
+
+def test_the_embedded_router_refuses_a_stranger_and_leaves_no_credentials(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same client without credentials never gets a session: refused from the start
+    to the end of the run, which completes; the run's credentials (0600 files in a 0700
+    directory of their own) are gone once it has ended."""
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    out = tmp_path / "hostile.json"
+    result = run_fleet(RunOptions(scenario="swap3", out_dir=tmp_path / "runs", progress=False,
+                                  companion=_hostile(out)))  # fmt: skip
+    assert result.reason == "completed" and result.ok, result
+    sent = json.loads(out.read_text())
+    assert not sent["connected"] and sent["refused"] >= 1, sent
+    assert sent["big"] == sent["junk"] == 0
+    assert list((tmp_path / "tmp").iterdir()) == []

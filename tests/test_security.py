@@ -1,6 +1,9 @@
 """Secure mode for real: the fleet's certificates, an ``unjam router --secure`` process on
 a loopback TLS port, and Zenoh sessions of this process holding the certificates of
-robots, the backend, the recorder and the operator.
+robots, the backend, the recorder, the operator and the viewer. The same access control
+by user name, on a router with the credentials ``unjam run`` makes for its processes
+(Zenoh's user-password authentication, :mod:`agent.runtime.credentials`), takes the same
+tests (the ``sessions`` fixture opens both).
 
 What must not arrive is checked against what must: each test keeps publishing both
 until the allowed messages have arrived several times, so a forbidden message had every
@@ -29,9 +32,21 @@ from cryptography.x509.oid import NameOID
 
 from agent.errors import ConfigError
 from agent.runtime import certs
+from agent.runtime.credentials import RunCredentials
 from agent.runtime.process_support import stop_process
-from agent.runtime.security import access_control, router_config, secure_settings
-from agent.runtime.zenoh_config import ZenohSettings, free_tcp_port, open_session
+from agent.runtime.security import (
+    access_control,
+    open_authenticated_router,
+    router_config,
+    secure_settings,
+    with_credentials,
+)
+from agent.runtime.zenoh_config import (
+    ZenohSettings,
+    free_tcp_port,
+    loopback_endpoint,
+    open_session,
+)
 from agent.runtime.zenoh_transport import ZenohTransport
 from agent.wire import keys
 
@@ -70,12 +85,13 @@ def test_init_writes_the_named_files_keys_0600_and_overwrites_nothing(tmp_path: 
     directory = tmp_path / "c"
     proc = _unjam("certs", "init", str(directory), "--fleet", "site", "--robots", "3")
     assert proc.returncode == 0, proc.stderr
-    names = {"ca.pem", "ca.key"} | {f"{w}.{e}" for w in ("router", "backend", "recorder",
-            "operator", "robot-0", "robot-1", "robot-2") for e in ("pem", "key")}  # fmt: skip
+    everyone = ("router", "backend", "recorder", "operator", "viewer", "robot-0", "robot-1",
+                "robot-2")  # fmt: skip
+    names = {"ca.pem", "ca.key"} | {f"{w}.{e}" for w in everyone for e in ("pem", "key")}
     assert {p.name for p in directory.iterdir()} == names
     for path in directory.glob("*.key"):
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
-    for who in ("router", "backend", "recorder", "operator", "robot-2"):
+    for who in ("router", "backend", "recorder", "operator", "viewer", "robot-2"):
         identity = certs.load_identity(directory, who, "site")
         assert identity.common_name == f"{who}.site"
     before = (directory / "robot-1.pem").read_bytes()
@@ -182,7 +198,11 @@ def test_access_control_is_default_deny_with_one_subject_per_common_name() -> No
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subjects == {"router": ["router.lab"], "backend": ["backend.lab"],
                         "recorder": ["recorder.lab"], "operator": ["operator.lab"],
-                        "robot-3": ["robot-3.lab"], "robot-4": ["robot-4.lab"]}  # fmt: skip
+                        "viewer": ["viewer.lab"], "robot-3": ["robot-3.lab"],
+                        "robot-4": ["robot-4.lab"]}  # fmt: skip
+    by_user = access_control(FLEET, [3, 4], by="usernames")
+    assert {s["id"]: s["usernames"] for s in by_user["subjects"]} == subjects
+    assert (by_user["rules"], by_user["policies"]) == (acl["rules"], acl["policies"])
     rules = {r["id"]: r for r in acl["rules"]}
     policy = {p["subjects"][0]: p["rules"] for p in acl["policies"]}
 
@@ -193,6 +213,8 @@ def test_access_control_is_default_deny_with_one_subject_per_common_name() -> No
     assert granted("robot-3", "ingress", "put") == {
         "unjam/lab/state/*/*/3", "unjam/lab/cmd/3", "unjam/lab/event/3", "unjam/lab/metrics/3"}
     assert granted("recorder", "ingress", "put") == set()
+    assert granted("viewer", "ingress", "put") == {"unjam/lab/event/fleet"}
+    assert granted("viewer", "ingress", "declare_subscriber") == {"unjam/lab/**"}
     assert granted("recorder", "ingress", "declare_subscriber") == {"unjam/lab/**"}
     assert granted("backend", "ingress", "declare_subscriber") == {
         "unjam/lab/cmd/*", "unjam/lab/state/*/*/*", "unjam/lab/hold/*"}
@@ -277,13 +299,45 @@ class Ear:
             return set(self.got)
 
 
-@pytest.fixture
-def sessions(secure_router: str, fleet_certs: Path) -> Iterator[Callable[[str], ZenohTransport]]:
-    """Opens transports of the secure router as ``who``; closes them after the test."""
+@pytest.fixture(scope="module")
+def run_credentials() -> Iterator[RunCredentials]:
+    with RunCredentials(FLEET, [*certs.ROLES, *(f"robot-{i}" for i in range(6))]) as made:
+        yield made
+
+
+@pytest.fixture(scope="module")
+def authenticated_router(run_credentials: RunCredentials) -> Iterator[str]:
+    """The endpoint of a router in this process that admits the users of
+    ``run_credentials`` only, as ``unjam run``'s embedded router does."""
+    port = free_tcp_port()
+    router = open_authenticated_router(port, run_credentials, range(6))
+    yield loopback_endpoint(port)
+    router.close()  # type: ignore[no-untyped-call]
+
+
+def _user_session(endpoint: str, credentials: Path | None) -> zenoh.Session:
+    settings = with_credentials(ZenohSettings.client_of(endpoint), credentials)
+    return zenoh.open(settings.to_config())
+
+
+@pytest.fixture(params=["certificates", "credentials"])
+def sessions(request: pytest.FixtureRequest) -> Iterator[Callable[[str], ZenohTransport]]:
+    """Opens transports as ``who`` of the secure router (by certificate) or of the
+    authenticated one (by user name and password); closes them after the test."""
     opened: list[ZenohTransport] = []
+    if request.param == "certificates":
+        endpoint, directory = request.getfixturevalue("secure_router"), \
+            request.getfixturevalue("fleet_certs")  # fmt: skip
+    else:
+        endpoint = request.getfixturevalue("authenticated_router")
+        made = request.getfixturevalue("run_credentials")
 
     def open_as(who: str) -> ZenohTransport:
-        transport = ZenohTransport(_session(secure_router, fleet_certs, who))
+        if request.param == "certificates":
+            session = _session(endpoint, directory, who)
+        else:
+            session = _user_session(endpoint, made.file(who))
+        transport = ZenohTransport(session)
         opened.append(transport)
         return transport
 
@@ -324,6 +378,23 @@ def test_a_client_without_a_certificate_or_of_another_ca_cannot_connect(
     with pytest.raises(zenoh.ZError):
         zenoh.open(plain.to_config())
     _session(secure_router, fleet_certs, "robot-3", timeout_s=0.0).close()  # type: ignore[no-untyped-call]
+
+
+def test_a_stranger_or_a_wrong_password_cannot_connect(
+    authenticated_router: str, run_credentials: RunCredentials, tmp_path: Path
+) -> None:
+    with pytest.raises(zenoh.ZError):
+        _user_session(authenticated_router, None)
+    wrong = tmp_path / "robot-3"
+    wrong.write_text("robot-3.lab:" + "0" * 48 + "\n")
+    with pytest.raises(zenoh.ZError):
+        _user_session(authenticated_router, wrong)
+    other_fleet = tmp_path / "robot-3-of-another-fleet"
+    password = run_credentials.file("robot-3").read_text().split(":")[1]
+    other_fleet.write_text(f"robot-3.site:{password}")
+    with pytest.raises(zenoh.ZError):
+        _user_session(authenticated_router, other_fleet)
+    _user_session(authenticated_router, run_credentials.file("robot-3")).close()  # type: ignore[no-untyped-call]
 
 
 def test_robot_3_cannot_command_move_or_speak_for_robot_4(
@@ -388,6 +459,25 @@ def test_the_recorders_certificate_cannot_publish(
 
     assert _until(lambda: operator.count(control) >= ENOUGH, poke)
     assert operator.keys() == {control}
+
+
+def test_the_viewer_may_only_say_it_is_ready(
+    sessions: Callable[[str], ZenohTransport]
+) -> None:
+    """``unjam view`` announces itself on the fleet-wide event key, and nowhere else."""
+    operator = Ear(sessions("operator"), keys.fleet_expr(FLEET))
+    viewer = sessions("viewer")
+    ready = keys.event_key(FLEET, None)
+    said = [keys.run_key(FLEET), keys.cmd_key(FLEET, 1), keys.state_key(FLEET, (0, 0), 1),
+            keys.mocap_key(FLEET, 1), keys.event_key(FLEET, 1), keys.hold_key(FLEET, None)]
+
+    def poke() -> None:
+        for key in said:
+            viewer.publish(key, b"x")
+        viewer.publish(ready, b"ready", reliable=True)
+
+    assert _until(lambda: operator.count(ready) >= ENOUGH, poke)
+    assert operator.keys() == {ready}
 
 
 @pytest.mark.slow

@@ -30,16 +30,17 @@ def register(commands: Any, bench: Any) -> None:
 
 def _hold(args: argparse.Namespace) -> int:
     from .hold import send_hold
+    from .process_support import open_transport
     from .security import settings_for
-    from .zenoh_config import loopback_endpoint, open_session
-    from .zenoh_transport import ZenohTransport
+    from .zenoh_config import loopback_endpoint
 
     setup_logging(args)
     if not args.connect and args.mode is None:  # the router of a site's hub or a local run
         args.mode = "client"
         args.connect = [loopback_endpoint(7447, protocol="tls" if args.secure else "tcp")]
     settings = settings_for(args, "operator")
-    transport = ZenohTransport(open_session(settings.to_config(), timeout_s=10.0))
+    transport = open_transport(settings, timeout_s=10.0)
+    assert transport is not None  # no stop request to give up on
     try:
         event = send_hold(transport, args.fleet, args.robot, args.stop)
     finally:

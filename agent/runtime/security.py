@@ -149,7 +149,7 @@ def _grants(fleet: str, who: str) -> list[tuple[str, list[str], list[str]]]:
         listen = [("ingress", _SUBSCRIBE, everything), ("egress", ["put"], everything),
                   query, replies]  # fmt: skip
         ready = ("ingress", _PUBLISH, [keys.event_key(f, None)])
-        return listen if who == "recorder" else [*listen, ready]
+        return listen if who == "recorder" else [*listen, ready, interest]
     if who == "operator":
         said = [keys.run_key(f), keys.event_key(f, None), keys.all_holds_expr(f)]
         return [("ingress", _PUBLISH, said), ("ingress", _SUBSCRIBE, everything),
