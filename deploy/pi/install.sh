@@ -23,7 +23,7 @@ while [ $# -gt 0 ]; do
     esac
 done
 if [ -n "$certs" ] && [ -z "$who" ]; then
-    echo "install.sh: --certs needs --as robot-<id> (or router, backend, recorder, operator)" >&2
+    echo "install.sh: --certs needs --as robot-<id> (or router, backend, recorder, operator, viewer)" >&2
     exit 2
 fi
 src="${1:-$(cd "$(dirname "$0")/../.." && pwd)}"
