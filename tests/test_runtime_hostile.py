@@ -189,3 +189,24 @@ def test_completion_is_judged_from_the_backends_poses_not_the_agents_claims() ->
     assert all(monitor.done())
     assert not np.isnan(monitor.poses).any()
     monitor.close()
+
+
+def test_the_hostile_bench_judges_each_hostile_run_against_the_clean_one() -> None:
+    from sim_backend.fleet.hostile_bench import RunFigures, format_figures, verdict
+
+    clean = RunFigures(states_per_s=400.0, on_time_share=0.995, watchdog_stops=0,
+                       collisions=0, robots_at_goal=20, completion_time_s=30.0)  # fmt: skip
+    refused = RunFigures(states_per_s=390.0, on_time_share=0.992, watchdog_stops=0,
+                         collisions=0, robots_at_goal=20, completion_time_s=32.0,
+                         client={"connected": False, "refused": 310, "big": 0, "junk": 0,
+                                 "error": "Unable to connect"})  # fmt: skip
+    robot = RunFigures(states_per_s=370.0, on_time_share=0.95, watchdog_stops=3,
+                       collisions=1, robots_at_goal=19, completion_time_s=None,
+                       client={"connected": True, "refused": 0, "big": 30, "junk": 150_000})
+    figures = {"clean": clean, "hostile": refused, "compromised": robot}
+    assert all(met for _, met, _ in verdict(figures, "hostile"))
+    assert [met for _, met, _ in verdict(figures, "compromised")] == [False] * 6
+    text = format_figures(figures)
+    assert "refused 310 times, never connected" in text
+    assert "sent 30 large puts, 150000 junk messages" in text
+    assert text.count("MISSED") == 6
