@@ -492,8 +492,9 @@ def test_circle20_runs_in_secure_mode_as_the_plain_run_does(tmp_path: Path) -> N
 
 
 def test_swap3_runs_in_secure_mode_with_fresh_certificates(tmp_path: Path) -> None:
-    proc = _unjam("run", "swap3", "--secure", "--out", str(tmp_path), "--json", "--quiet",
-                  timeout_s=300)  # fmt: skip
+    """With the live view too, which joins with the viewer's certificate."""
+    proc = _unjam("run", "swap3", "--secure", "--live", "127.0.0.1:0", "--out", str(tmp_path),
+                  "--json", "--quiet", timeout_s=300)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout)
     assert result["success"] is True and result["clean"] is True
