@@ -8,6 +8,11 @@ Process layout (everything a client of one embedded router on loopback)::
       +-- unjam sim-backend  (wheels + motion capture)
       +-- unjam agent --id 0 ... --id N-1   (one control loop each)
 
+The embedded router admits only these processes: each is given a file of credentials
+made for the run (``--credentials``, :mod:`agent.runtime.credentials`), and the router
+lets each publish only on its own keys (:func:`agent.runtime.security.access_control`
+by user name); in secure mode certificates do that instead.
+
 Start-up goes in that order, each step waiting (with a generous deadline) until the
 previous one is listening, so the log holds the whole run. The run ends when every
 robot's task is done by the ground truth (the sim backend's poses, judged by the task's
