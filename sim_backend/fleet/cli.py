@@ -156,6 +156,9 @@ def register(commands: Any, bench: Any) -> None:
     hostile.add_argument("--modes", nargs="+", choices=("hostile", "compromised"),
                          default=["hostile", "compromised"],
                          help="the hostile runs after the clean one (default: both)")
+    hostile.add_argument("--own-keys", action="store_true",
+                         help="the compromised robot sends all its load on its own keys "
+                         "(which the router lets through), not on every robot's")
     hostile.add_argument("--json", action="store_true",
                          help='print {"clean": R, "hostile": R, "compromised": R}')
     hostile.set_defaults(func=_bench_hostile)
@@ -233,7 +236,8 @@ def _bench_hostile(args: argparse.Namespace) -> int:
     setup_logging(argparse.Namespace(log_level="ERROR"))
     load = HostileLoad(big_bytes=args.big_bytes, big_hz=args.big_hz,
                        junk_per_s=args.junk_per_s)  # fmt: skip
-    figures = bench_hostile(args.scenario, load=load, modes=tuple(dict.fromkeys(args.modes)))
+    figures = bench_hostile(args.scenario, load=load, modes=tuple(dict.fromkeys(args.modes)),
+                            own_keys=args.own_keys)  # fmt: skip
     print(json.dumps(to_json(figures), indent=2) if args.json else format_figures(figures))
     return 0
 

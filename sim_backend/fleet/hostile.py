@@ -61,9 +61,11 @@ class HostileLoad:
 @dataclass(slots=True)
 class Sent:
     """What was sent: ``big`` large puts (and how long the longest ``put`` call took
-    [s]), ``junk`` junk messages; whether the client ever ``connected``, how often the
-    router ``refused`` it, and its last refusal (``error``)."""
+    [s]), ``junk`` junk messages over ``keys`` keys; whether the client ever
+    ``connected``, how often the router ``refused`` it, and its last refusal
+    (``error``)."""
 
+    keys: int = 0
     big: int = 0
     big_put_max_s: float = 0.0
     junk: int = 0
@@ -106,6 +108,7 @@ def run_hostile(session: zenoh.Session, load: HostileLoad, stop: threading.Event
     sent = Sent(connected=True) if sent is None else sent
     rng = random.Random(load.seed)
     targets = junk_keys(load)
+    sent.keys = len(targets)
     payloads = junk_payloads(rng, 512)
     big = bytes(load.big_bytes)
     state_keys = [keys.state_key(load.fleet, c, rid) for c in load.cells
@@ -183,13 +186,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="join as the user of FILE (USER:PASSWORD), e.g. a robot's")
     parser.add_argument("--fleet", default=keys.DEFAULT_FLEET)
     parser.add_argument("--robots", type=int, default=20, help="robot ids 0..N-1")
+    parser.add_argument("--only-robot", type=int, default=None, metavar="ID",
+                        help="send on robot ID's keys only (and the fleet-wide ones), as a "
+                        "robot gone bad would where its credentials let it")
     default = HostileLoad()
     parser.add_argument("--big-bytes", type=int, default=default.big_bytes)
     parser.add_argument("--big-hz", type=float, default=default.big_hz)
     parser.add_argument("--junk-per-s", type=float, default=default.junk_per_s)
     parser.add_argument("--out", help="write what was sent there as JSON (else to stdout)")
     args = parser.parse_args(argv)
-    load = HostileLoad(fleet=args.fleet, robot_ids=tuple(range(args.robots)),
+    ids = tuple(range(args.robots)) if args.only_robot is None else (args.only_robot,)
+    load = HostileLoad(fleet=args.fleet, robot_ids=ids,
                        big_bytes=args.big_bytes, big_hz=args.big_hz,
                        junk_per_s=args.junk_per_s)  # fmt: skip
     config = client_config(args.connect, args.credentials)

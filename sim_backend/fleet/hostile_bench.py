@@ -7,7 +7,8 @@ cycling over every key kind) as a stranger (``hostile``: the router, which
 authenticates, should refuse it); and with the same client holding one robot's
 credentials (``compromised``: a buggy or compromised robot, whose junk the router lets
 through only on that robot's own keys, where the fleet's bounds and admission checks
-take it). The client starts once every agent is alive. Each run's figures
+take it; with ``own_keys``, ``--own-keys``, it sends its whole load on those keys). The
+client starts once every agent is alive. Each run's figures
 (:func:`run_figures`), from its recorder's log and its agents' statistics:
 
 - ``states_per_s`` robot states logged per second between the run's start and its end
@@ -98,10 +99,11 @@ def _client_report(path: Path) -> dict[str, object]:
 
 
 def bench_hostile(scenario: str = "circle20", *, load: HostileLoad | None = None,
-                  modes: Sequence[str] = tuple(MODES),
+                  modes: Sequence[str] = tuple(MODES), own_keys: bool = False,
                   python: str = sys.executable) -> dict[str, RunFigures]:  # fmt: skip
     """``{"clean": ..., "hostile": ..., "compromised": ...}``: the scenario run clean and
-    in each of ``modes`` (module docstring)."""
+    in each of ``modes`` (module docstring); with ``own_keys`` the compromised robot
+    sends everything on its own keys, where the router lets it through."""
     load = HostileLoad() if load is None else load
     out: dict[str, RunFigures] = {}
     with tempfile.TemporaryDirectory(prefix="unjam-hostile-") as tmp:
@@ -110,7 +112,9 @@ def bench_hostile(scenario: str = "circle20", *, load: HostileLoad | None = None
             hostile = (python, "-m", "sim_backend.fleet.hostile", "--fleet", load.fleet,
                        "--robots", str(len(load.robot_ids)), "--big-bytes", str(load.big_bytes),
                        "--big-hz", f"{load.big_hz:g}", "--junk-per-s", f"{load.junk_per_s:g}",
-                       "--out", str(report))  # fmt: skip
+                       "--out", str(report),
+                       *(["--only-robot", str(COMPROMISED_ROBOT)]
+                         if name == "compromised" and own_keys else []))  # fmt: skip
             options = RunOptions(scenario=scenario, out_dir=Path(tmp) / name, progress=False,
                                  fleet=load.fleet, python=python,
                                  companion=() if name == "clean" else hostile,
