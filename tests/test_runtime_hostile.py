@@ -202,11 +202,12 @@ def test_the_hostile_bench_judges_each_hostile_run_against_the_clean_one() -> No
                                  "error": "Unable to connect"})  # fmt: skip
     robot = RunFigures(states_per_s=370.0, on_time_share=0.95, watchdog_stops=3,
                        collisions=1, robots_at_goal=19, completion_time_s=None,
-                       client={"connected": True, "refused": 0, "big": 30, "junk": 150_000})
+                       client={"connected": True, "refused": 0, "big": 30, "junk": 150_000,
+                               "keys": 202})  # fmt: skip
     figures = {"clean": clean, "hostile": refused, "compromised": robot}
     assert all(met for _, met, _ in verdict(figures, "hostile"))
     assert [met for _, met, _ in verdict(figures, "compromised")] == [False] * 6
     text = format_figures(figures)
     assert "refused 310 times, never connected" in text
-    assert "sent 30 large puts, 150000 junk messages" in text
+    assert "sent 30 large puts, 150000 junk messages over 202 keys" in text
     assert text.count("MISSED") == 6

@@ -152,7 +152,8 @@ def _client_line(client: dict[str, object]) -> str:
         return (f"  client refused {client.get('refused', 0)} times, never connected "
                 f"({client.get('error', '')})")  # fmt: skip
     return (f"  client connected (refused {client.get('refused', 0)} times first), sent "
-            f"{client.get('big', 0)} large puts, {client.get('junk', 0)} junk messages")
+            f"{client.get('big', 0)} large puts, {client.get('junk', 0)} junk messages over "
+            f"{client.get('keys', 0)} keys")
 
 
 def format_figures(figures: dict[str, RunFigures]) -> str:
