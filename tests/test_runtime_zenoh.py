@@ -510,3 +510,47 @@ def test_shutdown_signal_sets_the_event_then_interrupts() -> None:
         with pytest.raises(KeyboardInterrupt):
             signal.raise_signal(signal.SIGTERM)
     assert signal.getsignal(signal.SIGTERM) == previous
+
+
+def test_a_router_with_stream_limits_holds_each_session_to_its_share() -> None:
+    """``stream_limits_cfg(20)`` on a router: a session flooding states on its own keys
+    gets at most one through per 10 ms of its flood (and its commands likewise, counted
+    apart); another session's state, sent after the flood, is not held back by it; its
+    events are not limited."""
+    from agent.runtime.zenoh_config import STREAM_LIMIT_PER_PERIOD, stream_limits_cfg
+
+    port = free_tcp_port()
+    settings = ZenohSettings(mode="router", listen=(loopback_endpoint(port),),
+                             cfg=stream_limits_cfg(20.0))  # fmt: skip
+    interval_s = 1.0 / (STREAM_LIMIT_PER_PERIOD * 20.0)
+    with zenoh.open(settings.to_config()):
+        with client(port) as listener, client(port) as flood, client(port) as other:
+            lock = threading.Lock()
+            got: dict[str, int] = {}
+
+            def count(key: str, payload: bytes) -> None:
+                with lock:
+                    got[key] = got.get(key, 0) + 1
+
+            listener.subscribe(keys.fleet_expr("t"), count)
+            state, cmd = keys.state_key("t", (0, 0), 1), keys.cmd_key("t", 1)
+            event, other_state = keys.event_key("t", 1), keys.state_key("t", (0, 0), 2)
+            assert wait_for(lambda: flood.matched(state) and other.matched(other_state))
+            began = time.monotonic()
+            for _ in range(1000):
+                flood.publish(state, b"s")
+                flood.publish(cmd, b"c")
+            for _ in range(20):  # after the flood on the same link: all in once they are
+                flood.publish(event, b"e", reliable=True)
+            other.publish(other_state, b"s", reliable=True)
+
+            def settled() -> bool:
+                with lock:
+                    return got.get(other_state, 0) == 1 and got.get(event, 0) == 20
+
+            assert wait_for(settled)
+            most = (time.monotonic() - began) / interval_s + 1  # the router saw it within
+            assert most < 1000  # else the test says nothing
+            with lock:
+                assert 1 <= got.get(state, 0) <= most, (got, most)
+                assert 1 <= got.get(cmd, 0) <= most, (got, most)
