@@ -228,11 +228,11 @@ def authenticated_router_settings(settings: ZenohSettings, credentials: RunCrede
                                               ("access_control", acl), *settings.cfg))
 
 
-def open_authenticated_router(port: int, credentials: RunCredentials, robots: Sequence[int],
-                              cfg: tuple[tuple[str, str], ...] = ()) -> zenoh.Session:  # fmt: skip
+def open_authenticated_router(port: int, credentials: RunCredentials,
+                              robots: Sequence[int]) -> zenoh.Session:  # fmt: skip
     """A router inside this process on ``tcp/127.0.0.1:<port>`` that admits only the
-    users of ``credentials`` (and takes ``cfg`` overrides); close the session to stop it."""
-    plain = ZenohSettings(mode="router", listen=(loopback_endpoint(port),), cfg=cfg)
+    users of ``credentials``; close the session to stop it."""
+    plain = ZenohSettings(mode="router", listen=(loopback_endpoint(port),))
     return zenoh.open(authenticated_router_settings(plain, credentials, robots).to_config())
 
 

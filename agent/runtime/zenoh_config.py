@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 import socket
 import time
@@ -121,31 +120,6 @@ def fleet_bounds_cfg() -> tuple[tuple[str, str], ...]:
         ("low_pass_filter", json.dumps([small])),
         ("qos/network", json.dumps([drop])),
     )
-
-
-STREAM_LIMIT_PER_PERIOD = 5.0
-"""A router that knows the fleet's control rate lets each session publish at most this
-many states, and as many commands, per control period (:func:`stream_limits_cfg`)."""
-
-
-def stream_limits_cfg(rate_hz: float) -> tuple[tuple[str, str], ...]:
-    """A router's Zenoh ``downsampling`` on what it receives: from each session, at most
-    one state every ``1 / (STREAM_LIMIT_PER_PERIOD * rate_hz)`` seconds, and one command
-    likewise; the rest is dropped before it is routed. An agent publishes one state and
-    one command a cycle, at ``rate_hz``; a process flooding its own keys (which access
-    control lets through) is held to a few times that. (Zenoh keeps one interval per
-    rule and session, without bursts: events and metrics, which come in bursts, and the
-    backend's poses, all robots' at once, are not limited.) For a router only: the
-    ingress of a client is its one link to the router, which carries every robot's
-    states."""
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ConfigError(field="--rate", problem=f"{rate_hz!r} must be > 0 [Hz]")
-    freq = STREAM_LIMIT_PER_PERIOD * rate_hz
-    rules = [{"key_expr": expr, "freq": freq} for expr in FAST_STREAM_EXPRS
-             if "/mocap/" not in expr]  # fmt: skip
-    limits = [{"id": "fleet-streams", "flows": ["ingress"], "messages": ["put"],
-               "rules": rules}]  # fmt: skip
-    return (("downsampling", json.dumps(limits)),)
 
 
 RECONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
@@ -363,7 +337,6 @@ __all__ = [
     "RECONNECT_RETRY",
     "ROUTER_ZENOH_RUNTIME",
     "SHM_KEY",
-    "STREAM_LIMIT_PER_PERIOD",
     "Mode",
     "ZenohSettings",
     "add_zenoh_args",
@@ -375,7 +348,6 @@ __all__ = [
     "open_session",
     "router_settings",
     "settings_from_args",
-    "stream_limits_cfg",
     "zenoh_config_from_args",
     "zenoh_problem",
 ]

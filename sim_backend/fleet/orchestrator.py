@@ -54,7 +54,7 @@ from agent.runtime.zenoh_config import (
     ZenohSettings,
     free_tcp_port,
     loopback_endpoint,
-    stream_limits_cfg,
+    open_router,
 )
 from agent.scenario import Scenario, load_scenario, resolve
 from agent.wire import keys
@@ -352,19 +352,14 @@ def _credentials(options: RunOptions, scenario: Scenario) -> RunCredentials | No
 
 
 def _embedded_router(port: int, certs: Path | None, credentials: RunCredentials | None,
-                     scenario: Scenario, rate_hz: float) -> Any:  # fmt: skip
-    """The run's router: secure with ``certs``, else admitting the users of
-    ``credentials`` only and limiting each session's states and commands to a few per
-    control period (:func:`~agent.runtime.zenoh_config.stream_limits_cfg`)."""
+                     robots: Sequence[int]) -> Any:  # fmt: skip
     from agent.runtime.security import open_authenticated_router, open_secure_router
 
     if certs is not None:
         return open_secure_router(port, certs)
-    if credentials is None:
-        raise ConfigError(field="--connect", problem="an embedded router needs the run's "
-                          "credentials or certificates")  # fmt: skip
-    return open_authenticated_router(port, credentials, [r.id for r in scenario.robots],
-                                     cfg=stream_limits_cfg(rate_hz))
+    if credentials is not None:
+        return open_authenticated_router(port, credentials, robots)
+    return open_router(port)
 
 
 def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, mcap: Path,
@@ -395,7 +390,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
     startup_s = elapsed = 0.0
     codes: dict[str, int | None] = {}
     router = (None if options.connect else
-              _embedded_router(port, certs, credentials, scenario, options.rate_hz))
+              _embedded_router(port, certs, credentials, [r.id for r in scenario.robots]))
     try:
         from agent.runtime.zenoh_config import open_session
         from agent.runtime.zenoh_transport import ZenohTransport
