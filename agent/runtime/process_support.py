@@ -43,8 +43,11 @@ processes on one host or on hosts kept in sync by NTP/PTP)."""
 CONNECT_TIMEOUT_S = 15.0
 """How long a process keeps trying to reach its router before giving up [s]."""
 REFUSED_TIMEOUT_S = 2.0
-"""How long a process keeps trying a router that is up but refuses its session (it
-authenticates, :func:`~agent.runtime.credentials.refusal_hint`) [s]."""
+"""How long a process keeps trying a router that is up but refuses its session at once
+(it authenticates, :func:`~agent.runtime.credentials.refusal_hint`) [s]."""
+REFUSAL_S = 1.0
+"""[s] A failed attempt that took less than this was refused; a slower one (a handshake
+that timed out on a loaded machine) counts towards :data:`CONNECT_TIMEOUT_S` only."""
 
 
 def open_transport(settings: ZenohSettings, stop: threading.Event | None = None, *,
@@ -60,14 +63,16 @@ def open_transport(settings: ZenohSettings, stop: threading.Event | None = None,
     from .credentials import FLAG, refusal_hint
     from .zenoh_transport import ZenohTransport
 
-    start = time.monotonic()
-    deadline = start + timeout_s
+    deadline = time.monotonic() + timeout_s
+    refused_since: float | None = None  # the first of the refusals in a row
     while stop is None or not stop.is_set():
+        tried = time.monotonic()
         try:
             return ZenohTransport(zenoh.open(settings.to_config()))
         except zenoh.ZError as exc:
             now = time.monotonic()
-            if now - start > REFUSED_TIMEOUT_S:
+            refused_since = (refused_since or tried) if now - tried < REFUSAL_S else None
+            if refused_since is not None and now - refused_since > REFUSED_TIMEOUT_S:
                 hint = refusal_hint(settings.connect, settings.cfg)
                 if hint is not None:
                     raise ConfigError(field=FLAG, problem=hint) from None
