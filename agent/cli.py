@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     from agent.runtime import cli as runtime_cli
     from analytics import cli as analytics_cli
     from sim_backend import cli as sim_cli
+    from sim_backend.chaos import cli as chaos_cli
     from sim_backend.fleet import cli as fleet_cli
     from sim_backend.stress import cli as stress_cli
 
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_parser = commands.add_parser("bench", help="benchmarks that print their numbers")
     bench = bench_parser.add_subparsers(dest="bench", required=True, metavar="BENCH")
     for module in (sim_cli, stress_cli, runtime_cli, certs_cli, operator_cli, fleet_cli,
-                   analytics_cli):
+                   chaos_cli, analytics_cli):  # chaos_cli after fleet_cli: it adds to 'run'
         module.register(commands, bench)
     return parser
 

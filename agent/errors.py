@@ -6,6 +6,8 @@
     +-- WireError               bytes on the bus are not a valid unjam message
     |                           (.topic, .problem)
     +-- LogError                an MCAP log cannot be read (.path, .problem)
+    +-- HostError               a test host (network namespace) could not be made, changed
+                                or removed (.command, .problem)
 
 The control loop itself never raises: solver failures are values (see
 ``agent.control.qp.QpResult``) and the agent falls back to a safe stop.
@@ -50,3 +52,13 @@ class LogError(UnjamError):
         self.path = path
         self.problem = problem
         super().__init__(f"{path}: {problem}")
+
+
+class HostError(UnjamError):
+    """A command that makes, changes or removes a test host failed (``ip``, ``nft``, a
+    fault-injection proxy), or this process may not run it (not root)."""
+
+    def __init__(self, *, command: str, problem: str) -> None:
+        self.command = command
+        self.problem = problem
+        super().__init__(f"{command}: {problem}")

@@ -253,7 +253,7 @@ def trajectories(
 
 def risk_timelines(
     states: pd.DataFrame, *, trial: str | None = None, bins: int = 1500, title: str = "",
-    stalls: pd.DataFrame | None = None,
+    stalls: pd.DataFrame | None = None, faults: pd.DataFrame | None = None,
 ) -> Figure:
     """Risk level of every robot of one trial over time (worst level per time bin), and
     its stalls as hatched, outlined bands over the level.
@@ -262,7 +262,10 @@ def risk_timelines(
     robot logging at the common rate; a bin without one (jitter of a distributed log)
     takes the robot's level from the bin before, for up to two sample periods. Longer
     gaps, and time before a robot's first or after its last sample, stay white.
-    ``stalls`` is an ``analytics.stalls.stalls`` table (its rows of this trial are drawn).
+    ``stalls`` is an ``analytics.stalls.stalls`` table (its rows of this trial are drawn);
+    ``faults`` an ``analytics.faults.fault_windows`` table, whose windows of this trial are
+    outlined across every robot and numbered as in the plan (a window with no end runs
+    to the end of the axis; one of no length, a kill, is a line).
     """
     part, chosen = _one_trial(states, trial)
     robots = np.unique(part[ROBOT].to_numpy())
@@ -296,9 +299,28 @@ def risk_timelines(
                 ax.add_patch(_stall_band(start, k - 0.32, end - start, 0.64))
         handles.append(_stall_band(0.0, 0.0, 1.0, 1.0))
         names.append("stalled")
+    if faults is not None:
+        mine = faults.loc[faults[TRIAL].astype(str) == str(chosen)]
+        for fault, start, end in mine[["fault", "start_s", "end_s"]].itertuples(index=False):
+            stop = t1 if np.isnan(end) else float(end)
+            ax.add_patch(_fault_band(float(start), -0.5, max(stop - start, 0.0), robots.size))
+            ax.text(float(start), -0.5, f"F{fault}", fontsize=7, va="bottom", ha="left",
+                    color=FAULT_COLOUR)  # fmt: skip
+        if len(mine):
+            handles.append(_fault_band(0.0, 0.0, 1.0, 1.0))
+            names.append("fault (F<n>: plan's fault n)")
     fig.legend(handles, names, fontsize=7, ncol=len(names), loc="outside lower center")
     ax.set_title(title or f"Deadlock risk level per robot, trial {chosen} (Sec. IV-B)")
     return fig
+
+
+FAULT_COLOUR = "#d62728"
+
+
+def _fault_band(x: float, y: float, width: float, height: float) -> Rectangle:
+    """An injected fault's window on a timeline: a red outline over every robot."""
+    return Rectangle((x, y), width, height, fill=False, edgecolor=FAULT_COLOUR, linewidth=1.4,
+                     linestyle="--")
 
 
 def _stall_band(x: float, y: float, width: float, height: float) -> Rectangle:

@@ -31,6 +31,7 @@ from matplotlib.figure import Figure
 from analytics import plots
 from analytics.analysis import Analysis, AnalysisOptions, analyse
 from analytics.compare import LABEL, compare
+from analytics.faults import fault_windows
 from analytics.frames import RISK_NAMES, T_S, TRIAL, MapInfo, Runs
 from analytics.occupancy import DISPLAY_CAP, occupancy
 
@@ -159,9 +160,16 @@ def _figures(groups: Mapping[str, Analysis], runs: Mapping[str, Runs],
         add(f"{slug}-trajectories", f"{label}: robot paths coloured by speed, trial {trial}.",
             plots.trajectories(group.states, world, trial=trial,
                                title=f"{label}: trajectories, trial {trial}"))
+        windows = fault_windows(group.events)
+        injected = ("; dashed red: injected faults (F<n>: the plan's fault n, "
+                    + ", ".join(f"F{f} {lab}" for f, lab in
+                                windows.loc[windows[TRIAL].astype(str) == str(trial),
+                                            ["fault", "label"]].itertuples(index=False))
+                    + ")") if len(windows) else ""  # fmt: skip
         add(f"{slug}-risk", f"{label}: deadlock risk level per robot over time, trial {trial}; "
-            "hatched bands: the robot was stalled (no progress on its task).",
+            f"hatched bands: the robot was stalled (no progress on its task){injected}.",
             plots.risk_timelines(group.states, trial=trial, stalls=analysis.stalls,
+                                 faults=windows,
                                  title=f"{label}: risk levels and stalls, trial {trial}"))
         add(f"{slug}-shape", f"{label}: CLF shape parameters per robot, trial {trial} (Fig. 21).",
             plots.shape_parameters(group.states, trial=trial,

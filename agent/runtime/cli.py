@@ -172,6 +172,9 @@ def register(commands: Any, bench: Any) -> None:
     record.add_argument("--scenario", default=None, help="store this scenario's map in the log")
     record.add_argument("--robots", type=int, default=None,
                         help="only the first N robots of the scenario are in the map")
+    record.add_argument("--stats-out", type=Path, default=None, metavar="FILE.json",
+                        help="write how many messages were received and refused here, "
+                             "every half second and when it stops")
     add_fleet_args(record)
     record.set_defaults(func=_record)
 
@@ -294,7 +297,8 @@ def _record(args: argparse.Namespace) -> int:
     fleet_runtime()
     scene = _scene_arg(args)
     _keep_previous_log(args.out, "--out")
-    return run_recorder(args.out, settings_for(args, "recorder"), fleet=args.fleet, scene=scene)
+    return run_recorder(args.out, settings_for(args, "recorder"), fleet=args.fleet, scene=scene,
+                        stats_path=args.stats_out)
 
 
 def _router(args: argparse.Namespace) -> int:

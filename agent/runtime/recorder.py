@@ -9,12 +9,17 @@ pose published on an event or command key never lands in the log as ground truth
 Anything else is counted and logged, never written. The writer closes a chunk at least
 every second, so a recorder killed with SIGKILL leaves a file readable up to its last
 complete chunk; on SIGINT or SIGTERM it undeclares its subscriber, closes the session,
-then finishes the file.
+then finishes the file. With a stats file (``--stats-out``) it writes there, every
+second and as it stops, how many messages it received and wrote (``received``) and
+refused (``malformed``), so what reached it can be checked against what the log holds,
+also for a recorder that was killed.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -33,6 +38,9 @@ from .zenoh_config import ZenohSettings
 
 log = logging.getLogger(__name__)
 
+STATS_PERIOD_S = 0.5
+"""How often the recorder writes its statistics file [s]."""
+
 READY_DETAIL = "recorder"
 """``detail`` of the fleet-wide ``AGENT_STARTED`` event the recorder sends once it listens."""
 
@@ -41,7 +49,8 @@ class Recorder:
     """Writes every fleet message received on ``transport`` to ``writer`` (thread-safe)."""
 
     def __init__(self, transport: Transport, writer: LogWriter, *, fleet: str = keys.DEFAULT_FLEET,
-                 clock: Callable[[], int] = time.time_ns) -> None:  # fmt: skip
+                 clock: Callable[[], int] = time.time_ns,
+                 stats_path: Path | None = None) -> None:  # fmt: skip
         self.transport = transport
         self.writer = writer
         self.fleet = fleet
@@ -50,6 +59,7 @@ class Recorder:
         self.received = 0
         self._lock = threading.Lock()
         self._handle: Handle | None = None
+        self.stats_path = stats_path
 
     def start(self) -> None:
         self._handle = self.transport.subscribe(keys.fleet_expr(self.fleet), self._on_sample)
@@ -72,8 +82,22 @@ class Recorder:
 
     def run(self, stop: threading.Event) -> None:
         """Record until ``stop`` is set (the work happens in the transport's callbacks)."""
-        while not stop.wait(0.5):
-            pass
+        while not stop.wait(STATS_PERIOD_S):
+            self.write_stats(final=False)
+
+    def write_stats(self, *, final: bool) -> None:
+        """Write ``received`` and ``malformed`` to the stats file, if any (atomically)."""
+        if self.stats_path is None:
+            return
+        with self._lock:
+            data = {"received": self.received, "malformed": self.malformed.count,
+                    "final": final}  # fmt: skip
+        tmp = self.stats_path.with_name(self.stats_path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(data), encoding="utf-8")
+            os.replace(tmp, self.stats_path)
+        except OSError as exc:
+            log.warning("recorder statistics %s not written: %s", self.stats_path, exc)
 
     def stop(self) -> None:
         """Stop listening (the writer stays open for its owner to close)."""
@@ -81,14 +105,16 @@ class Recorder:
             handle, self._handle = self._handle, None
         if handle is not None:
             handle.undeclare()
+        self.write_stats(final=True)
 
 
 def run_recorder(out: str | Path, settings: ZenohSettings, *, fleet: str = keys.DEFAULT_FLEET,
-                 scene: LogScene | None = None) -> int:  # fmt: skip
+                 scene: LogScene | None = None, stats_path: Path | None = None) -> int:  # fmt: skip
     """The ``unjam record`` process, until SIGINT/SIGTERM; the file is finished last."""
     writer = LogWriter(out, source="recorder", scene=scene)
     try:
-        return serve(settings, lambda transport: Recorder(transport, writer, fleet=fleet))
+        return serve(settings, lambda transport: Recorder(transport, writer, fleet=fleet,
+                                                          stats_path=stats_path))
     finally:
         writer.close()
 

@@ -75,6 +75,12 @@ class EventKind(IntEnum):
     OPERATOR_RESUME = 20
     """An operator let the event's robot (``NO_ROBOT``: every robot) go again (``unjam
     resume``); an agent says it heard one as for ``OPERATOR_STOP``."""
+    FAULT_STARTED = 21
+    """A fault injected on purpose (``unjam chaos``) began; ``detail`` says what and where
+    (:meth:`sim_backend.chaos.plan.Fault.label`), ``value`` its number in the plan, the
+    event's robot the one it targets (``NO_ROBOT``: a host, a service or all)."""
+    FAULT_ENDED = 22
+    """That fault was healed or undone (same ``detail`` and ``value``)."""
 
 
 class VariableMessage(WireMessage):
