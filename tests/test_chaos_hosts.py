@@ -140,13 +140,9 @@ def test_sigkill_of_unjam_chaos_leaves_no_process_and_no_namespace(
 
 @ROOT_ONLY
 def test_without_root_unjam_chaos_says_so_in_one_line() -> None:
-    def nobody() -> None:
-        os.setgid(65534)
-        os.setuid(65534)
-
     done = subprocess.run([sys.executable, "-m", "agent.cli", "chaos", "partition-host"],
                           cwd=ROOT, capture_output=True, text=True, timeout=120,
-                          preexec_fn=nobody)
+                          user=65534, group=65534, extra_groups=[])  # fmt: skip
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "needs root" in done.stderr, done.stderr
 

@@ -171,14 +171,13 @@ class Nemesis:
                 write_offset(self.clock_files[k], fault.offset_ms)
         else:
             sig = signal.SIGSTOP if kind == "pause" else signal.SIGKILL
-            for t in fault.target:
-                for proc in self.fleet.targets(t):
-                    proc.send(sig)
-                    if sig == signal.SIGKILL:
-                        self.down.add(proc.name)
+            hit = [proc for t in fault.target for proc in self.fleet.targets(t)]
+            for proc in hit:
+                proc.send(sig)
+                if sig == signal.SIGKILL:
+                    self.down.add(proc.name)
             if kind == "kill":
-                self.removed.update(rid for rid, p in self.fleet.agents.items()
-                                    if p.name in self.down)  # fmt: skip
+                self.removed.update(rid for rid, p in self.fleet.agents.items() if p in hit)
 
     def _toxic(self, fault: Fault, k: int) -> tuple[str, dict[str, int]]:
         if fault.kind == "latency":

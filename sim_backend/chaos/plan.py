@@ -35,9 +35,10 @@ Faults and their fields:
 - ``partition``: the target hosts (``host:K``, ``hub``) cut from ``other``, then healed;
 - ``pause`` (SIGSTOP, SIGCONT at the end), ``kill`` (SIGKILL for good: no ``end_s``),
   ``restart`` (SIGKILL, started again at the end): targets ``robot:N`` (its agent),
-  ``host:K`` (its agents), ``all`` (every agent), ``backend``, ``recorder``,
-  ``router:hub``, ``router:K`` (host K's router, ``routers = "mesh"``);
-- ``clock``: ``offset_ms`` added to the wall clock of every process on ``host:K``
+  ``host:K`` (its agents), ``all`` (every agent), ``backend``, ``router:hub``,
+  ``router:K`` (host K's router, ``routers = "mesh"``), and ``recorder`` for ``pause``
+  only (a recorder killed would end the run's log);
+- ``clock``: ``offset_ms`` added to the clocks of every process on ``host:K``
   (libfaketime), from ``start_s`` to ``end_s``.
 """
 
@@ -211,6 +212,9 @@ def _check_target(kind: str, target: str, name: str, topology: Topology,
             return
         if head in ("host",):
             return host_number()
+        if target == "recorder" and kind != "pause":
+            raise ConfigError(field=name, problem="the recorder can only be paused: killed, "
+                              "the run's log would end there (or be split in two)")
         if target in ("all", *SERVICES, "router:hub"):
             return
         if head == "router":

@@ -38,12 +38,17 @@ class Reaper:
     def finish(self) -> dict[str, int]:
         """Close the pipe, wait for the reaper to remove what is left; what it removed
         (``processes``, ``namespaces``)."""
-        assert self.proc.stdin is not None
-        self.proc.stdin.close()
-        try:
+        try:  # communicate() closes the pipe, then reads what the reaper says
             out, _ = self.proc.communicate(timeout=REAP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+            out = b""
         finally:
             self._log.close()
+        if self.proc.returncode != 0 or not out:  # it died or hung: the run reaps itself
+            killed, removed = reap(self.tag)
+            return {"processes": killed, "namespaces": removed, "reaper_failed": 1}
         try:
             data = json.loads(out or b"{}")
             return {str(k): int(v) for k, v in data.items()}

@@ -72,6 +72,9 @@ PROXY_PORT = 17000
 READY_TIMEOUT_S = 90.0
 """Deadline for each start-up step on a loaded machine [s]."""
 STOP_GRACE_S = 5.0
+EVENT_WAIT_S = 10.0
+"""How long the end of a restart of the hub's router waits for the agents to be heard
+again before it is announced [s]."""
 LAST_WORDS_S = 1.0
 _RUN_COUNTER = [0]
 
@@ -170,7 +173,7 @@ def _run(run: _Run, proxy_binary: Path | None, stop: threading.Event) -> Cell:
             base_env = {PARENT_ENV: str(os.getpid()), netns.TAG_ENV: run.tag,
                         "ZENOH_RUNTIME": FLEET_ZENOH_RUNTIME}  # fmt: skip
             router_env = dict(base_env, ZENOH_RUNTIME=ROUTER_ZENOH_RUNTIME)
-            api = _start_proxy(run, proxy_binary, base_env, stop) if proxy_binary else None
+            api = _start_proxy(run, proxy_binary, base_env) if proxy_binary else None
             clocks = clock_files(plan, log_dir)
             fleet = run.fleet = _make_fleet(run, base_env, router_env, clocks)
             run.nemesis = Nemesis(plan=plan, hosts=hosts, fleet=fleet, proxy=api,
@@ -257,8 +260,7 @@ def _event(transport: Any, fleet: str, kind: EventKind, detail: str, *,
     transport.publish(keys.event_key(fleet, robot), event.encode())
 
 
-def _start_proxy(run: _Run, binary: Path, env: dict[str, str],
-                 stop: threading.Event) -> ToxiproxyApi:  # fmt: skip
+def _start_proxy(run: _Run, binary: Path, env: dict[str, str]) -> ToxiproxyApi:
     assert run.hosts is not None
     hub = run.hosts.hub
     run.proxy = HostProcess("toxiproxy", hub, [str(binary), "-host", "0.0.0.0", "-port",
@@ -384,7 +386,7 @@ def _follow(run: _Run, monitor: FleetMonitor, transport: Any, stop: threading.Ev
         now = time.monotonic() - t0
         while schedule and schedule[0][0] <= now:
             _, ends, i = schedule.pop(0)
-            _fault_step(run, transport, i, ends=bool(ends))
+            _fault_step(run, transport, monitor, i, ends=bool(ends))
         over = not schedule
         done = monitor.done()
         if over and all(d for rid, d in zip(ids, done, strict=True) if rid not in nemesis.removed):
@@ -404,14 +406,21 @@ def _follow(run: _Run, monitor: FleetMonitor, transport: Any, stop: threading.Ev
         stop.wait(0.05)
 
 
-def _fault_step(run: _Run, transport: Any, i: int, *, ends: bool) -> None:
+def _fault_step(run: _Run, transport: Any, monitor: FleetMonitor, i: int, *,
+                ends: bool) -> None:  # fmt: skip
     """Begin (``ends`` false) or end fault ``i``, announced on the bus: the start before
-    it begins, the end once it is over (a kill, which has no end, is over at once)."""
+    it begins, the end once it is over (a kill, which has no end, is over at once). The
+    end of a restart of the hub's router waits (up to :data:`EVENT_WAIT_S`) until this
+    session hears the agents again through it, so that the end reaches the log too."""
     nemesis, fault, fleet = run.nemesis, run.plan.faults[i], run.options.fleet
     assert nemesis is not None
     robot = nemesis.robot_of(fault)
     if ends:
         nemesis.end(i, fault)
+        if "router:hub" in fault.target:
+            moving = {rid for rid, p in run.fleet.agents.items() if p.name not in nemesis.down
+                      } if run.fleet else set()  # fmt: skip
+            _until(lambda: moving <= monitor.alive, EVENT_WAIT_S, threading.Event())
         run.fault_times_ns[i] = (run.fault_times_ns[i][0], time.time_ns())
         _event(transport, fleet, EventKind.FAULT_ENDED, fault.label(), robot=robot, value=i)
         log.info("fault %d ended: %s", i, fault.label())
