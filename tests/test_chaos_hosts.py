@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.cli import main
 from agent.wire.mcap_log import read_log
 from agent.wire.messages import EventKind
 from sim_backend.chaos import netns
@@ -138,13 +139,13 @@ def test_sigkill_of_unjam_chaos_leaves_no_process_and_no_namespace(
           "the reaper removed every process and namespace of the run")
 
 
-@ROOT_ONLY
-def test_without_root_unjam_chaos_says_so_in_one_line() -> None:
-    done = subprocess.run([sys.executable, "-m", "agent.cli", "chaos", "partition-host"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120,
-                          user=65534, group=65534, extra_groups=[])  # fmt: skip
-    assert done.returncode == 2
-    assert done.stderr.count("\n") == 1 and "needs root" in done.stderr, done.stderr
+def test_without_root_unjam_chaos_says_so_in_one_line(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    assert main(["chaos", "partition-host"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "needs root" in err, err
+    assert not netns.namespaces(f"{netns.NS_PREFIX}{os.getpid()}-")
 
 
 def test_a_clock_fault_shifts_the_wall_clock_of_a_process_and_shifts_it_back(

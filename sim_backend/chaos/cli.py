@@ -130,6 +130,8 @@ def _chaos(args: argparse.Namespace) -> int:
         cells.append(run_plan(plan, options))
         if not args.json:
             print(f"{plan.name}: {cells[-1].reason}", flush=True)
+        if cells[-1].reason == "interrupted":  # Ctrl-C ends the matrix, not only a cell
+            break
     _print(cells, args.json)
     return _ok(cells)
 
