@@ -24,7 +24,7 @@ def fault_windows(events: pd.DataFrame | None) -> pd.DataFrame:
     rows: list[tuple[str, int, str, float, float]] = []
     if events is not None and len(events):
         marked = events.loc[events[KIND].isin((FAULT_STARTED, FAULT_ENDED))]
-        for (trial, fault), part in marked.groupby([marked[TRIAL].astype(str),
+        for (trial, _), part in marked.groupby([marked[TRIAL].astype(str),
                                                     marked[VALUE].astype(int)]):  # fmt: skip
             part = part.sort_values(T_S)
             starts = part.loc[part[KIND] == FAULT_STARTED]
@@ -34,7 +34,8 @@ def fault_windows(events: pd.DataFrame | None) -> pd.DataFrame:
             start = float(starts[T_S].iloc[0])
             later = ends.loc[ends[T_S] >= start, T_S]
             end = float(later.iloc[0]) if len(later) else float("nan")
-            rows.append((str(trial), int(fault), str(starts[DETAIL].iloc[0]), start, end))
+            number = int(starts[VALUE].iloc[0])
+            rows.append((str(trial), number, str(starts[DETAIL].iloc[0]), start, end))
     frame = pd.DataFrame(rows, columns=list(FAULT_COLUMNS))
     frame["start_s"] = frame["start_s"].astype(np.float64)
     frame["end_s"] = frame["end_s"].astype(np.float64)
