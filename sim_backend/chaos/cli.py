@@ -33,7 +33,8 @@ def register(commands: Any, bench: Any) -> None:
     chaos.add_argument("--list", action="store_true", help="list the shipped plans")
     chaos.add_argument("--robots", type=int, default=None,
                        help="only the first N robots of each plan's scenario")
-    chaos.add_argument("--out", type=Path, default=Path("runs"), help="directory for the logs")
+    chaos.add_argument("--out", type=Path, default=Path("runs"),
+                       help=f"directory for the logs and the report so far ({REPORT_FILE})")
     chaos.add_argument("--rate", type=positive, default=20.0, help="agents' control rate [Hz]")
     chaos.add_argument("--json", action="store_true", help='print {"cells": [...]}')
     chaos.add_argument("--log-level", default="WARNING",
@@ -68,6 +69,17 @@ def _print(cells: list[Any], as_json: bool) -> None:
         print(json.dumps({"cells": [c.to_json() for c in cells]}, indent=2))
     else:
         print(format_table(cells))
+
+
+REPORT_FILE = "chaos-report.json"
+"""Where ``unjam chaos`` keeps the report so far, in its ``--out`` directory."""
+
+
+def _write(path: Path, cells: list[Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"cells": [c.to_json() for c in cells]}, indent=2) + "\n",
+                   encoding="utf-8")
+    tmp.replace(path)
 
 
 def _ok(cells: list[Any]) -> int:
@@ -126,8 +138,10 @@ def _chaos(args: argparse.Namespace) -> int:
     plans = [load_plan(n, robots=args.robots) for n in names]  # every plan checked first
     options = ChaosOptions(out_dir=args.out, rate_hz=args.rate, progress=not args.json)
     cells = []
+    report = args.out / REPORT_FILE
     for plan in plans:
         cells.append(run_plan(plan, options))
+        _write(report, cells)  # after each cell: an interrupted matrix keeps what ran
         if not args.json:
             print(f"{plan.name}: {cells[-1].reason}", flush=True)
         if cells[-1].reason == "interrupted":  # Ctrl-C ends the matrix, not only a cell
