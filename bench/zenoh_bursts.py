@@ -24,7 +24,11 @@ over TCP (why state keys name no robot: ``agent/wire/keys.py``):
   (``bursts/<cx>/<cy>/<i>``) and the subscriber's cells are wildcards
   (``bursts/<cx>/<cy>/*``), the layout of the state keys before unjam 0.2.0;
 - ``exact``: the publishers of a cell share its key (``bursts/<cx>/<cy>``) and the
-  subscriber subscribes to each cell's exact key.
+  subscriber subscribes to each cell's exact key;
+- ``declared``: the keys and subscriptions of ``wildcard``, the subscriber declaring each
+  concrete key it receives (``Session.declare_keyexpr``) as the agents' transport does
+  (:class:`~agent.runtime.zenoh_transport.ZenohTransport`), so that the router sends the
+  next samples under the declared key's id.
 """
 
 from __future__ import annotations
@@ -99,12 +103,17 @@ def _subscriber(endpoint: str, warmup: float, seconds: float, layout: str) -> No
         suffix = "" if layout == "exact" else "/*"
         subs = [session.declare_subscriber(_cell(i) + suffix, zenoh.handlers.RingChannel(64))
                 for i in range(CELLS)]
+        declared: dict[str, zenoh.KeyExpr] = {}
 
         def drain() -> int:
             n = 0
             for sub in subs:
                 while (sample := sub.try_recv()) is not None:
                     sample.payload.to_bytes()
+                    if layout == "declared":
+                        key = str(sample.key_expr)
+                        if key not in declared:
+                            declared[key] = session.declare_keyexpr(key)
                     n += 1
             return n
 
@@ -171,13 +180,14 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=8.0, help="measured time per run")
     parser.add_argument("--udp", action="store_true", help="also over UDP links")
     parser.add_argument("--keys", action="store_true",
-                        help="compare key layouts (wildcard, exact) instead, in bursts")
+                        help="compare key layouts (wildcard, exact, declared) instead, "
+                        "in bursts")
     parser.add_argument("--json", action="store_true", help="print one JSON list of runs")
     args = parser.parse_args()
     protocols = ["tcp", "udp"] if args.udp else ["tcp"]
     arms = [(p, burst, "wildcard") for p in protocols for burst in (1, args.burst)]
     if args.keys:
-        arms = [("tcp", args.burst, layout) for layout in ("wildcard", "exact")]
+        arms = [("tcp", args.burst, layout) for layout in ("wildcard", "exact", "declared")]
     runs = []
     for _ in range(args.pairs):
         for protocol, burst, layout in arms:

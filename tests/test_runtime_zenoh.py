@@ -33,7 +33,12 @@ from agent.runtime.zenoh_config import (
     settings_from_args,
     zenoh_config_from_args,
 )
-from agent.runtime.zenoh_transport import ZenohTransport
+from agent.runtime.zenoh_transport import (
+    KEY_IDLE_S,
+    NEW_KEYS_PER_POLL,
+    KeyDeclarations,
+    ZenohTransport,
+)
 from agent.wire import keys
 from agent.wire.admission import MAX_MESSAGE_BYTES
 from agent.wire.messages import MocapPose, decode
@@ -259,6 +264,51 @@ def test_queued_subscriptions_deliver_on_poll_in_the_polling_thread(router_port:
         assert len(got) == count  # undeclared: the other subscription hears, this one not
 
 
+def test_keys_received_on_a_wildcard_are_declared_and_still_delivered(router_port: int) -> None:
+    with client(router_port) as agent, client(router_port) as robots:
+        got: list[tuple[str, bytes]] = []
+        agent.subscribe("unjam/t/state/0/0/*", lambda k, p: got.append((k, p)), queued=True,
+                        remote=True)  # fmt: skip
+        sent = [(keys.state_key("t", (0, 0), rid), bytes([rid])) for rid in (1, 2, 3)]
+
+        def publish() -> None:
+            for key, payload in sent:
+                robots.publish(key, payload)
+
+        def heard(n: int) -> Callable[[], bool]:
+            return lambda: agent.poll() >= 0 and all(got.count(m) >= n for m in sent)
+
+        assert wait_for(heard(1), poke=publish)
+        assert all(key in agent.received_keys for key, _ in sent)
+        # Once declared, the router sends under the key's id: the same key and payload.
+        assert wait_for(heard(5), poke=publish)
+        assert {k for k, _ in got} == {k for k, _ in sent}
+
+
+def test_key_declarations_are_bounded_and_let_only_idle_keys_go(router_port: int) -> None:
+    def key(i: int | str) -> str:
+        return f"unjam/t/state/0/0/{i}"
+
+    with client(router_port) as agent:
+        declared = KeyDeclarations(agent.session, capacity=3)
+        declared.refill(100.0)
+        for i in range(NEW_KEYS_PER_POLL + 2):  # one poll's budget, then no more
+            declared.seen(key(i))
+        assert len(declared) == 3
+        assert all(key(i) in declared for i in range(3))  # every one in use: none let go
+        declared.refill(100.0 + KEY_IDLE_S / 2)
+        declared.seen(key(0))  # heard again: in use
+        declared.seen(key("new"))
+        assert key("new") not in declared  # the others are not idle long enough
+        declared.refill(100.0 + KEY_IDLE_S + 0.1)
+        declared.seen(key("new"))  # key 1, idle longest, goes
+        assert key("new") in declared and key(1) not in declared
+        assert key(0) in declared and key(2) in declared
+        declared.refill(100.0 + KEY_IDLE_S + 0.2)
+        declared.seen(key("newer"))  # then key 2, also idle
+        assert key("newer") in declared and key(2) not in declared and key(0) in declared
+
+
 def test_remote_subscriptions_leave_out_the_sessions_own_puts(router_port: int) -> None:
     with client(router_port) as agent, client(router_port) as other:
         mine: list[str] = []
@@ -308,7 +358,12 @@ SUBSCRIBER = textwrap.dedent(
     import sys
     from agent.runtime.shutdown import ShutdownSignal
     from agent.runtime.zenoh_config import ZenohSettings, loopback_endpoint
-    from agent.runtime.zenoh_transport import ZenohTransport
+    from agent.runtime.zenoh_transport import (
+    KEY_IDLE_S,
+    NEW_KEYS_PER_POLL,
+    KeyDeclarations,
+    ZenohTransport,
+)
 
     settings = ZenohSettings(mode="peer", listen=(loopback_endpoint(int(sys.argv[1])),))
     with ShutdownSignal() as stop, ZenohTransport.open(settings.to_config()) as transport:

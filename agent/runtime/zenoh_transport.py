@@ -9,6 +9,7 @@ manager, or call ``close()`` in a ``finally``.
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
@@ -30,6 +31,81 @@ PUBLISHER_CACHE = 64
 """Declared publishers kept per session (least recently used are undeclared)."""
 FLUSH_TIMEOUT_S = 1.0
 """At most this long, closing waits for what was sent reliably to be taken in [s]."""
+RECEIVED_KEYS = 64
+"""Concrete keys of received samples a session keeps declared (:class:`KeyDeclarations`)."""
+NEW_KEYS_PER_POLL = 8
+"""At most this many received keys are declared per :meth:`ZenohTransport.poll` (a
+publisher that puts on ever new keys costs a declaration each, so their number is bounded)."""
+KEY_IDLE_S = 5.0
+"""[s] A declared key is let go for a new one only once nothing has arrived on it this long."""
+
+
+class KeyDeclarations:
+    """The concrete keys of samples that arrive on queued wildcard subscriptions, each
+    declared to the session (``Session.declare_keyexpr``) once it has been received.
+
+    A sample on a key that its receiving session never declared is matched against
+    every subscription of the session (with an agent's 30 cell subscriptions, about a
+    third of what a state costs its Zenoh thread, bench/RESULTS.md); once the key is
+    declared, the router sends the key's next samples under the declared key's id, whose
+    subscribers the session has looked up once. At most ``capacity`` keys are declared,
+    and at most :data:`NEW_KEYS_PER_POLL` per poll; when all are taken, the least
+    recently received is let go for a new one if nothing arrived on it for
+    :data:`KEY_IDLE_S` (a sample the router sent under its id just before it heard of
+    that would be lost: so only a key that is no longer used goes), else the new key
+    stays undeclared (its samples still arrive, matched the slow way). Only the polling
+    thread calls :meth:`seen`.
+    """
+
+    __slots__ = ("_budget", "_declared", "_last", "_now", "_session", "capacity")
+
+    def __init__(self, session: zenoh.Session, capacity: int = RECEIVED_KEYS) -> None:
+        self._session = session
+        self.capacity = capacity
+        self._declared: OrderedDict[str, zenoh.KeyExpr] = OrderedDict()
+        self._last: dict[str, float] = {}
+        self._now = time.monotonic()
+        self._budget = NEW_KEYS_PER_POLL
+
+    def __len__(self) -> int:
+        return len(self._declared)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._declared
+
+    def refill(self, now_s: float) -> None:
+        """A new poll at ``now_s`` (monotonic): :data:`NEW_KEYS_PER_POLL` more keys may be
+        declared."""
+        self._now = now_s
+        self._budget = NEW_KEYS_PER_POLL
+
+    def seen(self, key: str) -> None:
+        """A sample arrived on concrete ``key``: declare it if it is not yet."""
+        declared = self._declared
+        if key in declared:
+            declared.move_to_end(key)
+            self._last[key] = self._now
+            return
+        if self._budget <= 0:
+            return
+        if len(declared) >= self.capacity:
+            oldest = next(iter(declared))
+            if self._now - self._last[oldest] < KEY_IDLE_S:
+                return  # every declared key is in use
+            del self._last[oldest]
+            expr = declared.pop(oldest)
+            _quietly(lambda: self._session.undeclare(expr))
+        self._budget -= 1
+        try:
+            declared[key] = self._session.declare_keyexpr(key)
+        except zenoh.ZError:
+            return  # the session closed meanwhile: nothing to declare on
+        self._last[key] = self._now
+
+    def clear(self) -> None:
+        """Forget every declaration (the session undeclares them as it closes)."""
+        self._declared.clear()
+        self._last.clear()
 
 
 class ZenohTransport(Transport):
@@ -55,6 +131,7 @@ class ZenohTransport(Transport):
         self._queued: dict[int, tuple[zenoh.Subscriber[Any],
                                       Callable[[zenoh.Sample], None]]] = {}  # fmt: skip
         self._next_queue = 0
+        self.received_keys = KeyDeclarations(session)
         self._closed = False
         self.callback_errors = 0
         self.published = 0
@@ -131,11 +208,21 @@ class ZenohTransport(Transport):
                   remote: bool = False) -> Handle:  # fmt: skip
         """A callback subscriber, or with ``queued`` one on a ring channel that
         :meth:`poll` drains (Zenoh's callbacks run on a thread of their own per
-        subscriber; draining in the owner's loop saves that hand-over). ``remote``:
+        subscriber; draining in the owner's loop saves that hand-over), declaring the
+        keys of what arrives on a wildcard (:class:`KeyDeclarations`). ``remote``:
         samples of other sessions only (``Locality.REMOTE``)."""
         if _wild(key_expr):
-            return self._subscribe(key_expr, lambda sample: callback(
-                str(sample.key_expr), sample.payload.to_bytes()), queued, remote)
+            if not queued:
+                return self._subscribe(key_expr, lambda sample: callback(
+                    str(sample.key_expr), sample.payload.to_bytes()), queued, remote)
+            seen = self.received_keys.seen
+
+            def deliver(sample: zenoh.Sample) -> None:
+                key = str(sample.key_expr)
+                seen(key)
+                callback(key, sample.payload.to_bytes())
+
+            return self._subscribe(key_expr, deliver, queued, remote)
         # every sample of a key without wildcards has that key: no need to format it anew
         return self._subscribe(key_expr, lambda sample: callback(
             key_expr, sample.payload.to_bytes()), queued, remote)
@@ -185,6 +272,7 @@ class ZenohTransport(Transport):
             if self._closed:
                 return 0
             queued = list(self._queued.values())
+        self.received_keys.refill(time.monotonic())
         count = 0
         for subscriber, deliver in queued:
             try:
@@ -237,6 +325,7 @@ class ZenohTransport(Transport):
             self._closed = True
             declared, self._declared = self._declared, []
             self._queued.clear()
+            self.received_keys.clear()
             publishers = list(self._publishers.values())
             self._publishers.clear()
         try:
@@ -279,4 +368,5 @@ def _quietly(undeclare: Callable[[], object]) -> None:
         pass  # already gone with its session; nothing left to release
 
 
-__all__ = ["PUBLISHER_CACHE", "ZenohTransport"]
+__all__ = ["KEY_IDLE_S", "NEW_KEYS_PER_POLL", "PUBLISHER_CACHE", "RECEIVED_KEYS",
+           "KeyDeclarations", "ZenohTransport"]
