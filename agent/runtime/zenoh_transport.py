@@ -62,8 +62,9 @@ class KeyDeclarations:
     def __init__(self, session: zenoh.Session, capacity: int = RECEIVED_KEYS) -> None:
         self._session = session
         self.capacity = capacity
-        self._declared: OrderedDict[str, zenoh.KeyExpr] = OrderedDict()
+        self._declared: dict[str, zenoh.KeyExpr] = {}
         self._last: dict[str, float] = {}
+        """When a sample last arrived on each declared key (monotonic [s], of its poll)."""
         self._now = time.monotonic()
         self._budget = NEW_KEYS_PER_POLL
 
@@ -81,18 +82,18 @@ class KeyDeclarations:
 
     def seen(self, key: str) -> None:
         """A sample arrived on concrete ``key``: declare it if it is not yet."""
-        declared = self._declared
-        if key in declared:
-            declared.move_to_end(key)
-            self._last[key] = self._now
+        last = self._last
+        if key in last:
+            last[key] = self._now
             return
         if self._budget <= 0:
             return
+        declared = self._declared
         if len(declared) >= self.capacity:
-            oldest = next(iter(declared))
-            if self._now - self._last[oldest] < KEY_IDLE_S:
+            oldest = min(last, key=last.__getitem__)
+            if self._now - last[oldest] < KEY_IDLE_S:
                 return  # every declared key is in use
-            del self._last[oldest]
+            del last[oldest]
             expr = declared.pop(oldest)
             _quietly(lambda: self._session.undeclare(expr))
         self._budget -= 1
@@ -100,7 +101,7 @@ class KeyDeclarations:
             declared[key] = self._session.declare_keyexpr(key)
         except zenoh.ZError:
             return  # the session closed meanwhile: nothing to declare on
-        self._last[key] = self._now
+        last[key] = self._now
 
     def clear(self) -> None:
         """Forget every declaration (the session undeclares them as it closes)."""
