@@ -134,6 +134,25 @@ def test_cells_cover_the_disc_and_nothing_far(
         assert math.hypot(nx - x, ny - y) <= radius + 1e-9
 
 
+@settings(deadline=None, max_examples=300)
+@given(coords, coords, st.floats(0, 5), st.floats(0.1, 3))
+def test_cells_are_those_whose_nearest_point_is_within_the_radius(
+    x: float, y: float, radius: float, size: float
+) -> None:
+    """Cell by cell over the disc's bounding box: the nearest point of the cell to the
+    centre, per axis, no farther than ``radius`` (exactly, in the same arithmetic)."""
+    (cx0, cy0), (cx1, cy1) = cell_of(x - radius, y - radius, size), cell_of(x + radius,
+                                                                            y + radius, size)
+    expected = []
+    for cx in range(cx0, cx1 + 1):
+        dx = max(cx * size - x, 0.0, x - (cx + 1) * size)
+        for cy in range(cy0, cy1 + 1):
+            dy = max(cy * size - y, 0.0, y - (cy + 1) * size)
+            if dx * dx + dy * dy <= radius * radius:
+                expected.append((cx, cy))
+    assert cells_within(x, y, radius, size) == expected
+
+
 def test_neighbour_keys_reach_exactly_the_robots_in_range() -> None:
     size, radius = 1.0, 1.5
     me = (0.3, 0.2)

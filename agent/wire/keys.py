@@ -120,16 +120,25 @@ def cells_within(x: float, y: float, radius: float, cell_size: float) -> list[Ce
         raise ConfigError(field="radius", problem=f"{radius!r} must be a number >= 0 [m]")
     cx0, cy0 = cell_of(x - radius, y - radius, cell_size)
     cx1, cy1 = cell_of(x + radius, y + radius, cell_size)
-    cells: list[Cell] = []
     r2 = radius * radius
-    for cx in range(cx0, cx1 + 1):
-        # Distance from the centre to the cell's nearest point, per axis.
-        dx = max(cx * cell_size - x, 0.0, x - (cx + 1) * cell_size)
-        for cy in range(cy0, cy1 + 1):
-            dy = max(cy * cell_size - y, 0.0, y - (cy + 1) * cell_size)
-            if dx * dx + dy * dy <= r2:
-                cells.append((cx, cy))
+    # Squared distance from the centre to each row's and each column's nearest point
+    # (an agent follows its disc every 10 cm of travel: one square per row, not per cell).
+    rows = [(cy, dy * dy) for cy, dy in _gaps(y, cy0, cy1, cell_size)]
+    cells: list[Cell] = []
+    for cx, dx in _gaps(x, cx0, cx1, cell_size):
+        dx2 = dx * dx
+        cells += [(cx, cy) for cy, dy2 in rows if dx2 + dy2 <= r2]
     return cells
+
+
+def _gaps(at: float, first: int, last: int, cell_size: float) -> list[tuple[int, float]]:
+    """``(index, distance [m])`` from coordinate ``at`` to the nearest point of each cell
+    ``first..last`` on its axis."""
+    gaps = []
+    for i in range(first, last + 1):
+        below, above = i * cell_size - at, at - (i + 1) * cell_size
+        gaps.append((i, below if below > 0.0 else above if above > 0.0 else 0.0))
+    return gaps
 
 
 def state_key(fleet: str, cell: Cell, robot_id: int) -> str:
