@@ -18,6 +18,7 @@ from agent.control.types import RiskLevel
 from agent.errors import ConfigError
 from agent.runtime import agent_log, agent_process, observation, own_pose
 from agent.runtime.agent_process import DEFAULT_CELL_SIZE, AgentNode, AgentOptions
+from agent.runtime.cells import CELL_KEEP_M, CellSubscriptions
 from agent.runtime.histogram import DurationHistogram
 from agent.runtime.loop_stats import STATE_AGE_HISTOGRAM
 from agent.runtime.recorder import Recorder
@@ -353,6 +354,25 @@ def test_states_from_beyond_the_radio_range_are_dropped(setup: Setup) -> None:
     _publish_state(net, _state(1, 1.5, 0.5, clock()))  # subscribed cell, 2.12 m: dropped
     _publish_state(net, _state(3, 30.0, 30.0, clock()))  # cell not subscribed
     assert node.neighbour_ids() == [2]
+
+
+def test_cell_subscriptions_cover_the_disc_and_let_far_cells_go() -> None:
+    """Along a walk in 2.5 cm steps: every cell the 2 m disc touches is subscribed, and
+    after each recomputation none lies farther than CELL_KEEP_M beyond the disc."""
+    transport = MemoryTransport(MemoryBus())
+    cells = CellSubscriptions(transport, FLEET, 1, 2.0, 1.0, lambda key, payload: None)
+    x = y = 0.3
+    for step in range(800):
+        heading = 0.7 * (step // 100)  # a new direction every 2.5 m
+        x, y = x + 0.025 * math.cos(heading), y + 0.025 * math.sin(heading)
+        cells.follow(x, y)
+        held = set(cells.subscribed)
+        assert set(keys.cells_within(x, y, 2.0, 1.0)) <= held
+        at = cells._at
+        assert at is not None
+        assert held <= set(keys.cells_within(*at, 2.0 + CELL_KEEP_M, 1.0))
+    cells.close()
+    assert cells.subscribed == []
 
 
 def test_lost_liveliness_makes_a_neighbour_an_obstacle(setup: Setup) -> None:
