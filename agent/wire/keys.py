@@ -23,11 +23,12 @@ receiving.
 Every key a robot publishes names it, states too: a router's access control (by the
 certificate's common name, :mod:`agent.runtime.security`) then lets robot N publish
 only under its own id, and an agent drops a state whose payload names another robot
-than its key. The price is a wildcard per cell subscription: Zenoh keeps the route of a
-key a subscription declares, while a sample on any other key is matched again against
-every subscription of the receiving session. unjam 0.2 put the states of a cell on the
-cell's one key, shared by its robots, which a router cannot tell apart (``bench/RESULTS.md``
-measures both layouts in ``unjam bench fleet``).
+than its key. The price is a wildcard per cell subscription: a sample on a key that the
+receiving session never declared is matched again against every subscription of that
+session, so the agents' Zenoh transport declares each state key it receives
+(``KeyDeclarations`` in ``agent.runtime.zenoh_transport``). unjam 0.2 put the states of
+a cell on the cell's one key, shared by its robots, which a router cannot tell apart
+(``bench/RESULTS.md`` measures both layouts in ``unjam bench fleet``).
 """
 
 from __future__ import annotations
