@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.errors import LogError
 from agent.runtime.process_support import PARENT_ENV
 from agent.runtime.zenoh_config import (
     ZenohSettings,
@@ -162,6 +163,19 @@ def _wait(condition: Callable[[], bool], what: str, thread: threading.Thread,
         time.sleep(0.1)
 
 
+def _logged_states(tmp: Path) -> np.ndarray | None:
+    """The states the run's log in ``tmp`` holds so far; ``None`` while there is no log
+    or the recorder has yet to write its first records (it creates the file first: a
+    log that never becomes readable fails its test by the wait's deadline)."""
+    logs = list(tmp.glob("*.mcap"))
+    if not logs:
+        return None
+    try:
+        return read_log(logs[0], warn=False).table(RobotState).rows
+    except LogError:
+        return None
+
+
 def _agent_pid(robot_id: int) -> int | None:
     for pid in _processes_started_by(os.getpid()):
         try:
@@ -184,10 +198,9 @@ def test_killing_one_agent_leaves_the_others_safe_and_the_run_ends_cleanly(
     thread.start()
     try:
         def robot_1_moving() -> bool:
-            logs = list(tmp_path.glob("*.mcap"))
-            if not logs:
+            rows = _logged_states(tmp_path)
+            if rows is None:
                 return False
-            rows = read_log(logs[0], warn=False).table(RobotState).rows
             moving = rows[(rows["robot_id"] == 1) & (rows["goal_error"] < 3.7)]
             return len(moving) > 0
 
@@ -222,8 +235,8 @@ def _start_unjam_run(tmp: Path) -> subprocess.Popen[bytes]:
 def _wait_for_states(tmp: Path, proc: subprocess.Popen[bytes], deadline_s: float = 90.0) -> None:
     end = time.monotonic() + deadline_s
     while True:
-        logs = list(tmp.glob("*.mcap"))
-        if logs and len(read_log(logs[0], warn=False).table(RobotState).rows) >= 3:
+        rows = _logged_states(tmp)
+        if rows is not None and len(rows) >= 3:
             return
         assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
         assert time.monotonic() < end, "timed out waiting for states in the log"

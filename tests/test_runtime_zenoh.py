@@ -358,12 +358,7 @@ SUBSCRIBER = textwrap.dedent(
     import sys
     from agent.runtime.shutdown import ShutdownSignal
     from agent.runtime.zenoh_config import ZenohSettings, loopback_endpoint
-    from agent.runtime.zenoh_transport import (
-    KEY_IDLE_S,
-    NEW_KEYS_PER_POLL,
-    KeyDeclarations,
-    ZenohTransport,
-)
+    from agent.runtime.zenoh_transport import ZenohTransport
 
     settings = ZenohSettings(mode="peer", listen=(loopback_endpoint(int(sys.argv[1])),))
     with ShutdownSignal() as stop, ZenohTransport.open(settings.to_config()) as transport:
