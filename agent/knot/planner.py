@@ -33,13 +33,16 @@ vertices a body plus ``spacing_margin_m`` apart: the members start from vertices
 assigned with the least sum of squared distances and go to the free vertex nearest
 their goal (a done robot's goal is where it stands). LaCAM (:mod:`agent.knot.lacam`)
 runs ``attempts`` seeded searches, every other one from the goals back to the starts,
-in turns of ``search_slice`` iterations until the budget is spent: how long a search
-takes varies by orders of magnitude with its seed, so many short turns find a plan
-sooner than a few long searches. Detours are taken out, and the plan whose execution
-is shortest is kept. A problem not solved keeps its paused searches: when its robots,
-still stuck, knot again on the same problem, the searches go on where they stopped (LaCAM
-is complete: given iterations enough, a search finds a plan if one exists), up to
-``search_limit`` iterations, after which the problem is not searched again. The
+none with more than half the budget; detours are taken out, and the plan whose
+execution is shortest is kept. How long a search takes varies by orders of magnitude
+with its seed and direction (on the stress suite's junctions, of eight searches of one
+problem often one or two found a plan within 40,000 iterations, after 300 to 30,000),
+and many plans need one long search. So a problem not solved keeps its paused
+searches: when its robots, still stuck, knot again on the same problem, the planning
+starts two searches further on, seeds not yet tried first, then the first ones go on
+where they stopped (LaCAM is complete: given iterations enough, a search finds a plan
+if one exists), up to ``search_limit`` iterations in all, after which the problem is
+not searched again. The
 plan is executed as an action dependency graph (:mod:`agent.knot.schedule`): each robot
 aims at its next vertex once the robots it waits for have moved on. The QP of eq. (6)
 still filters every command, with every ``alpha`` ``planned_alpha_scale`` times larger
@@ -98,10 +101,10 @@ class KnotParams:
     ``arrive_m`` [m] how near a vertex counts as reached (``pass_m`` for one the robot
     passes on through); ``abort_s`` [s] without plan
     progress before a knot is dropped; ``retry_s`` [s] before its robots knot again;
-    ``search_work`` the search budget (LaCAM iterations) of one planning, shared in
-    turns of ``search_slice`` by ``attempts`` searches with different seeds (the plan
-    whose execution is shortest wins); a problem not solved keeps its searches, which
-    go on when its knot forms again, up to ``search_limit`` iterations in all."""
+    ``search_work`` the search budget (LaCAM iterations) of one planning, at most half
+    of it to each of ``attempts`` searches with different seeds (the plan whose
+    execution is shortest wins); a problem not solved keeps its searches, which go on
+    when its knot forms again, up to ``search_limit`` iterations in all."""
 
     join_m: float = 3.0
     lane_wait_s: float = 2.0
@@ -116,7 +119,6 @@ class KnotParams:
     retry_s: float = 1.0
     search_work: int = 20_000
     attempts: int = 8
-    search_slice: int = 500
     search_limit: int = 160_000
 
 
@@ -160,6 +162,8 @@ class KnotPlanner:
                              list[tuple[Lacam, bool]]] = {}
         """Searches of knot problems not solved yet, paused: a knot formed again on the
         same problem goes on with them (and whether each runs backwards)."""
+        self._planned: dict[tuple[int, tuple[int, ...], tuple[int, ...]], int] = {}
+        """How many times each problem of ``_searches`` was planned."""
         self._best = np.full(len(radii), math.inf)
         self._best_s = np.zeros(len(radii))
         self.plans = 0
@@ -264,7 +268,10 @@ class KnotPlanner:
         search = self._searches.get(problem)
         if search is None:
             while len(self._searches) >= PAUSED_SEARCHES:
-                del self._searches[next(iter(self._searches))]  # the oldest
+                oldest = next(iter(self._searches))
+                del self._searches[oldest]
+                self._planned.pop(oldest, None)
+            self._planned[problem] = 0
             # every other search runs backwards, from the goals to the starts: PIBT pushes
             # robots towards their goals, into a lane's dead end when the robot that must
             # let them pass is already at its goal; backwards it pushes them out
@@ -274,24 +281,30 @@ class KnotPlanner:
                 for a in range(prm.attempts)]
         found: list[tuple[float, int, list[Config]]] = []
         spent = 0
+        # each planning of the problem starts two searches further on (round the eight),
+        # every search taking at most half the budget: the first planning runs seed 0
+        # forwards and backwards, the next ones new seeds, and then the old ones go on
+        first = 2 * self._planned[problem] % prm.attempts
+        self._planned[problem] += 1
+        order = [(first + k) % prm.attempts for k in range(prm.attempts)]
+        for a in order:
+            solver, backwards = search[a]
+            if solver.exhausted:
+                continue
+            before = solver.work
+            path = solver.solve(max_work=before + min(prm.search_work - spent,
+                                                      prm.search_work // 2))
+            spent += solver.work - before
+            if path is not None:
+                if backwards:
+                    path = path[::-1]
+                found.append((execution_s(rm, schedule(rm, path), 1.0), a, path))
+            if spent >= prm.search_work:
+                break
         live = [a for a, (solver, _) in enumerate(search) if not solver.exhausted]
-        while live and spent < prm.search_work:
-            for a in list(live):
-                solver, backwards = search[a]
-                before = solver.work
-                path = solver.solve(max_work=before + min(prm.search_slice,
-                                                          prm.search_work - spent))
-                spent += solver.work - before
-                if path is not None:
-                    if backwards:
-                        path = path[::-1]
-                    found.append((execution_s(rm, schedule(rm, path), 1.0), a, path))
-                if path is not None or solver.exhausted:
-                    live.remove(a)
-                if spent >= prm.search_work:
-                    break
         if found or not live or sum(sv.work for sv, _ in search) >= prm.search_limit:
             del self._searches[problem]  # solved, or never will be: free its memory
+            del self._planned[problem]
         if not found:
             if problem not in self._searches:
                 self._unsolved.add(problem)
