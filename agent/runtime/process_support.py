@@ -18,7 +18,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any, Protocol, TypeVar
 
@@ -261,3 +261,23 @@ def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 30.0) -> int:
     except subprocess.TimeoutExpired:
         proc.kill()
         return proc.wait()
+
+
+class Alive(Protocol):
+    """Anything that can say whether it still runs (a child process)."""
+
+    def alive(self) -> bool: ...
+
+
+def wait_until(condition: Callable[[], object], deadline_s: float, stop: threading.Event,
+               *, also: Sequence[Alive] = ()) -> bool:  # fmt: skip
+    """Poll ``condition()`` until true (``True``), or until the deadline, a stop request
+    or the death of one of ``also`` (``False``)."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end and not stop.is_set():
+        if condition():
+            return True
+        if any(not c.alive() for c in also):
+            return False
+        stop.wait(0.05)
+    return bool(condition())

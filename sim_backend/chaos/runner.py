@@ -33,14 +33,13 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from agent.errors import ConfigError, HostError
 from agent.runtime import recorder
-from agent.runtime.process_support import PARENT_ENV
+from agent.runtime.process_support import PARENT_ENV, wait_until
 from agent.runtime.shutdown import ShutdownSignal
 from agent.runtime.zenoh_config import (
     FLEET_LINK_CFG,
@@ -194,7 +193,7 @@ def _run(run: _Run, proxy_binary: Path | None, stop: threading.Event) -> Cell:
             every = set(ids)
             everything = [fleet.hub_router, fleet.recorder, fleet.backend,
                           *fleet.host_routers.values(), *fleet.agents.values()]
-            if not _until(lambda: every <= monitor.alive, READY_TIMEOUT_S, stop,
+            if not wait_until(lambda: every <= monitor.alive, READY_TIMEOUT_S, stop,
                           also=everything):  # fmt: skip
                 dead = [p.name for p in everything if not p.alive()]
                 raise _Abort(f"not every agent came up (exited: {', '.join(dead) or 'none'}; "
@@ -239,18 +238,6 @@ def _run(run: _Run, proxy_binary: Path | None, stop: threading.Event) -> Cell:
 
 class _Abort(Exception):
     """A start-up step failed; the run stops cleanly and says which."""
-
-
-def _until(condition: Callable[[], bool], deadline_s: float, stop: threading.Event, *,
-           also: list[HostProcess] | None = None) -> bool:  # fmt: skip
-    end = time.monotonic() + deadline_s
-    while time.monotonic() < end and not stop.is_set():
-        if condition():
-            return True
-        if also and any(not p.alive() for p in also):
-            return False
-        stop.wait(0.05)
-    return bool(condition())
 
 
 def _event(transport: Any, fleet: str, kind: EventKind, detail: str, *,
@@ -353,11 +340,11 @@ def _start_services(run: _Run, monitor: FleetMonitor, transport: Any,
     assert fleet is not None
     fleet.recorder.start()
     run_key = keys.run_key(run.options.fleet)
-    if not _until(lambda: recorder.READY_DETAIL in monitor.ready or transport.matched(run_key),
+    if not wait_until(lambda: recorder.READY_DETAIL in monitor.ready or transport.matched(run_key),
                   READY_TIMEOUT_S, stop, also=[fleet.hub_router, fleet.recorder]):
         raise _Abort(f"the recorder did not start (see {fleet.recorder.log_path})")
     fleet.backend.start()
-    if not _until(lambda: backend_process.READY_DETAIL in monitor.ready, READY_TIMEOUT_S, stop,
+    if not wait_until(lambda: backend_process.READY_DETAIL in monitor.ready, READY_TIMEOUT_S, stop,
                   also=[fleet.hub_router, fleet.backend]):  # fmt: skip
         raise _Abort(f"the sim backend did not start (see {fleet.backend.log_path})")
 
@@ -420,7 +407,7 @@ def _fault_step(run: _Run, transport: Any, monitor: FleetMonitor, i: int, *,
         if "router:hub" in fault.target:
             moving = {rid for rid, p in run.fleet.agents.items() if p.name not in nemesis.down
                       } if run.fleet else set()  # fmt: skip
-            _until(lambda: moving <= monitor.alive, EVENT_WAIT_S, threading.Event())
+            wait_until(lambda: moving <= monitor.alive, EVENT_WAIT_S, threading.Event())
         run.fault_times_ns[i] = (run.fault_times_ns[i][0], time.time_ns())
         _event(transport, fleet, EventKind.FAULT_ENDED, fault.label(), robot=robot, value=i)
         log.info("fault %d ended: %s", i, fault.label())
@@ -469,7 +456,7 @@ def _stop_all(run: _Run, monitor: FleetMonitor | None) -> dict[str, int | None]:
     stop_group(agents)
     if monitor is not None:
         running = {rid for rid, p in fleet.agents.items() if codes.get(p.name) == 0}
-        _until(lambda: monitor.said_goodbye(running), LAST_WORDS_S, threading.Event())
+        wait_until(lambda: monitor.said_goodbye(running), LAST_WORDS_S, threading.Event())
     stop_group(list(fleet.host_routers.values()))
     stop_group([fleet.backend])
     stop_group([fleet.recorder])

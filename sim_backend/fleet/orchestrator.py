@@ -45,7 +45,7 @@ from agent.errors import ConfigError
 from agent.runtime import live, recorder
 from agent.runtime.certs import ROLES, robot_who
 from agent.runtime.credentials import RunCredentials
-from agent.runtime.process_support import PARENT_ENV, STACKS_SIGNAL, first_robots
+from agent.runtime.process_support import PARENT_ENV, STACKS_SIGNAL, first_robots, wait_until
 from agent.runtime.shutdown import ShutdownSignal
 from agent.runtime.zenoh_config import (
     FLEET_LINK_CFG,
@@ -242,20 +242,6 @@ class _Child:
             self._stderr.close()
 
 
-def _until(condition: Any, deadline_s: float, stop: threading.Event, *,
-           also: Sequence[_Child] = ()) -> bool:  # fmt: skip
-    """Poll ``condition()`` until true (``True``), or until the deadline, a stop request
-    or the death of one of ``also`` (``False``)."""
-    end = time.monotonic() + deadline_s
-    while time.monotonic() < end and not stop.is_set():
-        if condition():
-            return True
-        if any(not c.alive() for c in also):
-            return False
-        stop.wait(0.05)
-    return bool(condition())
-
-
 def _scenario_for(options: RunOptions) -> tuple[Scenario, Path]:
     path = resolve(options.scenario)
     scenario = load_scenario(path).with_options(method=options.deadlock_method)
@@ -416,7 +402,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                                                          "--scenario", str(path), *robots,
                                                          *fleet_args("recorder")]))  # fmt: skip
                 run_key = keys.run_key(options.fleet)
-                if not _until(lambda: recorder.READY_DETAIL in monitor.ready  # plain mode
+                if not wait_until(lambda: recorder.READY_DETAIL in monitor.ready  # plain mode
                               or transport.matched(run_key),  # the recorder may not speak
                               READY_TIMEOUT_S, stop, also=children):  # fmt: skip
                     raise _Abort("the recorder did not start")
@@ -425,13 +411,13 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                     *base, "view", "--ws", options.live, "--scenario", str(path), *robots,
                     "--stats-out", str(log_dir / VIEW_STATS), *fleet_args("viewer")],
                     log_dir))  # fmt: skip
-                if not _until(lambda: live.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
+                if not wait_until(lambda: live.READY_DETAIL in monitor.ready, READY_TIMEOUT_S,
                               stop, also=children):  # fmt: skip
                     raise _Abort(f"the live view did not start (see {log_dir}/live-view.log)")
             backend = [*world, "sim-backend", "--scenario", str(path), "--mocap-hz",
                        f"{options.mocap_hz:g}", *robots, *fleet_args("backend")]  # fmt: skip
             children.append(spawn.child("sim-backend", backend))
-            if not _until(lambda: backend_process.READY_DETAIL in monitor.ready,
+            if not wait_until(lambda: backend_process.READY_DETAIL in monitor.ready,
                           READY_TIMEOUT_S, stop, also=children):  # fmt: skip
                 raise _Abort("the sim backend did not start")
             core = list(children)
@@ -449,7 +435,7 @@ def _run(options: RunOptions, scenario: Scenario, path: Path, duration: float, m
                 agents[r.id] = spawn.child(f"agent-{r.id}", argv)
             children += agents.values()
             ids = set(agents)
-            if not _until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,
+            if not wait_until(lambda: ids <= monitor.alive, READY_TIMEOUT_S, stop,
                           also=children):  # fmt: skip
                 dead = [c.name for c in children if not c.alive()]
                 raise _Abort(f"not every agent came up (exited: {', '.join(dead) or 'none'}; "
@@ -624,7 +610,7 @@ def _stop_all(children: list[_Child], agents: dict[int, _Child],
         codes[child.name] = child.wait_or_kill(deadline)
     running = {rid for rid, c in agents.items() if codes.get(c.name) == 0}
     never = threading.Event()
-    _until(lambda: monitor.said_goodbye(running), LAST_WORDS_S, never)
+    wait_until(lambda: monitor.said_goodbye(running), LAST_WORDS_S, never)
     for name in ("live-view", "sim-backend", "recorder"):
         for child in children:
             if child.name == name:
